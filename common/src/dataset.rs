@@ -1,0 +1,131 @@
+//! A sequence in KITTI odometry layout: `velodyne/NNNNNN.bin`, and optionally `poses.txt`
+//! (one 3x4 LiDAR pose in the world frame per scan, 12 columns, or 13 with a timestamp)
+//! and `times.txt` (seconds, one line per scan).
+//!
+//! Poses here are LiDAR poses, as `findernet-sim` writes them. The poses of the real KITTI
+//! benchmark are camera poses; convert them with [`crate::cloud::velo_poses_from_cam`].
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Isometry3;
+
+use crate::cloud::{CloudError, LoadedCloud, read_cloud, read_kitti_poses};
+
+/// Why a sequence could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// The folder or its `velodyne/` folder could not be listed.
+    #[error("{path}: cannot list scans: {source}")]
+    List {
+        /// Folder.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// No `.bin` scans were found.
+    #[error("{path}: no scans (expected velodyne/NNNNNN.bin)")]
+    NoScans {
+        /// Folder.
+        path: String,
+    },
+    /// A poses or times file is unreadable or malformed.
+    #[error(transparent)]
+    Cloud(#[from] CloudError),
+    /// `poses.txt` or `times.txt` has a different number of lines than there are scans.
+    #[error("{path}: {what} has {lines} entries but there are {scans} scans")]
+    Mismatch {
+        /// File.
+        path: String,
+        /// Which file.
+        what: &'static str,
+        /// Entries in it.
+        lines: usize,
+        /// Scans found.
+        scans: usize,
+    },
+}
+
+/// A KITTI-layout sequence on disk.
+#[derive(Clone, Debug)]
+pub struct Sequence {
+    /// The sequence folder.
+    pub root: PathBuf,
+    /// Scan files in frame order.
+    pub scans: Vec<PathBuf>,
+    /// LiDAR poses in the world frame, one per scan, when `poses.txt` exists.
+    pub poses: Option<Vec<Isometry3<f64>>>,
+    /// Timestamps in seconds, one per scan, when `times.txt` exists.
+    pub times: Option<Vec<f64>>,
+}
+
+impl Sequence {
+    /// Open a sequence folder (the one holding `velodyne/`).
+    pub fn open(root: &Path) -> Result<Self, DatasetError> {
+        let velo = root.join("velodyne");
+        let list = |source| DatasetError::List { path: velo.display().to_string(), source };
+        let mut scans: Vec<PathBuf> = std::fs::read_dir(&velo)
+            .map_err(list)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "bin"))
+            .collect();
+        scans.sort();
+        if scans.is_empty() {
+            return Err(DatasetError::NoScans { path: root.display().to_string() });
+        }
+        let poses_path = root.join("poses.txt");
+        let poses = if poses_path.exists() {
+            let poses = read_kitti_poses(&poses_path)?.poses;
+            check_len(&poses_path, "poses.txt", poses.len(), scans.len())?;
+            Some(poses)
+        } else {
+            None
+        };
+        let times_path = root.join("times.txt");
+        let times = if times_path.exists() {
+            let times = read_times(&times_path)?;
+            check_len(&times_path, "times.txt", times.len(), scans.len())?;
+            Some(times)
+        } else {
+            None
+        };
+        Ok(Self { root: root.to_path_buf(), scans, poses, times })
+    }
+
+    /// Number of scans.
+    pub fn len(&self) -> usize {
+        self.scans.len()
+    }
+
+    /// True when the sequence has no scans (never, for an opened sequence).
+    pub fn is_empty(&self) -> bool {
+        self.scans.is_empty()
+    }
+
+    /// Read scan `i`.
+    pub fn read_scan(&self, i: usize) -> Result<LoadedCloud, CloudError> {
+        read_cloud(&self.scans[i])
+    }
+}
+
+fn check_len(path: &Path, what: &'static str, lines: usize, scans: usize) -> Result<(), DatasetError> {
+    if lines == scans {
+        Ok(())
+    } else {
+        Err(DatasetError::Mismatch { path: path.display().to_string(), what, lines, scans })
+    }
+}
+
+fn read_times(path: &Path) -> Result<Vec<f64>, CloudError> {
+    let text = std::fs::read_to_string(path).map_err(|source| CloudError::Io { path: path.to_path_buf(), source })?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            l.trim().parse::<f64>().map_err(|e| CloudError::Malformed {
+                path: path.to_path_buf(),
+                line: i + 1,
+                message: format!("not a time in seconds: {e}"),
+            })
+        })
+        .collect()
+}

@@ -1,0 +1,5 @@
+//! Evaluation of the pipeline stages against ground truth. Ground truth is read here and
+//! compared with outputs; it never flows into the stages being evaluated.
+
+pub mod canon;
+pub mod stats;

@@ -1,0 +1,73 @@
+//! Rotation conventions shared by the canonicaliser, the simulator and the evaluation.
+//!
+//! A sensor's orientation in a gravity-aligned world is `R = Rz(yaw) * Ry(pitch) * Rx(roll)`
+//! (nalgebra's `Rotation3::from_euler_angles(roll, pitch, yaw)`). The canonical frame of a
+//! scan removes roll and pitch but keeps the yaw: `R_c = Ry(pitch) * Rx(roll)` maps sensor
+//! coordinates into a frame whose +z is the ground normal.
+
+use nalgebra::{Rotation3, Vector3};
+
+/// Roll and pitch (radians) of a sensor whose world "up" direction, expressed in the sensor
+/// frame, is `up` (need not be unit length).
+///
+/// With `R = Rz * Ry(pitch) * Rx(roll)`, `up = R^T e_z = (-sin p, sin r cos p, cos r cos p)`.
+pub fn roll_pitch_from_up(up: &Vector3<f64>) -> (f64, f64) {
+    let n = up.normalize();
+    let roll = n.y.atan2(n.z);
+    let pitch = (-n.x).atan2((n.y * n.y + n.z * n.z).sqrt());
+    (roll, pitch)
+}
+
+/// The levelling rotation `Ry(pitch) * Rx(roll)`: sensor frame to canonical frame.
+pub fn level_rotation(roll: f64, pitch: f64) -> Rotation3<f64> {
+    Rotation3::from_euler_angles(roll, pitch, 0.0)
+}
+
+/// Roll and pitch (radians) of a sensor with orientation `r` in a gravity-aligned world.
+pub fn roll_pitch_of(r: &Rotation3<f64>) -> (f64, f64) {
+    roll_pitch_from_up(&(r.inverse() * Vector3::z()))
+}
+
+/// Smallest absolute difference between two angles (radians), in `[0, pi]`.
+pub fn angle_diff(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The roll/pitch read back from a sensor orientation are the ones it was built with,
+        /// whatever the yaw, and levelling maps the world up vector onto +z.
+        #[test]
+        fn roll_pitch_round_trip(roll in -1.2f64..1.2, pitch in -1.2f64..1.2, yaw in -3.1f64..3.1) {
+            let r = Rotation3::from_euler_angles(roll, pitch, yaw);
+            let (r2, p2) = roll_pitch_of(&r);
+            prop_assert!((r2 - roll).abs() < 1e-9, "roll {roll} read as {r2}");
+            prop_assert!((p2 - pitch).abs() < 1e-9, "pitch {pitch} read as {p2}");
+            let up_sensor = r.inverse() * Vector3::z();
+            let levelled = level_rotation(r2, p2) * up_sensor;
+            prop_assert!((levelled - Vector3::z()).norm() < 1e-9);
+        }
+
+        /// Levelling a tilted sensor leaves only a rotation about the vertical axis.
+        #[test]
+        fn levelled_sensor_differs_from_world_by_yaw_only(
+            roll in -0.8f64..0.8, pitch in -0.8f64..0.8, yaw in -3.1f64..3.1
+        ) {
+            let r = Rotation3::from_euler_angles(roll, pitch, yaw);
+            let rest = r * level_rotation(roll, pitch).inverse();
+            prop_assert!((rest * Vector3::z() - Vector3::z()).norm() < 1e-9);
+            prop_assert!(angle_diff(rest.euler_angles().2, yaw) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn angle_diff_wraps() {
+        assert!((angle_diff(3.1, -3.1) - (std::f64::consts::TAU - 6.2)).abs() < 1e-12);
+        assert!(angle_diff(0.5, 0.5) < 1e-15);
+    }
+}

@@ -1,0 +1,16 @@
+//! findernet: LiDAR loop detection and loop closure from compressed elevation maps.
+//!
+//! The science lives in this crate as plain modules that do no IPC:
+//! - [`cloud`]: point-cloud type, readers (KITTI, NCLT, PCD, PLY), KITTI poses and calibration;
+//! - [`canon`]: ground-plane canonicalisation (RANSAC, closed-form roll/pitch, Gauss-Newton);
+//! - [`dem`]: the digital elevation map of a canonical scan, with PNG and raw exports;
+//! - [`eval`]: evaluation of the pipeline stages against ground truth.
+//!
+//! See `docs/ARCHITECTURE.md` for the code map and the invariants.
+
+pub mod canon;
+pub mod cloud;
+pub mod dataset;
+pub mod dem;
+pub mod eval;
+pub mod geom;

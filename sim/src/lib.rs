@@ -1,0 +1,16 @@
+//! findernet-sim: a LUF-like synthetic world, a 6-DOF LiDAR simulator and a dataset writer.
+//!
+//! - [`world`]: seeded procedural towns (terrain, roads, buildings, trees, poles, walls,
+//!   parked cars) baked into one parry3d triangle mesh;
+//! - [`lidar`]: spinning multi-beam LiDAR presets and the ray caster;
+//! - [`trajectory`]: quadrotor flights with revisits, ground vehicles on recorded paths;
+//! - [`sequence`]: the LUF-like sequence presets 1-4 and revisit statistics;
+//! - [`writer`]: KITTI-layout output with metadata;
+//! - [`render`]: a top-down PNG of a world and its trajectories.
+
+pub mod lidar;
+pub mod render;
+pub mod sequence;
+pub mod trajectory;
+pub mod world;
+pub mod writer;

@@ -1,0 +1,188 @@
+//! `findernet-sim`: generate LUF-like LiDAR sequences and draw their worlds.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use findernet::cloud::{PoseFile, read_kitti_calib_tr, read_kitti_poses, velo_poses_from_cam};
+use findernet_sim::render::render_world;
+use findernet_sim::sequence::{LUF_AGENTS, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf};
+use findernet_sim::writer::write_kitti_layout;
+
+/// Synthetic worlds and 6-DOF LiDAR sequences for findernet.
+#[derive(Parser)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum Preset {
+    /// A quadrotor with a 64-channel +-45 degree LiDAR over a procedural town (sequences 1-4).
+    Luf,
+    /// A car with the KITTI HDL-64E geometry following recorded poses (--poses).
+    Kitti,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a sequence in KITTI layout (velodyne/NNNNNN.bin, poses.txt, times.txt, meta.json).
+    Generate {
+        /// Kind of sequence.
+        #[arg(long, value_enum, default_value = "luf")]
+        preset: Preset,
+        /// LUF-like sequence number: 1-3 are for training, 4 is the test sequence.
+        #[arg(long, default_value_t = 4)]
+        seq: u32,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Write only the first K frames.
+        #[arg(long)]
+        frames: Option<usize>,
+        /// Which quadrotor of the world (0-3; their routes cross).
+        #[arg(long, default_value_t = 0)]
+        agent: usize,
+        /// Sensor preset to use instead of the preset's own (os0-64, os1-64, hdl64).
+        #[arg(long)]
+        sensor: Option<String>,
+        /// kitti: the poses file to follow (12 or 13 columns).
+        #[arg(long)]
+        poses: Option<PathBuf>,
+        /// kitti: calibration with Tr (velodyne to camera); given, --poses are camera poses.
+        #[arg(long)]
+        calib: Option<PathBuf>,
+        /// kitti: the KITTI sequence number, to pick Tr from a multi-sequence calibration file.
+        #[arg(long)]
+        kitti_seq: Option<u32>,
+        /// kitti: follow every N-th recorded pose.
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+        /// kitti: world seed.
+        #[arg(long, default_value_t = 0x5EED_00C0)]
+        seed: u64,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Draw a LUF-like world from above with the routes of its quadrotors.
+    World {
+        /// LUF-like sequence number (1-4).
+        #[arg(long)]
+        seq: u32,
+        /// Output PNG.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Metres per pixel.
+        #[arg(long, default_value_t = 0.5)]
+        mpp: f32,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Generate { preset, seq, out, frames, agent, sensor, poses, calib, kitti_seq, stride, seed, json } => {
+            let (mut spec, recorded) = match preset {
+                Preset::Luf => {
+                    if agent >= LUF_AGENTS {
+                        bail!("--agent {agent}: a LUF-like world has quadrotors 0..{}", LUF_AGENTS - 1);
+                    }
+                    (luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 4"))?, None)
+                }
+                Preset::Kitti => {
+                    let path = poses.context("--preset kitti needs --poses FILE")?;
+                    let mut file = read_kitti_poses(&path)?;
+                    if let Some(calib) = &calib {
+                        file.poses = velo_poses_from_cam(&file.poses, &read_kitti_calib_tr(calib, kitti_seq)?);
+                    }
+                    let spec = ground_vehicle(&file.poses, &path.display().to_string(), stride, seed);
+                    (spec, Some(file))
+                }
+            };
+            if let Some(name) = sensor {
+                spec.lidar = findernet_sim::lidar::LidarConfig::preset(&name)
+                    .with_context(|| format!("--sensor {name}: presets are {:?}", findernet_sim::lidar::PRESETS))?;
+            }
+            generate(&spec, agent, &out, frames, recorded, json)
+        }
+        Command::World { seq, output, mpp } => {
+            let spec = luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 4"))?;
+            let world = build_world(&spec)?;
+            let routes: Vec<Vec<[f32; 2]>> = (0..LUF_AGENTS)
+                .map(|a| {
+                    agent_poses(&spec, &world, a, None)
+                        .iter()
+                        .map(|p| [p.pose.translation.x as f32, p.pose.translation.y as f32])
+                        .collect()
+                })
+                .collect();
+            render_world(&world, &routes, mpp, &output).with_context(|| format!("writing {}", output.display()))?;
+            eprintln!(
+                "wrote {} ({} objects, {} quadrotor routes)",
+                output.display(),
+                world.objects.len(),
+                routes.len()
+            );
+            Ok(())
+        }
+    }
+}
+
+fn generate(
+    spec: &SequenceSpec,
+    agent: usize,
+    out: &std::path::Path,
+    frames: Option<usize>,
+    recorded: Option<PoseFile>,
+    json: bool,
+) -> Result<()> {
+    let world = build_world(spec)?;
+    let rec = recorded.as_ref().map(|f| Recorded { poses: &f.poses, times: f.timestamps.as_deref() });
+    let mut poses = agent_poses(spec, &world, agent, rec);
+    if let Some(k) = frames {
+        poses.truncate(k);
+    }
+    if poses.is_empty() {
+        bail!("the trajectory has no poses");
+    }
+    tracing::info!(
+        objects = world.objects.len(),
+        triangles = world.surfaces.len(),
+        frames = poses.len(),
+        "world built"
+    );
+    let bar = ProgressBar::new(poses.len() as u64).with_style(
+        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} scans [{elapsed_precise} < {eta_precise}]")
+            .expect("valid template"),
+    );
+    bar.set_message(format!("{} seq {} agent {agent}", spec.preset, spec.seq));
+    let stats = write_kitti_layout(out, spec, &world, agent, &poses, &|k| bar.set_position(k as u64))?;
+    bar.finish();
+    let summary = serde_json::json!({
+        "out": out.display().to_string(),
+        "frames": stats.frames,
+        "revisit_frames": stats.revisit_frames,
+        "revisit_opposite_heading": stats.opposite_heading,
+        "revisit_opposite_fraction": stats.opposite_heading as f64 / stats.revisit_frames.max(1) as f64,
+    });
+    if json {
+        println!("{summary}");
+    } else {
+        println!(
+            "wrote {} frames to {}; {} frames revisit a place seen >= 50 frames earlier within 4 m, {} of them ({:.0} %) with a heading > 90 deg away",
+            stats.frames,
+            out.display(),
+            stats.revisit_frames,
+            stats.opposite_heading,
+            100.0 * stats.opposite_heading as f64 / stats.revisit_frames.max(1) as f64
+        );
+    }
+    Ok(())
+}

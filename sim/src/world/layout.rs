@@ -1,0 +1,319 @@
+//! Town layout: roads as polylines, a distance-to-road field, and placement of objects
+//! beside the roads and inside the blocks, never on the driving corridor.
+
+use rand::Rng;
+
+use super::objects::{Object, ObjectKind};
+use super::terrain::Terrain;
+
+/// Density and size parameters of the town.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TownConfig {
+    /// Half width of a road, kerb to kerb (metres).
+    pub road_half_width: f32,
+    /// Half width of the corridor kept free of everything, parked cars included (metres).
+    pub corridor_half_width: f32,
+    /// Pavement width between kerb and building line (metres).
+    pub sidewalk: f32,
+    /// Building heights (metres), lower and upper bound.
+    pub building_height: (f32, f32),
+    /// Probability of a building slot being used.
+    pub building_prob: f32,
+    /// Trees per 100 m of road side.
+    pub trees_per_100m: f32,
+    /// Poles per 100 m of road side.
+    pub poles_per_100m: f32,
+    /// Parked cars per 100 m of road side.
+    pub cars_per_100m: f32,
+    /// Walls per 100 m of road side.
+    pub walls_per_100m: f32,
+    /// Extra buildings tried inside each 100 x 100 m of area.
+    pub infill_per_hectare: f32,
+}
+
+impl Default for TownConfig {
+    fn default() -> Self {
+        Self {
+            road_half_width: 5.0,
+            corridor_half_width: 2.6,
+            sidewalk: 3.0,
+            building_height: (4.0, 28.0),
+            building_prob: 0.75,
+            trees_per_100m: 6.0,
+            poles_per_100m: 3.0,
+            cars_per_100m: 4.0,
+            walls_per_100m: 2.0,
+            infill_per_hectare: 6.0,
+        }
+    }
+}
+
+/// Distance from each cell of a 1 m grid to the nearest road centreline, capped.
+pub struct RoadField {
+    origin: [f32; 2],
+    size: [usize; 2],
+    dist: Vec<f32>,
+}
+
+const CELL: f32 = 1.0;
+const CAP: f32 = 40.0;
+
+impl RoadField {
+    /// Rasterise the distance to `roads` over `bounds = [xmin, ymin, xmax, ymax]`.
+    pub fn new(roads: &[Vec<[f32; 2]>], bounds: [f32; 4]) -> Self {
+        let size = [((bounds[2] - bounds[0]) / CELL) as usize + 1, ((bounds[3] - bounds[1]) / CELL) as usize + 1];
+        let mut f = Self { origin: [bounds[0], bounds[1]], size, dist: vec![CAP; size[0] * size[1]] };
+        for road in roads {
+            for seg in road.windows(2) {
+                f.add_segment(seg[0], seg[1]);
+            }
+        }
+        f
+    }
+
+    fn add_segment(&mut self, a: [f32; 2], b: [f32; 2]) {
+        let lo = |i: usize| ((a[i].min(b[i]) - CAP - self.origin[i]) / CELL).floor().max(0.0) as usize;
+        let hi = |i: usize| (((a[i].max(b[i]) + CAP - self.origin[i]) / CELL).ceil() as usize).min(self.size[i] - 1);
+        for ix in lo(0)..=hi(0) {
+            for iy in lo(1)..=hi(1) {
+                let p = [self.origin[0] + ix as f32 * CELL, self.origin[1] + iy as f32 * CELL];
+                let d = point_segment_distance(p, a, b);
+                let cell = &mut self.dist[ix * self.size[1] + iy];
+                if d < *cell {
+                    *cell = d;
+                }
+            }
+        }
+    }
+
+    /// Distance (metres, capped at 40) from `(x, y)` to the nearest road centreline;
+    /// outside the field the cap.
+    pub fn distance(&self, x: f32, y: f32) -> f32 {
+        let ix = ((x - self.origin[0]) / CELL).round();
+        let iy = ((y - self.origin[1]) / CELL).round();
+        if ix < 0.0 || iy < 0.0 || ix as usize >= self.size[0] || iy as usize >= self.size[1] {
+            return CAP;
+        }
+        self.dist[ix as usize * self.size[1] + iy as usize]
+    }
+}
+
+/// Euclidean distance from `p` to segment `ab`.
+pub fn point_segment_distance(p: [f32; 2], a: [f32; 2], b: [f32; 2]) -> f32 {
+    let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = abx * abx + aby * aby;
+    let t = if len2 > 0.0 { (((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    (p[0] - a[0] - t * abx).hypot(p[1] - a[1] - t * aby)
+}
+
+/// Places objects one by one, rejecting any that overlaps the roads or an earlier object.
+pub struct Placer<'a> {
+    field: &'a RoadField,
+    terrain: &'a Terrain,
+    cfg: TownConfig,
+    bounds: [f32; 4],
+    /// Objects placed so far.
+    pub objects: Vec<Object>,
+    buckets: std::collections::BTreeMap<(i32, i32), Vec<usize>>,
+}
+
+const BUCKET: f32 = 20.0;
+
+impl<'a> Placer<'a> {
+    /// A placer over a road field and terrain.
+    pub fn new(field: &'a RoadField, terrain: &'a Terrain, cfg: TownConfig, bounds: [f32; 4]) -> Self {
+        Self { field, terrain, cfg, bounds, objects: Vec::new(), buckets: Default::default() }
+    }
+
+    /// Try to place `obj`: it must lie in bounds, keep `min_road` metres from every road
+    /// centreline and not touch any earlier object. Its base is set below the lowest
+    /// terrain under it. Returns whether it was placed.
+    pub fn try_place(&mut self, mut obj: Object, min_road: f32) -> bool {
+        let samples = footprint_samples(&obj);
+        let b = self.bounds;
+        if samples
+            .iter()
+            .any(|&[x, y]| x < b[0] || y < b[1] || x > b[2] || y > b[3] || self.field.distance(x, y) < min_road)
+        {
+            return false;
+        }
+        let r = obj.bounding_radius();
+        let (bx0, by0) = (
+            ((obj.center[0] - r - BUCKET) / BUCKET).floor() as i32,
+            ((obj.center[1] - r - BUCKET) / BUCKET).floor() as i32,
+        );
+        let (bx1, by1) = (
+            ((obj.center[0] + r + BUCKET) / BUCKET).floor() as i32,
+            ((obj.center[1] + r + BUCKET) / BUCKET).floor() as i32,
+        );
+        for bx in bx0..=bx1 {
+            for by in by0..=by1 {
+                for &i in self.buckets.get(&(bx, by)).into_iter().flatten() {
+                    let o = &self.objects[i];
+                    if (o.center[0] - obj.center[0]).hypot(o.center[1] - obj.center[1]) > o.bounding_radius() + r + 0.5
+                    {
+                        continue;
+                    }
+                    if samples.iter().any(|&[x, y]| o.footprint_contains(x, y, 0.5))
+                        || footprint_samples(o).iter().any(|&[x, y]| obj.footprint_contains(x, y, 0.5))
+                    {
+                        return false;
+                    }
+                }
+            }
+        }
+        let low = samples.iter().map(|&[x, y]| self.terrain.height(x, y)).fold(f32::INFINITY, f32::min);
+        obj.base = low - 0.3;
+        let key = ((obj.center[0] / BUCKET).floor() as i32, (obj.center[1] / BUCKET).floor() as i32);
+        self.buckets.entry(key).or_default().push(self.objects.len());
+        self.objects.push(obj);
+        true
+    }
+
+    /// Line both sides of every road segment with buildings, trees, poles, walls and cars.
+    pub fn line_roads(&mut self, roads: &[Vec<[f32; 2]>], rng: &mut impl Rng) {
+        let c = self.cfg;
+        for road in roads {
+            for seg in road.windows(2) {
+                let (a, b) = (seg[0], seg[1]);
+                let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+                if len < 1.0 {
+                    continue;
+                }
+                let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+                let yaw = dir[1].atan2(dir[0]);
+                for side in [-1.0f32, 1.0] {
+                    let normal = [-dir[1] * side, dir[0] * side];
+                    let at =
+                        |s: f32, off: f32| [a[0] + dir[0] * s + normal[0] * off, a[1] + dir[1] * s + normal[1] * off];
+                    // Buildings on the building line.
+                    let mut s = rng.random_range(0.0..6.0);
+                    while s < len {
+                        let w = rng.random_range(3.0..8.0f32);
+                        let d = rng.random_range(3.0..7.5f32);
+                        if rng.random::<f32>() < c.building_prob {
+                            let off = c.road_half_width + c.sidewalk + rng.random_range(0.0..5.0) + d;
+                            let h = rng.random_range(c.building_height.0..c.building_height.1);
+                            let annex = (rng.random::<f32>() < 0.35).then(|| {
+                                let ah = [rng.random_range(2.0..w), rng.random_range(2.0..d)];
+                                let off = [rng.random_range(-w..w), side * rng.random_range(0.0..d)];
+                                (off, ah, rng.random_range(3.0..h.max(3.5) * 1.6))
+                            });
+                            let obj = Object {
+                                kind: ObjectKind::Building,
+                                center: at(s + w, off),
+                                half: [w, d],
+                                yaw: yaw + rng.random_range(-0.08..0.08),
+                                height: h,
+                                base: 0.0,
+                                annex,
+                            };
+                            self.try_place(obj, c.road_half_width + c.sidewalk);
+                        }
+                        s += 2.0 * w + rng.random_range(1.0..4.0);
+                    }
+                    for _ in 0..count_along(len, c.trees_per_100m, rng) {
+                        let r = rng.random_range(1.2..2.8f32);
+                        let obj = Object {
+                            kind: ObjectKind::Tree,
+                            center: at(
+                                rng.random_range(0.0..len),
+                                c.road_half_width + rng.random_range(1.0..c.sidewalk + 2.0),
+                            ),
+                            half: [r, r],
+                            yaw: 0.0,
+                            height: rng.random_range(4.0..10.0),
+                            base: 0.0,
+                            annex: None,
+                        };
+                        self.try_place(obj, c.road_half_width + 0.5);
+                    }
+                    for _ in 0..count_along(len, c.poles_per_100m, rng) {
+                        let obj = Object {
+                            kind: ObjectKind::Pole,
+                            center: at(rng.random_range(0.0..len), c.road_half_width + 0.4),
+                            half: [0.12, 0.12],
+                            yaw: 0.0,
+                            height: rng.random_range(5.0..9.0),
+                            base: 0.0,
+                            annex: None,
+                        };
+                        self.try_place(obj, c.road_half_width);
+                    }
+                    for _ in 0..count_along(len, c.walls_per_100m, rng) {
+                        let obj = Object {
+                            kind: ObjectKind::Wall,
+                            center: at(rng.random_range(0.0..len), c.road_half_width + c.sidewalk - 0.3),
+                            half: [rng.random_range(2.5..9.0), 0.15],
+                            yaw,
+                            height: rng.random_range(1.0..2.8),
+                            base: 0.0,
+                            annex: None,
+                        };
+                        self.try_place(obj, c.road_half_width + 1.0);
+                    }
+                    for _ in 0..count_along(len, c.cars_per_100m, rng) {
+                        let obj = Object {
+                            kind: ObjectKind::Car,
+                            center: at(rng.random_range(0.0..len), c.road_half_width - 1.1),
+                            half: [2.25, 0.9],
+                            yaw: yaw + rng.random_range(-0.05..0.05),
+                            height: 1.0,
+                            base: 0.0,
+                            annex: Some(([rng.random_range(-0.6..0.3), 0.0], [1.2, 0.8], rng.random_range(1.4..1.7))),
+                        };
+                        self.try_place(obj, c.corridor_half_width);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Scatter extra buildings inside the blocks.
+    pub fn infill(&mut self, rng: &mut impl Rng) {
+        let b = self.bounds;
+        let c = self.cfg;
+        let tries = ((b[2] - b[0]) * (b[3] - b[1]) / 10_000.0 * c.infill_per_hectare) as usize;
+        for _ in 0..tries {
+            let (w, d) = (rng.random_range(4.0..12.0), rng.random_range(4.0..12.0));
+            let obj = Object {
+                kind: ObjectKind::Building,
+                center: [rng.random_range(b[0]..b[2]), rng.random_range(b[1]..b[3])],
+                half: [w, d],
+                yaw: rng.random_range(0.0..std::f32::consts::PI),
+                height: rng.random_range(c.building_height.0..c.building_height.1),
+                base: 0.0,
+                annex: None,
+            };
+            self.try_place(obj, c.road_half_width + c.sidewalk);
+        }
+    }
+}
+
+/// How many objects at `per_100m` fit along `len` metres: the whole part, plus one more
+/// with the probability of the fractional part.
+fn count_along(len: f32, per_100m: f32, rng: &mut impl Rng) -> usize {
+    let n = len / 100.0 * per_100m;
+    n.floor() as usize + usize::from(rng.random::<f32>() < n.fract())
+}
+
+/// Points on and inside a footprint's outline, about 1.5 m apart (for overlap tests).
+fn footprint_samples(o: &Object) -> Vec<[f32; 2]> {
+    let (s, c) = o.yaw.sin_cos();
+    let mut out = Vec::new();
+    let mut rect = |off: [f32; 2], h: [f32; 2]| {
+        let (nu, nv) = ((2.0 * h[0] / 1.5).ceil().max(1.0) as i32, (2.0 * h[1] / 1.5).ceil().max(1.0) as i32);
+        for i in 0..=nu {
+            for j in 0..=nv {
+                let u = off[0] - h[0] + 2.0 * h[0] * i as f32 / nu as f32;
+                let v = off[1] - h[1] + 2.0 * h[1] * j as f32 / nv as f32;
+                out.push([o.center[0] + c * u - s * v, o.center[1] + s * u + c * v]);
+            }
+        }
+    };
+    rect([0.0, 0.0], o.half);
+    if let Some((off, h, _)) = o.annex {
+        rect(off, h);
+    }
+    out
+}

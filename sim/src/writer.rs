@@ -1,0 +1,151 @@
+//! Write a simulated sequence in KITTI odometry layout: `velodyne/NNNNNN.bin`, `poses.txt`
+//! (LiDAR pose in the world frame, 12 columns), `times.txt` and `meta.json` (seed, sensor,
+//! world and motion parameters, revisit statistics). The output is a pure function of the
+//! spec: the same seed gives byte-identical files.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use findernet::cloud::{CloudError, write_kitti_bin, write_kitti_poses};
+
+use crate::lidar::{LidarConfig, scan};
+use crate::sequence::{RevisitStats, SequenceSpec, revisit_stats};
+use crate::trajectory::TimedPose;
+use crate::world::{ObjectKind, World};
+
+/// Why writing failed.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// Creating a folder or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// File or folder.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Writing a scan or the poses failed.
+    #[error(transparent)]
+    Cloud(#[from] CloudError),
+}
+
+/// The metadata written beside a sequence.
+#[derive(Serialize)]
+pub struct Meta<'a> {
+    /// Program that wrote it.
+    pub generator: &'static str,
+    /// Its version.
+    pub version: &'static str,
+    /// The spec (world, sensor, motion).
+    pub spec: &'a SequenceSpec,
+    /// Which quadrotor of the world.
+    pub agent: usize,
+    /// Scans written.
+    pub frames: usize,
+    /// Mean returns per scan.
+    pub mean_points: f64,
+    /// Objects in the world by kind.
+    pub objects: Vec<(ObjectKind, usize)>,
+    /// Revisits (>= 50 frames apart, < 4 m).
+    pub revisits: RevisitStats,
+}
+
+/// Seed of the sensor noise of frame `frame` of agent `agent` in a world seeded `seed`.
+pub fn noise_seed(seed: u64, agent: usize, frame: usize) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((agent as u64) << 48) ^ frame as u64
+}
+
+/// Scan and write every pose into `out`, returning the revisit statistics. `progress` is
+/// called after each scan.
+pub fn write_kitti_layout(
+    out: &Path,
+    spec: &SequenceSpec,
+    world: &World,
+    agent: usize,
+    poses: &[TimedPose],
+    progress: &dyn Fn(usize),
+) -> Result<RevisitStats, WriteError> {
+    let io = |p: &Path| {
+        let path = p.display().to_string();
+        move |source| WriteError::Io { path, source }
+    };
+    let velo = out.join("velodyne");
+    std::fs::create_dir_all(&velo).map_err(io(&velo))?;
+    let lidar: &LidarConfig = &spec.lidar;
+    let dirs = lidar.directions();
+    let mut points = 0usize;
+    for (k, tp) in poses.iter().enumerate() {
+        let cloud = scan(world, lidar, &dirs, &tp.pose, noise_seed(spec.world.seed, agent, k));
+        points += cloud.len();
+        write_kitti_bin(&velo.join(format!("{k:06}.bin")), &cloud)?;
+        progress(k + 1);
+    }
+    let iso: Vec<_> = poses.iter().map(|p| p.pose).collect();
+    write_kitti_poses(&out.join("poses.txt"), &iso, None)?;
+    let times: String = poses.iter().map(|p| format!("{:.6}\n", p.time)).collect();
+    let times_path = out.join("times.txt");
+    std::fs::write(&times_path, times).map_err(io(&times_path))?;
+    let revisits = revisit_stats(&iso, 50, 4.0);
+    let kinds = [ObjectKind::Building, ObjectKind::Tree, ObjectKind::Pole, ObjectKind::Wall, ObjectKind::Car];
+    let meta = Meta {
+        generator: "findernet-sim",
+        version: env!("CARGO_PKG_VERSION"),
+        spec,
+        agent,
+        frames: poses.len(),
+        mean_points: points as f64 / poses.len().max(1) as f64,
+        objects: kinds.iter().map(|k| (*k, world.count(*k))).collect(),
+        revisits: revisits.clone(),
+    };
+    let meta_path = out.join("meta.json");
+    let json = serde_json::to_string_pretty(&meta).expect("metadata serialises");
+    std::fs::write(&meta_path, json + "\n").map_err(io(&meta_path))?;
+    Ok(revisits)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sequence::{agent_poses, build_world, luf};
+
+    fn write(dir: &Path, seq: u32) {
+        let spec = luf(seq).unwrap();
+        let world = build_world(&spec).unwrap();
+        let poses = agent_poses(&spec, &world, 1, None);
+        write_kitti_layout(dir, &spec, &world, 1, &poses[..3], &|_| {}).unwrap();
+    }
+
+    fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+        let mut out = Vec::new();
+        for sub in [dir.to_path_buf(), dir.join("velodyne")] {
+            let mut names: Vec<_> =
+                std::fs::read_dir(&sub).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_file()).collect();
+            names.sort();
+            out.extend(
+                names
+                    .into_iter()
+                    .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap())),
+            );
+        }
+        out
+    }
+
+    /// The same seed writes byte-identical files; the layout is KITTI's and it reads back.
+    #[test]
+    fn same_seed_gives_identical_bytes() {
+        let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        write(a.path(), 3);
+        write(b.path(), 3);
+        write(c.path(), 2);
+        let fa = files(a.path());
+        let names: Vec<&str> = fa.iter().map(|f| f.0.as_str()).collect();
+        assert_eq!(names, ["meta.json", "poses.txt", "times.txt", "000000.bin", "000001.bin", "000002.bin"]);
+        assert!(fa == files(b.path()), "same seed, same bytes");
+        assert!(fa[3].1 != files(c.path())[3].1, "another world, other scans");
+        let seq = findernet::dataset::Sequence::open(a.path()).unwrap();
+        assert_eq!(seq.len(), 3);
+        assert_eq!(seq.poses.as_ref().unwrap().len(), 3);
+        assert!(seq.read_scan(0).unwrap().cloud.len() > 20_000);
+    }
+}

@@ -1,0 +1,8 @@
+//! Integration tests: they run the real `findernet` and `findernet-sim` executables.
+//!
+//! The executables must be built first (`cargo build --workspace --bins`, which `.ci/run`
+//! does); the tests look for them beside the test binary's target folder.
+
+mod cli_scan;
+mod sim_cli;
+mod util;

@@ -1,0 +1,102 @@
+//! `findernet-sim generate` and `world`, and `findernet canon-eval` on their output.
+
+use std::path::Path;
+
+use crate::util::{run_err, run_ok};
+
+fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for sub in [dir.to_path_buf(), dir.join("velodyne")] {
+        let mut names: Vec<_> =
+            std::fs::read_dir(&sub).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_file()).collect();
+        names.sort();
+        for p in names {
+            out.push((p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()));
+        }
+    }
+    out
+}
+
+/// Two runs with the same sequence write byte-identical datasets in KITTI layout.
+#[test]
+fn generate_is_byte_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    for out in [&a, &b] {
+        let s = run_ok(
+            "findernet-sim",
+            &["generate", "--preset", "luf", "--seq", "4", "--out", out.to_str().unwrap(), "--frames", "4", "--json"],
+        );
+        let v: serde_json::Value = serde_json::from_str(&s).unwrap();
+        assert_eq!(v["frames"], 4);
+    }
+    let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
+    assert_eq!(ta.len(), 7, "meta.json, poses.txt, times.txt and 4 scans");
+    assert!(ta == tb, "same seed, different bytes");
+    let meta: serde_json::Value = serde_json::from_slice(&ta[0].1).unwrap();
+    assert_eq!(meta["spec"]["world"]["seed"], 0x5EED_0004u64);
+    assert_eq!(meta["spec"]["lidar"]["name"], "os0-64");
+}
+
+/// The canonicaliser evaluation runs on a generated sequence and meets the accuracy target.
+#[test]
+fn canon_eval_on_generated_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("s1");
+    run_ok(
+        "findernet-sim",
+        &["generate", "--seq", "1", "--out", seq.to_str().unwrap(), "--frames", "40", "--agent", "2"],
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&run_ok("findernet", &["canon-eval", "--seq", seq.to_str().unwrap(), "--json"])).unwrap();
+    assert_eq!(v["frames"], 40);
+    assert_eq!(v["failures"].as_array().unwrap().len(), 0);
+    assert!(v["roll_err_deg"]["median"].as_f64().unwrap() < 0.5, "{v}");
+    assert!(v["pitch_err_deg"]["p95"].as_f64().unwrap() < 1.5, "{v}");
+}
+
+/// A ground vehicle follows the real KITTI 00 trajectory with the HDL-64E geometry.
+#[test]
+fn generate_kitti_ground_vehicle() {
+    let real = crate::util::real_data();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("k");
+    run_ok(
+        "findernet-sim",
+        &[
+            "generate",
+            "--preset",
+            "kitti",
+            "--poses",
+            real.join("kitti_poses/00.txt").to_str().unwrap(),
+            "--calib",
+            real.join("kitti_calib/Tr_velo_to_cam.txt").to_str().unwrap(),
+            "--kitti-seq",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+            "--frames",
+            "2",
+        ],
+    );
+    let scan = out.join("velodyne/000001.bin");
+    let n = std::fs::metadata(&scan).unwrap().len() / 16;
+    assert!((100_000..=130_000).contains(&n), "{n} points");
+    let v: serde_json::Value =
+        serde_json::from_str(&run_ok("findernet", &["canon", scan.to_str().unwrap(), "--json"])).unwrap();
+    assert!((v["ground_height_m"].as_f64().unwrap() - 1.73).abs() < 0.15, "{v}");
+}
+
+/// `world` draws a PNG; bad arguments are refused with a reason.
+#[test]
+fn world_png_and_argument_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("w.png");
+    run_ok("findernet-sim", &["world", "--seq", "2", "-o", png.to_str().unwrap(), "--mpp", "2"]);
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    let err = run_err("findernet-sim", &["generate", "--seq", "9", "--out", dir.path().join("x").to_str().unwrap()]);
+    assert!(err.contains("1 to 4"), "{err}");
+    let err =
+        run_err("findernet-sim", &["generate", "--preset", "kitti", "--out", dir.path().join("y").to_str().unwrap()]);
+    assert!(err.contains("--poses"), "{err}");
+}
