@@ -8,9 +8,14 @@
 //!
 //! See `docs/ARCHITECTURE.md` for the code map and the invariants.
 
+pub mod baseline;
 pub mod canon;
 pub mod cloud;
+pub mod codec;
 pub mod dataset;
 pub mod dem;
+pub mod demcache;
 pub mod eval;
 pub mod geom;
+pub mod index;
+pub mod model;

@@ -4,5 +4,6 @@
 //! does); the tests look for them beside the test binary's target folder.
 
 mod cli_scan;
+mod model_cli;
 mod sim_cli;
 mod util;

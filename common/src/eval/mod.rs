@@ -2,4 +2,8 @@
 //! compared with outputs; it never flows into the stages being evaluated.
 
 pub mod canon;
+pub mod chart;
+pub mod loops;
+pub mod place;
+pub mod pr;
 pub mod stats;

@@ -1,11 +1,16 @@
 //! `findernet`: the offline command-line tool (canonicalise, DEM, inspect, evaluate).
 
+mod encode_cmd;
+mod eval_cmd;
+mod model_cmds;
 mod scan_cmds;
 
 use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use findernet::model::ModelConfig;
+use findernet::model::train::TrainConfig;
 
 /// FinderNet LiDAR loop detection and closure: offline tools.
 #[derive(Parser)]
@@ -67,6 +72,88 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Train the model on LUF-like training sequences (1-3; never the test sequence).
+    Train {
+        /// Training sequence folders (KITTI layout with poses.txt).
+        #[arg(long = "seq", required = true, num_args = 1..)]
+        seqs: Vec<PathBuf>,
+        /// Output folder (model.bpk, model.json, metrics.csv, loss.svg, checkpoint/).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Passes over the triplets.
+        #[arg(long, default_value_t = TrainConfig::default().epochs)]
+        epochs: usize,
+        /// Triplets per step.
+        #[arg(long, default_value_t = TrainConfig::default().batch)]
+        batch: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = TrainConfig::default().lr)]
+        lr: f64,
+        /// Triplet margin.
+        #[arg(long, default_value_t = TrainConfig::default().margin)]
+        margin: f32,
+        /// Weight of the reconstruction MSE.
+        #[arg(long, default_value_t = TrainConfig::default().recon_weight)]
+        recon_weight: f32,
+        /// Weight of the yaw term on positives (0 = the paper's loss only).
+        #[arg(long, default_value_t = TrainConfig::default().yaw_weight)]
+        yaw_weight: f32,
+        /// Triplets sampled per epoch (0 = all).
+        #[arg(long, default_value_t = TrainConfig::default().triplets_per_epoch)]
+        triplets_per_epoch: usize,
+        /// Seed of initialisation, mining and shuffling.
+        #[arg(long, default_value_t = TrainConfig::default().seed)]
+        seed: u64,
+        /// DEM cells per side (the latent is cells/4).
+        #[arg(long, default_value_t = findernet::dem::DemConfig::default().cells)]
+        cells: usize,
+        /// DEM metres per cell.
+        #[arg(long, default_value_t = findernet::dem::DemConfig::default().resolution)]
+        resolution: f32,
+        /// Latent channels.
+        #[arg(long, default_value_t = ModelConfig::default().latent_channels)]
+        latent_channels: usize,
+        /// Continue from the checkpoint in the output folder.
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Write the keyframe an agent would send for a scan (quantised, compressed latent with
+    /// its header) and report its size against the raw scan.
+    Encode {
+        #[command(flatten)]
+        scan: ScanArg,
+        /// Write the keyframe bytes here.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        /// Model folder; the shipped model by default.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Print JSON (keys bytes, raw_bytes, ratio).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Loop detection on a sequence never trained on: AP-FP, AP-FN, AP-Pairs and the
+    /// official ground-truth-gated AP, DYT yaw error, against Scan Context and two ablations.
+    Eval {
+        /// Sequence folder (KITTI layout with poses.txt for labelling).
+        #[arg(long)]
+        seq: PathBuf,
+        /// Model folder (model.bpk + model.json); the shipped model by default.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Write PR curves (SVG) and report.json here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Candidates from the retrieval pre-filter.
+        #[arg(long, default_value_t = 10)]
+        k: usize,
+        /// AP-Pairs scores all pairs of every N-th query.
+        #[arg(long, default_value_t = 50)]
+        pairs_query_step: usize,
+        /// Print JSON (keys ap_fp, ap_fn, ap_pairs, yaw_err_median_deg, baselines, ...).
+        #[arg(long)]
+        json: bool,
+    },
     /// Canonicaliser accuracy on a sequence with ground-truth poses (KITTI layout, poses in a
     /// gravity-aligned world, as findernet-sim writes): median and 95th percentile errors.
     CanonEval {
@@ -97,6 +184,39 @@ fn main() -> Result<()> {
             scan_cmds::dem(&scan.scan, scan.format, &output, raw.as_deref(), cfg, png_scale, json)
         }
         Command::Inspect { scan, json } => scan_cmds::inspect(&scan.scan, scan.format, json),
+        Command::Train {
+            seqs,
+            output,
+            epochs,
+            batch,
+            lr,
+            margin,
+            recon_weight,
+            yaw_weight,
+            triplets_per_epoch,
+            seed,
+            cells,
+            resolution,
+            latent_channels,
+            resume,
+        } => {
+            if cells == 0 || !cells.is_multiple_of(4) || batch == 0 || epochs == 0 {
+                anyhow::bail!("--cells must be a positive multiple of 4, --batch and --epochs positive");
+            }
+            let dem = findernet::dem::DemConfig { cells, resolution, ..Default::default() };
+            let model_cfg = ModelConfig { dem, latent_channels, ..ModelConfig::default() };
+            let cfg = TrainConfig { epochs, batch, lr, margin, recon_weight, yaw_weight, seed, triplets_per_epoch };
+            model_cmds::run_train(&seqs, &output, model_cfg, cfg, resume)
+        }
+        Command::Encode { scan, output, model, json } => {
+            let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            encode_cmd::run_encode(&scan.scan, scan.format, &model, output.as_deref(), json)
+        }
+        Command::Eval { seq, model, out, k, pairs_query_step, json } => {
+            let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            let cfg = findernet::eval::place::PlaceEvalConfig { k, pairs_query_step, ..Default::default() };
+            eval_cmd::run_eval(&seq, &model, out.as_deref(), json, cfg)
+        }
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
     }
 }

@@ -12,7 +12,8 @@ use findernet::dataset::Sequence;
 use findernet::dem::{Dem, DemConfig};
 use findernet::eval::canon::evaluate_canon;
 
-fn load(path: &Path, format: Option<CloudFormat>) -> Result<LoadedCloud> {
+/// Read a scan, refusing one without finite points.
+pub fn load(path: &Path, format: Option<CloudFormat>) -> Result<LoadedCloud> {
     let loaded = match format {
         Some(f) => read_cloud_as(path, f)?,
         None => read_cloud(path)?,

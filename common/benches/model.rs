@@ -1,0 +1,86 @@
+//! Model speed on this machine: encode one DEM, score one pair (DYT + distance), and answer
+//! one query against a database of 10,000 keyframes (ring-key pre-filter + re-rank of K).
+//!
+//! Run: `cargo bench -p findernet --bench model`. Uses the shipped model and real KITTI DEMs
+//! (the database is made of the latents of a real scan under 10,000 different yaws and
+//! shifts would be costly to build, so it holds latents encoded from the four KITTI samples
+//! and their rotations by the DYT's rotation sampler: the index and re-ranking costs do not
+//! depend on what the latents show).
+
+use std::hint::black_box;
+use std::path::PathBuf;
+
+use burn::prelude::*;
+use criterion::{Criterion, criterion_group, criterion_main};
+use findernet::canon::canonicalise;
+use findernet::cloud::read_cloud;
+use findernet::dem::Dem;
+use findernet::index::{KEY_DIM, KeyIndex, ring_key};
+use findernet::model::dyt::rotate;
+use findernet::model::{latent_tensor, latents_to_vecs, weights};
+
+fn real(name: &str) -> PathBuf {
+    let root = std::env::var_os("FINDERNET_REAL_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into());
+    root.join("kitti00_samples").join(name)
+}
+
+fn bench(c: &mut Criterion) {
+    let device = Device::flex();
+    let model = weights::embedded(&device).expect("shipped model loads");
+    let cfg = model.config.clone();
+    let dems: Vec<Vec<f32>> = ["000094.bin", "000095.bin", "000198.bin", "000199.bin"]
+        .iter()
+        .map(|f| {
+            let scan = read_cloud(&real(f)).expect("real scan").cloud;
+            Dem::from_scan(&scan, &canonicalise(&scan).expect("ground"), cfg.dem).data
+        })
+        .collect();
+    c.bench_function("encode_one_dem", |b| {
+        b.iter(|| model.encode(model.dem_tensor(&[black_box(&dems[0])], &device)).into_data())
+    });
+
+    let base = latents_to_vecs(model.encode(model.dem_tensor(&[&dems[0], &dems[1], &dems[2], &dems[3]], &device)));
+    let q = latent_tensor(&cfg, &[&base[0]], &device);
+    let cand = latent_tensor(&cfg, &[&base[1]], &device);
+    c.bench_function("score_one_pair", |b| {
+        b.iter(|| model.pair(q.clone(), black_box(cand.clone())).distance.into_data())
+    });
+
+    // A database of 10,000 latents: the four samples turned by 2,500 yaws each.
+    let mut db: Vec<Vec<f32>> = Vec::with_capacity(10_000);
+    for chunk in 0..100 {
+        let yaws: Vec<f32> = (0..25).map(|k| (chunk * 25 + k) as f32 * 0.0025).collect();
+        for l in &base {
+            let t = latent_tensor(&cfg, &vec![l.as_slice(); yaws.len()], &device);
+            let cs = Tensor::<1>::from_data(
+                TensorData::new(yaws.iter().map(|y| y.cos()).collect::<Vec<_>>(), [yaws.len()]),
+                &device,
+            );
+            let sn = Tensor::<1>::from_data(
+                TensorData::new(yaws.iter().map(|y| y.sin()).collect::<Vec<_>>(), [yaws.len()]),
+                &device,
+            );
+            db.extend(latents_to_vecs(rotate(t, cs, sn)));
+        }
+    }
+    let mut index = KeyIndex::<KEY_DIM>::new();
+    for l in &db {
+        index.add(ring_key(l, cfg.latent_channels, cfg.latent_side()));
+    }
+    let k = 10;
+    let query = &base[2];
+    c.bench_function("query_10k_keyframes_k10", |b| {
+        b.iter(|| {
+            let key = ring_key(black_box(query), cfg.latent_channels, cfg.latent_side());
+            let cands = index.nearest(&key, index.len(), k);
+            let qs = latent_tensor(&cfg, &vec![query.as_slice(); cands.len()], &device);
+            let cs = latent_tensor(&cfg, &cands.iter().map(|&j| db[j].as_slice()).collect::<Vec<_>>(), &device);
+            model.pair(qs, cs).distance.into_data()
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,84 @@
+//! `findernet train`: DEM caches, triplet mining and the training loop.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+
+use findernet::dataset::Sequence;
+use findernet::dem::DemConfig;
+use findernet::demcache::DemSet;
+use findernet::model::ModelConfig;
+use findernet::model::train::{TrainConfig, TrainData, train};
+use findernet::model::triplets::{Triplet, TripletConfig, mine};
+
+/// Open a sequence and load (or build and cache) its DEMs, with a progress bar.
+pub fn load_dems(dir: &Path, config: DemConfig) -> Result<(Sequence, DemSet)> {
+    let seq = Sequence::open(dir)?;
+    let bar = ProgressBar::new(seq.len() as u64).with_style(
+        ProgressStyle::with_template("DEMs of {msg} {bar:40} {pos}/{len} [{elapsed_precise}]").expect("valid template"),
+    );
+    bar.set_message(dir.display().to_string());
+    let set = DemSet::load_or_compute(&seq, config, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let failed = set.canon.iter().filter(|c| !c.ok).count();
+    if failed > 0 {
+        tracing::warn!(sequence = %dir.display(), failed, "frames without a ground plane are left out");
+    }
+    Ok((seq, set))
+}
+
+/// `findernet train`.
+pub fn run_train(seqs: &[PathBuf], out: &Path, model_cfg: ModelConfig, cfg: TrainConfig, resume: bool) -> Result<()> {
+    if seqs.is_empty() {
+        bail!("give at least one training sequence with --seq");
+    }
+    let mut sets = Vec::new();
+    let (mut train_t, mut val_t) = (Vec::new(), Vec::new());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
+    for (k, dir) in seqs.iter().enumerate() {
+        let (seq, set) = load_dems(dir, model_cfg.dem)?;
+        let poses = seq.poses.as_ref().with_context(|| format!("{}: training needs poses.txt", dir.display()))?;
+        let usable: Vec<bool> = set.canon.iter().map(|c| c.ok).collect();
+        // The last tenth of every sequence validates; triplets never mix the two parts.
+        let split = seq.len() * 9 / 10;
+        let all = mine(k, poses, &usable, &TripletConfig::default(), &mut rng);
+        let inside =
+            |t: &Triplet, lo: usize, hi: usize| [t.anchor, t.positive, t.negative].iter().all(|&f| f >= lo && f < hi);
+        let before = train_t.len();
+        train_t.extend(all.iter().filter(|t| inside(t, 0, split)).copied());
+        val_t.extend(all.iter().filter(|t| inside(t, split, seq.len())).copied());
+        tracing::info!(sequence = %dir.display(), train = train_t.len() - before, "triplets mined");
+        sets.push(set);
+    }
+    if val_t.is_empty() {
+        val_t = train_t.iter().step_by(10).copied().collect();
+        tracing::warn!("no triplet inside the validation tails; validating on every tenth training triplet");
+    }
+    let steps = cfg.triplets_per_epoch.min(train_t.len()).max(1).div_ceil(cfg.batch) as u64;
+    let bar = ProgressBar::new(steps * cfg.epochs as u64).with_style(
+        ProgressStyle::with_template("epoch {msg} {bar:40} {pos}/{len} steps [{elapsed_precise} < {eta_precise}]")
+            .expect("valid template"),
+    );
+    let mut smoothed = f64::NAN;
+    let data = TrainData { sets: &sets, train: &train_t, val: &val_t };
+    let (_, history) = train(model_cfg, &data, &cfg, out, resume, &mut |epoch, step, _, loss| {
+        smoothed = if smoothed.is_nan() { loss } else { 0.95 * smoothed + 0.05 * loss };
+        bar.set_message(format!("{epoch}/{} loss {smoothed:.4}", cfg.epochs));
+        bar.set_position((epoch as u64 - 1) * steps + step as u64);
+    })?;
+    bar.finish();
+    println!(
+        "{:>5} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        "epoch", "loss", "triplet", "recon", "yaw", "val_acc", "seconds"
+    );
+    for m in &history {
+        println!(
+            "{:>5} {:>9.4} {:>9.4} {:>9.5} {:>9.4} {:>8.3} {:>8.0}",
+            m.epoch, m.loss, m.triplet, m.recon, m.yaw, m.val_accuracy, m.seconds
+        );
+    }
+    println!("model written to {} ({} training and {} validation triplets)", out.display(), train_t.len(), val_t.len());
+    Ok(())
+}

@@ -1,0 +1,270 @@
+//! The keyframe message: what an agent sends for one scan.
+//!
+//! Wire layout: `b"FNKF"`, one version byte ([`WIRE_VERSION`]), the postcard encoding of
+//! [`Keyframe`]'s fields with the zstd-compressed codes, then the CRC-32 (little-endian) of
+//! everything before it. Decoding is strict: size limits first, then magic, version and
+//! checksum, then the body, then the shape and the decompressed size; every failure is a
+//! [`CodecError`] variant naming what was wrong.
+
+use serde::{Deserialize, Serialize};
+
+use super::quantise::QuantisedLatent;
+
+/// Version of the wire format written by this build.
+pub const WIRE_VERSION: u8 = 1;
+/// Largest message accepted (bytes).
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
+/// Largest latent accepted (values).
+pub const MAX_LATENT_VALUES: usize = 64 * 1024;
+const MAGIC: &[u8; 4] = b"FNKF";
+const ZSTD_LEVEL: i32 = 19;
+
+/// One keyframe: who sent it, where the scan's canonical frame is, and its latent.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Keyframe {
+    /// Sending agent.
+    pub agent: u32,
+    /// Keyframe sequence number of that agent.
+    pub seq: u64,
+    /// Scan time (nanoseconds, sender's clock).
+    pub stamp_ns: u64,
+    /// Optional odometry pose: translation (m) then unit quaternion (x, y, z, w).
+    pub odometry: Option<[f32; 7]>,
+    /// Roll of the canonicalisation (radians).
+    pub roll: f32,
+    /// Pitch of the canonicalisation (radians).
+    pub pitch: f32,
+    /// Sensor height above the ground plane (metres).
+    pub ground_height: f32,
+    /// The quantised latent.
+    pub latent: QuantisedLatent,
+}
+
+/// How the codes were filtered before compression.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+enum Filter {
+    None,
+    RowDelta,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Body {
+    agent: u32,
+    seq: u64,
+    stamp_ns: u64,
+    odometry: Option<[f32; 7]>,
+    roll: f32,
+    pitch: f32,
+    ground_height: f32,
+    shape: [u16; 3],
+    ranges: Vec<(f32, f32)>,
+    filter: Filter,
+    payload: Vec<u8>,
+}
+
+/// Why a message was rejected.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CodecError {
+    /// Longer than [`MAX_MESSAGE_BYTES`].
+    #[error("message of {len} bytes is larger than the {max}-byte limit")]
+    TooLarge {
+        /// Bytes received.
+        len: usize,
+        /// Limit.
+        max: usize,
+    },
+    /// Shorter than a header and checksum.
+    #[error("message of {0} bytes is too short for a keyframe")]
+    TooShort(usize),
+    /// Does not start with the keyframe magic.
+    #[error("not a findernet keyframe (bad magic)")]
+    BadMagic,
+    /// Written by an incompatible version.
+    #[error("keyframe wire version {found}, this build reads version {supported}")]
+    Version {
+        /// Version in the message.
+        found: u8,
+        /// Version supported.
+        supported: u8,
+    },
+    /// The CRC does not match: the message was damaged.
+    #[error("checksum mismatch: message says {expected:08x}, content gives {actual:08x}")]
+    Checksum {
+        /// CRC in the message.
+        expected: u32,
+        /// CRC of the content.
+        actual: u32,
+    },
+    /// The body does not parse.
+    #[error("malformed keyframe body: {0}")]
+    Malformed(String),
+    /// The latent shape or its ranges are impossible.
+    #[error("bad latent shape {shape:?} with {ranges} channel ranges")]
+    Shape {
+        /// Shape in the message.
+        shape: [u16; 3],
+        /// Channel ranges in the message.
+        ranges: usize,
+    },
+    /// The payload does not decompress to exactly the latent size.
+    #[error("payload does not decompress to {expected} codes: {message}")]
+    Payload {
+        /// Codes expected from the shape.
+        expected: usize,
+        /// What happened.
+        message: String,
+    },
+    /// A number in the header is NaN or infinite.
+    #[error("non-finite value in the keyframe header ({0})")]
+    NonFinite(&'static str),
+}
+
+impl Keyframe {
+    /// Encode to wire bytes (the smaller of the unfiltered and row-delta payloads).
+    pub fn encode(&self) -> Vec<u8> {
+        let width = self.latent.shape[2] as usize;
+        let plain = zstd::bulk::compress(&self.latent.codes, ZSTD_LEVEL).expect("zstd compresses in memory");
+        let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&self.latent.codes, width), ZSTD_LEVEL)
+            .expect("zstd compresses in memory");
+        let (filter, payload) =
+            if delta.len() < plain.len() { (Filter::RowDelta, delta) } else { (Filter::None, plain) };
+        let body = Body {
+            agent: self.agent,
+            seq: self.seq,
+            stamp_ns: self.stamp_ns,
+            odometry: self.odometry,
+            roll: self.roll,
+            pitch: self.pitch,
+            ground_height: self.ground_height,
+            shape: self.latent.shape,
+            ranges: self.latent.ranges.clone(),
+            filter,
+            payload,
+        };
+        let mut out = MAGIC.to_vec();
+        out.push(WIRE_VERSION);
+        out.extend(postcard::to_stdvec(&body).expect("postcard encodes in memory"));
+        let crc = crc32fast::hash(&out);
+        out.extend(crc.to_le_bytes());
+        out
+    }
+
+    /// Decode wire bytes strictly (see the module documentation).
+    pub fn decode(bytes: &[u8]) -> Result<Self, CodecError> {
+        if bytes.len() > MAX_MESSAGE_BYTES {
+            return Err(CodecError::TooLarge { len: bytes.len(), max: MAX_MESSAGE_BYTES });
+        }
+        if bytes.len() < MAGIC.len() + 1 + 4 {
+            return Err(CodecError::TooShort(bytes.len()));
+        }
+        if &bytes[..4] != MAGIC {
+            return Err(CodecError::BadMagic);
+        }
+        if bytes[4] != WIRE_VERSION {
+            return Err(CodecError::Version { found: bytes[4], supported: WIRE_VERSION });
+        }
+        let (content, tail) = bytes.split_at(bytes.len() - 4);
+        let expected = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
+        let actual = crc32fast::hash(content);
+        if expected != actual {
+            return Err(CodecError::Checksum { expected, actual });
+        }
+        let (body, rest): (Body, &[u8]) =
+            postcard::take_from_bytes(&content[5..]).map_err(|e| CodecError::Malformed(e.to_string()))?;
+        if !rest.is_empty() {
+            return Err(CodecError::Malformed(format!("{} trailing bytes", rest.len())));
+        }
+        for (v, name) in [(body.roll, "roll"), (body.pitch, "pitch"), (body.ground_height, "ground height")] {
+            if !v.is_finite() {
+                return Err(CodecError::NonFinite(name));
+            }
+        }
+        if body.odometry.is_some_and(|o| o.iter().any(|v| !v.is_finite())) {
+            return Err(CodecError::NonFinite("odometry"));
+        }
+        let [c, h, w] = body.shape.map(usize::from);
+        let values = c * h * w;
+        if values == 0
+            || values > MAX_LATENT_VALUES
+            || body.ranges.len() != c
+            || body.ranges.iter().any(|(lo, hi)| !lo.is_finite() || !hi.is_finite() || hi < lo)
+        {
+            return Err(CodecError::Shape { shape: body.shape, ranges: body.ranges.len() });
+        }
+        let raw = zstd::bulk::decompress(&body.payload, values)
+            .map_err(|e| CodecError::Payload { expected: values, message: e.to_string() })?;
+        if raw.len() != values {
+            return Err(CodecError::Payload { expected: values, message: format!("got {} codes", raw.len()) });
+        }
+        let codes = match body.filter {
+            Filter::None => raw,
+            Filter::RowDelta => QuantisedLatent::row_undelta(&raw, w),
+        };
+        Ok(Self {
+            agent: body.agent,
+            seq: body.seq,
+            stamp_ns: body.stamp_ns,
+            odometry: body.odometry,
+            roll: body.roll,
+            pitch: body.pitch,
+            ground_height: body.ground_height,
+            latent: QuantisedLatent { shape: body.shape, ranges: body.ranges, codes },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn sample() -> Keyframe {
+        let latent: Vec<f32> = (0..4 * 8 * 8).map(|i| if i % 3 == 0 { 0.0 } else { (i % 17) as f32 * 0.3 }).collect();
+        Keyframe {
+            agent: 3,
+            seq: 42,
+            stamp_ns: 1_000_000_007,
+            odometry: Some([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0]),
+            roll: 0.1,
+            pitch: -0.2,
+            ground_height: 4.5,
+            latent: QuantisedLatent::quantise(&latent, [4, 8, 8]),
+        }
+    }
+
+    #[test]
+    fn round_trip() {
+        let k = sample();
+        assert_eq!(Keyframe::decode(&k.encode()).unwrap(), k);
+    }
+
+    /// Damaged, truncated, oversized and wrong-version messages are rejected with the reason.
+    #[test]
+    fn bad_messages_are_rejected_with_reasons() {
+        let good = sample().encode();
+        let mut flipped = good.clone();
+        flipped[good.len() / 2] ^= 0x40;
+        assert!(matches!(Keyframe::decode(&flipped), Err(CodecError::Checksum { .. })));
+        assert!(matches!(Keyframe::decode(&good[..good.len() - 1]), Err(CodecError::Checksum { .. })));
+        assert_eq!(Keyframe::decode(&good[..3]), Err(CodecError::TooShort(3)));
+        let mut v2 = good.clone();
+        v2[4] = 2;
+        assert_eq!(Keyframe::decode(&v2), Err(CodecError::Version { found: 2, supported: 1 }));
+        assert_eq!(Keyframe::decode(b"XXXXXXXXXXXX"), Err(CodecError::BadMagic));
+        let big = vec![0u8; MAX_MESSAGE_BYTES + 1];
+        assert!(matches!(Keyframe::decode(&big), Err(CodecError::TooLarge { .. })));
+    }
+
+    proptest! {
+        /// The decoder never panics on arbitrary bytes, with or without a valid frame around them.
+        #[test]
+        fn decoder_never_panics(body in proptest::collection::vec(any::<u8>(), 0..600)) {
+            let _ = Keyframe::decode(&body);
+            let mut framed = b"FNKF\x01".to_vec();
+            framed.extend(&body);
+            let crc = crc32fast::hash(&framed);
+            framed.extend(crc.to_le_bytes());
+            let _ = Keyframe::decode(&framed);
+        }
+    }
+}

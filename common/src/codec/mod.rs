@@ -1,0 +1,12 @@
+//! Latent codec and the versioned keyframe wire format.
+//!
+//! - [`quantise`]: per-channel 8-bit quantisation of a latent, with an optional row-delta
+//!   filter that makes the bytes more compressible;
+//! - [`keyframe`]: the keyframe message an agent sends (header, canonical frame, quantised
+//!   latent compressed with zstd, CRC-32), and its strict decoder.
+
+pub mod keyframe;
+pub mod quantise;
+
+pub use keyframe::{CodecError, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
+pub use quantise::QuantisedLatent;

@@ -1,0 +1,201 @@
+//! Loop detection on a sequence, for the learned model and for the baselines, on exactly
+//! the same frames and under every protocol of [`crate::eval::loops`].
+//!
+//! Ground truth (positions and yaws) is used here only to label results: the candidates of
+//! a query come from the method (pre-filter + re-rank, or Scan Context's own search).
+
+use std::collections::HashMap;
+
+use burn::prelude::*;
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::baseline::scancontext::{ScanContext, ScanContextDb, pair_distance, shift_to_yaw};
+use crate::eval::loops::{GatedProtocol, LoopProtocol, LoopReport, TopOne, gated_ap, gated_pairs};
+use crate::eval::stats::{Summary, summarise};
+use crate::geom::angle_diff;
+use crate::index::{KEY_DIM, KeyIndex, ring_key};
+use crate::model::{FinderNet, latent_tensor};
+
+/// Settings shared by every method.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct PlaceEvalConfig {
+    /// Top-1 protocols.
+    pub protocol: LoopProtocol,
+    /// The official gated variant.
+    pub gated: GatedProtocol,
+    /// Candidates from the pre-filter.
+    pub k: usize,
+    /// AP-Pairs scores every pair of every `pairs_query_step`-th query.
+    pub pairs_query_step: usize,
+}
+
+impl Default for PlaceEvalConfig {
+    fn default() -> Self {
+        Self { protocol: LoopProtocol::default(), gated: GatedProtocol::default(), k: 10, pairs_query_step: 50 }
+    }
+}
+
+/// What one method achieved.
+#[derive(Clone, Debug, Serialize)]
+pub struct MethodResult {
+    /// APs and curves.
+    pub report: LoopReport,
+    /// Yaw error on true loops (degrees): each query with a real loop against its nearest
+    /// true match.
+    pub yaw_err_deg: Option<Summary>,
+    /// Share of queries with a real loop whose pre-filter candidates hold a true match.
+    pub recall_at_k: Option<f64>,
+}
+
+/// Ground truth of a sequence, for labelling.
+pub struct Truth<'a> {
+    /// LiDAR positions.
+    pub positions: &'a [Vector3<f64>],
+    /// LiDAR yaws (radians).
+    pub yaws: &'a [f64],
+}
+
+impl Truth<'_> {
+    /// For each query with a real loop, its nearest database frame within the radius.
+    fn true_matches(&self, p: &LoopProtocol) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        for i in p.queries(self.positions.len()) {
+            let Some(end) = p.database_end(i) else { continue };
+            let best = (0..end)
+                .map(|j| (j, (self.positions[j] - self.positions[i]).norm()))
+                .filter(|(_, d)| *d <= p.positive_radius)
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((j, _)) = best {
+                out.push((i, j));
+            }
+        }
+        out
+    }
+
+    /// True yaw that turns candidate `j` onto query `i`.
+    fn yaw(&self, i: usize, j: usize) -> f64 {
+        self.yaws[j] - self.yaws[i]
+    }
+}
+
+/// Scores (query, candidate) pairs of a sequence's latents with the learned model.
+pub struct LatentScorer<'a> {
+    /// The model.
+    pub model: &'a FinderNet,
+    /// One latent per frame.
+    pub latents: &'a [Vec<f32>],
+    /// Turn candidates with the DYT (false: the "no DYT" ablation).
+    pub align: bool,
+    /// Inference device.
+    pub device: Device,
+}
+
+impl LatentScorer<'_> {
+    /// Distances and DYT yaws (radians; 0 without alignment) of the pairs.
+    pub fn score(&self, pairs: &[(usize, usize)]) -> (Vec<f32>, Vec<f32>) {
+        let (mut d, mut y) = (Vec::with_capacity(pairs.len()), Vec::with_capacity(pairs.len()));
+        for chunk in pairs.chunks(128) {
+            let q: Vec<&[f32]> = chunk.iter().map(|&(i, _)| self.latents[i].as_slice()).collect();
+            let c: Vec<&[f32]> = chunk.iter().map(|&(_, j)| self.latents[j].as_slice()).collect();
+            let qt = latent_tensor(&self.model.config, &q, &self.device);
+            let ct = latent_tensor(&self.model.config, &c, &self.device);
+            if self.align {
+                let out = self.model.pair(qt, ct);
+                y.extend(out.yaw.radians());
+                d.extend(out.distance.into_data().try_into_vec::<f32>().expect("f32"));
+            } else {
+                d.extend(self.model.pair_unaligned(qt, ct).into_data().try_into_vec::<f32>().expect("f32"));
+                y.extend(std::iter::repeat_n(0.0, chunk.len()));
+            }
+        }
+        (d, y)
+    }
+}
+
+/// Evaluate the learned model (pre-filter on ring keys, then DYT + distance re-ranking).
+pub fn evaluate_learned(
+    name: &str,
+    scorer: &LatentScorer<'_>,
+    truth: &Truth<'_>,
+    cfg: &PlaceEvalConfig,
+) -> MethodResult {
+    let n = scorer.latents.len();
+    let mc = &scorer.model.config;
+    let mut index = KeyIndex::<KEY_DIM>::new();
+    for l in scorer.latents {
+        index.add(ring_key(l, mc.latent_channels, mc.latent_side()));
+    }
+    let p = &cfg.protocol;
+    let mut candidates: Vec<(usize, Vec<usize>)> = Vec::new();
+    for i in p.queries(n) {
+        if let Some(end) = p.database_end(i) {
+            candidates.push((i, index.nearest(index.key(i), end, cfg.k)));
+        }
+    }
+    let pairs: Vec<(usize, usize)> = candidates.iter().flat_map(|(i, c)| c.iter().map(move |&j| (*i, j))).collect();
+    let (dist, _) = scorer.score(&pairs);
+    let score: HashMap<(usize, usize), f32> = pairs.iter().copied().zip(dist).collect();
+    let mut top1: Vec<TopOne> = vec![None; n];
+    for (i, c) in &candidates {
+        top1[*i] = c.iter().map(|&j| (j, score[&(*i, j)] as f64)).min_by(|a, b| a.1.total_cmp(&b.1));
+    }
+    let matches = truth.true_matches(p);
+    let found = matches
+        .iter()
+        .filter(|(i, _)| {
+            candidates.iter().find(|(q, _)| q == i).is_some_and(|(_, c)| {
+                c.iter().any(|&j| (truth.positions[j] - truth.positions[*i]).norm() <= p.positive_radius)
+            })
+        })
+        .count();
+    let all_pairs: Vec<(usize, usize)> = p.pairs(n, cfg.pairs_query_step);
+    let (pd, _) = scorer.score(&all_pairs);
+    let scored: Vec<(usize, usize, f64)> = all_pairs.iter().zip(&pd).map(|(&(i, j), &d)| (i, j, d as f64)).collect();
+    let gp = gated_pairs(truth.positions, &cfg.gated);
+    let (gd, _) = scorer.score(&gp);
+    let gmap: HashMap<(usize, usize), f32> = gp.into_iter().zip(gd).collect();
+    let gated = gated_ap(truth.positions, &cfg.gated, |i, j| gmap.get(&(i, j)).map_or(f64::NAN, |d| *d as f64));
+    let yaw_err = scorer.align.then(|| {
+        let (_, yaws) = scorer.score(&matches);
+        let errs: Vec<f64> =
+            matches.iter().zip(&yaws).map(|(&(i, j), &y)| angle_diff(y as f64, truth.yaw(i, j)).to_degrees()).collect();
+        summarise(&errs)
+    });
+    MethodResult {
+        report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
+        yaw_err_deg: yaw_err,
+        recall_at_k: Some(found as f64 / matches.len().max(1) as f64),
+    }
+}
+
+/// Evaluate Scan Context on descriptors of the same frames (its own ring-key search).
+pub fn evaluate_scancontext(
+    name: &str,
+    descriptors: Vec<ScanContext>,
+    truth: &Truth<'_>,
+    cfg: &PlaceEvalConfig,
+) -> MethodResult {
+    let n = descriptors.len();
+    let mut db = ScanContextDb::default();
+    for d in descriptors {
+        db.add(d);
+    }
+    let p = &cfg.protocol;
+    let mut top1: Vec<TopOne> = vec![None; n];
+    for i in p.queries(n) {
+        top1[i] = db.query(i, p.exclude_recent, cfg.k).map(|(j, d, _)| (j, d));
+    }
+    let d = |i: usize, j: usize| pair_distance(db.get(i).expect("stored"), db.get(j).expect("stored"));
+    let scored: Vec<(usize, usize, f64)> =
+        p.pairs(n, cfg.pairs_query_step).into_iter().map(|(i, j)| (i, j, d(i, j).0)).collect();
+    let gated = gated_ap(truth.positions, &cfg.gated, |i, j| d(i, j).0);
+    let matches = truth.true_matches(p);
+    let errs: Vec<f64> =
+        matches.iter().map(|&(i, j)| angle_diff(shift_to_yaw(d(i, j).1), truth.yaw(i, j)).to_degrees()).collect();
+    MethodResult {
+        report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
+        yaw_err_deg: Some(summarise(&errs)),
+        recall_at_k: None,
+    }
+}

@@ -1,0 +1,96 @@
+//! Saving and loading a model: `<dir>/model.bpk` (burnpack record of every parameter) and
+//! `<dir>/model.json` (the [`ModelConfig`](super::ModelConfig)).
+
+use std::path::Path;
+
+use burn::prelude::*;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
+
+use super::{FinderNet, ModelConfig};
+
+/// Why a model could not be saved or loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The configuration is not valid JSON for a model.
+    #[error("{path}: bad model configuration: {source}")]
+    Config {
+        /// File.
+        path: String,
+        /// Cause.
+        source: serde_json::Error,
+    },
+    /// The weights do not fit the configuration or are damaged.
+    #[error("{path}: cannot load weights: {message}")]
+    Record {
+        /// File.
+        path: String,
+        /// Cause.
+        message: String,
+    },
+}
+
+/// The shipped model's configuration (`common/weights/model.json`).
+pub const EMBEDDED_CONFIG: &[u8] = include_bytes!("../../weights/model.json");
+/// The shipped model's weights (`common/weights/model.bpk`); see `docs/MODEL.md`.
+pub const EMBEDDED_WEIGHTS: &[u8] = include_bytes!("../../weights/model.bpk");
+
+/// The shipped model, embedded in the binary, so every command works without training.
+pub fn embedded(device: &Device) -> Result<FinderNet, WeightsError> {
+    from_bytes(EMBEDDED_CONFIG, EMBEDDED_WEIGHTS, "embedded model", device)
+}
+
+/// The model in `dir`, or the embedded one when `dir` is None.
+pub fn load_or_embedded(dir: Option<&Path>, device: &Device) -> Result<FinderNet, WeightsError> {
+    match dir {
+        Some(d) => load(d, device),
+        None => embedded(device),
+    }
+}
+
+/// Save `model` into `dir` (created if needed).
+pub fn save(model: &FinderNet, dir: &Path) -> Result<(), WeightsError> {
+    let io = |p: &Path| {
+        let path = p.display().to_string();
+        move |source| WeightsError::Io { path, source }
+    };
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let cfg_path = dir.join("model.json");
+    let json = serde_json::to_string_pretty(&model.config).expect("config serialises");
+    std::fs::write(&cfg_path, json + "\n").map_err(io(&cfg_path))?;
+    let bpk = dir.join("model.bpk");
+    model
+        .clone()
+        .into_record()
+        .save(&bpk)
+        .map_err(|e| WeightsError::Record { path: bpk.display().to_string(), message: format!("{e:?}") })
+}
+
+/// Load a model saved by [`save`] onto `device`.
+pub fn load(dir: &Path, device: &Device) -> Result<FinderNet, WeightsError> {
+    let cfg_path = dir.join("model.json");
+    let json =
+        std::fs::read(&cfg_path).map_err(|source| WeightsError::Io { path: cfg_path.display().to_string(), source })?;
+    let bpk = dir.join("model.bpk");
+    let weights = std::fs::read(&bpk).map_err(|source| WeightsError::Io { path: bpk.display().to_string(), source })?;
+    from_bytes(&json, &weights, &bpk.display().to_string(), device)
+}
+
+/// Load a model from the bytes of its `model.json` and `model.bpk`; `name` labels errors.
+pub fn from_bytes(config_json: &[u8], weights: &[u8], name: &str, device: &Device) -> Result<FinderNet, WeightsError> {
+    let config: ModelConfig =
+        serde_json::from_slice(config_json).map_err(|source| WeightsError::Config { path: name.into(), source })?;
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(weights.to_vec()))
+        .map_err(|e| WeightsError::Record { path: name.into(), message: format!("{e:?}") })?;
+    FinderNet::new(config, device)
+        .try_load_record(record)
+        .map_err(|e| WeightsError::Record { path: name.into(), message: format!("{e:?}") })
+}
