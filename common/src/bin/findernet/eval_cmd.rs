@@ -107,25 +107,14 @@ pub fn run_eval(dir: &Path, model: &FinderNet, out: Option<&Path>, as_json: bool
     let sc = evaluate_scancontext("Scan Context", scs, &truth, &cfg);
     tracing::info!(seconds = started.elapsed().as_secs_f64(), "methods evaluated");
 
-    let report = json!({
-        "sequence": dir.display().to_string(),
-        "frames": seq.len(),
-        "protocol": cfg,
-        "ap_fp": ours.report.ap_fp,
-        "ap_fn": ours.report.ap_fn,
-        "ap_pairs": ours.report.ap_pairs,
-        "yaw_err_median_deg": ours.yaw_err_deg.map(|s| s.median),
-        "yaw_err_p95_deg": ours.yaw_err_deg.map(|s| s.p95),
-        "recall_at_k": ours.recall_at_k,
-        "gated_ap_uses_ground_truth": ours.report.gated_ap,
-        "gated_top1_ap_uses_ground_truth": ours.report.gated_top1_ap,
-        "queries": ours.report.queries,
-        "queries_with_loop": ours.report.queries_with_loop,
-        "baselines": {
-            "scancontext": method_json(&sc),
-            "no_canonicalisation": method_json(&no_canon),
-            "no_dyt": method_json(&no_dyt),
-        },
+    let mut report = method_json(&ours);
+    report["sequence"] = json!(dir.display().to_string());
+    report["frames"] = json!(seq.len());
+    report["protocol"] = json!(cfg);
+    report["baselines"] = json!({
+        "scancontext": method_json(&sc),
+        "no_canonicalisation": method_json(&no_canon),
+        "no_dyt": method_json(&no_dyt),
     });
     if let Some(out) = out {
         std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
