@@ -19,3 +19,5 @@ pub mod eval;
 pub mod geom;
 pub mod index;
 pub mod model;
+pub mod pipeline;
+pub mod register;

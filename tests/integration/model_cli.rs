@@ -1,4 +1,4 @@
-//! `findernet encode`, `train` and `eval` through the executable.
+//! `findernet encode`, `train`, `eval` and `register` through the executable.
 
 use crate::util::{real_data, run_ok};
 
@@ -60,6 +60,8 @@ fn train_then_eval_on_generated_sequences() {
             "--json",
             "--pairs-query-step",
             "20",
+            "--closure-step",
+            "4",
         ],
     ))
     .unwrap();
@@ -69,5 +71,58 @@ fn train_then_eval_on_generated_sequences() {
     for b in ["scancontext", "no_canonicalisation", "no_dyt"] {
         assert!(v["baselines"][b].get("ap_fn").is_some(), "baseline {b} missing");
     }
+    for key in ["te_median_m", "re_median_deg", "success_rate"] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+        assert!(v["baselines"]["icp"].get(key).is_some(), "ICP baseline misses {key}");
+    }
     assert_eq!(v["frames"], 170);
+}
+
+/// `register --json` on the consecutive KITTI 00 pair 94/95: the transform maps 95 into 94
+/// within 0.3 m and 1 degree of the ground truth given with `--truth`, and every key is there.
+#[test]
+fn register_real_kitti_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = dir.path().join("t.txt");
+    // KITTI 00 ground truth T_94_95 = inv(Tr) inv(P_94) P_95 Tr, computed from
+    // kitti_poses/00.txt and Tr_velo_to_cam (00-02).
+    std::fs::write(
+        &truth,
+        "0.999766908 0.021564696 0.000834698 0.474435615\n\
+         -0.021563602 0.999766799 -0.001295124 -0.015081705\n\
+         -0.000862430 0.001276825 0.999998724 0.009165135\n\
+         0 0 0 1\n",
+    )
+    .unwrap();
+    let k = real_data().join("kitti00_samples");
+    let (a, b) = (k.join("000094.bin"), k.join("000095.bin"));
+    let v: serde_json::Value = serde_json::from_str(&run_ok(
+        "findernet",
+        &["register", a.to_str().unwrap(), b.to_str().unwrap(), "--truth", truth.to_str().unwrap(), "--json"],
+    ))
+    .unwrap();
+    assert_eq!(v["transform"].as_array().unwrap().len(), 16);
+    for key in ["yaw_deg", "inliers", "distance", "timings_ms"] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    let (te, re) = (v["te_m"].as_f64().unwrap(), v["re_deg"].as_f64().unwrap());
+    assert!(te <= 0.3 && re <= 1.0, "TE {te} m, RE {re} deg: {v}");
+}
+
+/// `register` on a scan with no ground plane fails cleanly, naming the scan.
+#[test]
+fn register_rejects_a_scan_without_ground() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("wall.bin");
+    // A vertical wall only: no ground plane under the sensor.
+    let mut bytes = Vec::new();
+    for i in 0..2000 {
+        for v in [10.0f32, (i % 50) as f32 * 0.2 - 5.0, (i / 50) as f32 * 0.2 - 2.0, 0.5] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(&empty, bytes).unwrap();
+    let a = real_data().join("kitti00_samples/000094.bin");
+    let err = crate::util::run_err("findernet", &["register", a.to_str().unwrap(), empty.to_str().unwrap()]);
+    assert!(err.contains("wall.bin"), "{err}");
 }

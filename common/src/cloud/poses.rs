@@ -107,6 +107,19 @@ pub fn isometry_from_row_major(m: &[f64]) -> Result<Isometry3<f64>, String> {
     Ok(Isometry3::from_parts(Translation3::new(m[3], m[7], m[11]), UnitQuaternion::from_rotation_matrix(&rot)))
 }
 
+/// Reads one rigid transform from a text file: 12 (row-major 3x4) or 16 (row-major 4x4,
+/// last row `0 0 0 1`) whitespace-separated numbers, as `T_target_source.txt`.
+pub fn read_transform(path: &Path) -> Result<Isometry3<f64>, CloudError> {
+    let text = std::fs::read_to_string(path).map_err(|e| CloudError::Io { path: path.to_path_buf(), source: e })?;
+    let m = parse_numbers(&text, path, 1)?;
+    let m = match m.len() {
+        16 if m[12..] == [0.0, 0.0, 0.0, 1.0] => &m[..12],
+        16 => return Err(malformed(path, 4, "the last row of a 4x4 rigid transform must be 0 0 0 1".into())),
+        _ => &m[..],
+    };
+    isometry_from_row_major(m).map_err(|message| malformed(path, 1, message))
+}
+
 /// The rotation closest to `m` in Frobenius norm (`U Vᵀ` of its SVD); `None` if `det(m) < 0`.
 fn nearest_rotation(m: &Matrix3<f64>) -> Option<Rotation3<f64>> {
     if m.determinant() <= 0.0 {

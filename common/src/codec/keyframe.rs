@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::quantise::QuantisedLatent;
 
 /// Version of the wire format written by this build.
-pub const WIRE_VERSION: u8 = 1;
+pub const WIRE_VERSION: u8 = 2;
 /// Largest message accepted (bytes).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 /// Largest latent accepted (values).
@@ -58,6 +58,7 @@ struct Body {
     ground_height: f32,
     shape: [u16; 3],
     ranges: Vec<(f32, f32)>,
+    bits: u8,
     filter: Filter,
     payload: Vec<u8>,
 }
@@ -106,6 +107,9 @@ pub enum CodecError {
         /// Channel ranges in the message.
         ranges: usize,
     },
+    /// The code width is impossible, or a code exceeds it.
+    #[error("bad quantisation: {0}")]
+    Quantisation(String),
     /// The payload does not decompress to exactly the latent size.
     #[error("payload does not decompress to {expected} codes: {message}")]
     Payload {
@@ -138,6 +142,7 @@ impl Keyframe {
             ground_height: self.ground_height,
             shape: self.latent.shape,
             ranges: self.latent.ranges.clone(),
+            bits: self.latent.bits,
             filter,
             payload,
         };
@@ -191,6 +196,9 @@ impl Keyframe {
         {
             return Err(CodecError::Shape { shape: body.shape, ranges: body.ranges.len() });
         }
+        if !(1..=8).contains(&body.bits) {
+            return Err(CodecError::Quantisation(format!("{} bits per code (1 to 8 allowed)", body.bits)));
+        }
         let raw = zstd::bulk::decompress(&body.payload, values)
             .map_err(|e| CodecError::Payload { expected: values, message: e.to_string() })?;
         if raw.len() != values {
@@ -200,6 +208,9 @@ impl Keyframe {
             Filter::None => raw,
             Filter::RowDelta => QuantisedLatent::row_undelta(&raw, w),
         };
+        if let Some(c) = codes.iter().find(|&&c| c > QuantisedLatent::max_code(body.bits)) {
+            return Err(CodecError::Quantisation(format!("code {c} does not fit in {} bits", body.bits)));
+        }
         Ok(Self {
             agent: body.agent,
             seq: body.seq,
@@ -208,7 +219,7 @@ impl Keyframe {
             roll: body.roll,
             pitch: body.pitch,
             ground_height: body.ground_height,
-            latent: QuantisedLatent { shape: body.shape, ranges: body.ranges, codes },
+            latent: QuantisedLatent { shape: body.shape, ranges: body.ranges, bits: body.bits, codes },
         })
     }
 }
@@ -236,6 +247,21 @@ mod tests {
     fn round_trip() {
         let k = sample();
         assert_eq!(Keyframe::decode(&k.encode()).unwrap(), k);
+        let mut four = sample();
+        four.latent = QuantisedLatent::quantise_bits(&four.latent.dequantise(), [4, 8, 8], 4);
+        assert_eq!(Keyframe::decode(&four.encode()).unwrap(), four);
+    }
+
+    /// A code wider than the message's bit width is refused (the CRC is recomputed so only
+    /// the content is wrong).
+    #[test]
+    fn codes_beyond_the_bit_width_are_rejected() {
+        let mut k = sample();
+        k.latent.bits = 4;
+        k.latent.codes[5] = 200;
+        let err = Keyframe::decode(&k.encode()).unwrap_err();
+        assert!(matches!(err, CodecError::Quantisation(_)), "{err}");
+        assert!(err.to_string().contains("4 bits"), "{err}");
     }
 
     /// Damaged, truncated, oversized and wrong-version messages are rejected with the reason.
@@ -247,9 +273,9 @@ mod tests {
         assert!(matches!(Keyframe::decode(&flipped), Err(CodecError::Checksum { .. })));
         assert!(matches!(Keyframe::decode(&good[..good.len() - 1]), Err(CodecError::Checksum { .. })));
         assert_eq!(Keyframe::decode(&good[..3]), Err(CodecError::TooShort(3)));
-        let mut v2 = good.clone();
-        v2[4] = 2;
-        assert_eq!(Keyframe::decode(&v2), Err(CodecError::Version { found: 2, supported: 1 }));
+        let mut v1 = good.clone();
+        v1[4] = 1;
+        assert_eq!(Keyframe::decode(&v1), Err(CodecError::Version { found: 1, supported: 2 }));
         assert_eq!(Keyframe::decode(b"XXXXXXXXXXXX"), Err(CodecError::BadMagic));
         let big = vec![0u8; MAX_MESSAGE_BYTES + 1];
         assert!(matches!(Keyframe::decode(&big), Err(CodecError::TooLarge { .. })));
@@ -260,7 +286,7 @@ mod tests {
         #[test]
         fn decoder_never_panics(body in proptest::collection::vec(any::<u8>(), 0..600)) {
             let _ = Keyframe::decode(&body);
-            let mut framed = b"FNKF\x01".to_vec();
+            let mut framed = b"FNKF\x02".to_vec();
             framed.extend(&body);
             let crc = crc32fast::hash(&framed);
             framed.extend(crc.to_le_bytes());

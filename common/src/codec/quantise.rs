@@ -1,5 +1,7 @@
-//! Per-channel 8-bit quantisation: each channel's values map linearly from `[min, max]` onto
-//! `0..=255` (the ReLU latent's zeros stay exact zeros when `min = 0`).
+//! Per-channel quantisation to `bits` bits (1 to 8, 8 by default): each channel's values map
+//! linearly from `[min, max]` onto `0..=2^bits - 1` (the ReLU latent's zeros stay exact
+//! zeros when `min = 0`). Codes are stored one per byte; fewer bits make them more
+//! compressible, which is how the rate is traded against accuracy.
 
 use serde::{Deserialize, Serialize};
 
@@ -10,13 +12,27 @@ pub struct QuantisedLatent {
     pub shape: [u16; 3],
     /// `(min, max)` of each channel.
     pub ranges: Vec<(f32, f32)>,
+    /// Bits per code (1 to 8): codes run from 0 to `2^bits - 1`.
+    pub bits: u8,
     /// Codes, channel-major then row-major.
     pub codes: Vec<u8>,
 }
 
 impl QuantisedLatent {
-    /// Quantise `latent` (`shape` values, channel-major). Non-finite values count as 0.
+    /// Quantise `latent` (`shape` values, channel-major) to 8 bits. Non-finite values count as 0.
     pub fn quantise(latent: &[f32], shape: [u16; 3]) -> Self {
+        Self::quantise_bits(latent, shape, 8)
+    }
+
+    /// Largest code for `bits` bits.
+    pub fn max_code(bits: u8) -> u8 {
+        ((1u16 << bits.clamp(1, 8)) - 1) as u8
+    }
+
+    /// Quantise `latent` to `bits` bits (clamped to 1..=8).
+    pub fn quantise_bits(latent: &[f32], shape: [u16; 3], bits: u8) -> Self {
+        let bits = bits.clamp(1, 8);
+        let top = Self::max_code(bits) as f32;
         let plane = shape[1] as usize * shape[2] as usize;
         assert_eq!(latent.len(), shape[0] as usize * plane, "latent has channels * height * width values");
         let mut ranges = Vec::with_capacity(shape[0] as usize);
@@ -25,19 +41,20 @@ impl QuantisedLatent {
             let finite = |v: &f32| if v.is_finite() { *v } else { 0.0 };
             let lo = ch.iter().map(finite).fold(f32::INFINITY, f32::min).min(0.0);
             let hi = ch.iter().map(finite).fold(f32::NEG_INFINITY, f32::max).max(lo);
-            let k = if hi > lo { 255.0 / (hi - lo) } else { 0.0 };
-            codes.extend(ch.iter().map(|v| ((finite(v) - lo) * k).round().clamp(0.0, 255.0) as u8));
+            let k = if hi > lo { top / (hi - lo) } else { 0.0 };
+            codes.extend(ch.iter().map(|v| ((finite(v) - lo) * k).round().clamp(0.0, top) as u8));
             ranges.push((lo, hi));
         }
-        Self { shape, ranges, codes }
+        Self { shape, ranges, bits, codes }
     }
 
     /// Values back, channel-major (within half a step of the originals).
     pub fn dequantise(&self) -> Vec<f32> {
         let plane = self.shape[1] as usize * self.shape[2] as usize;
         let mut out = Vec::with_capacity(self.codes.len());
+        let top = Self::max_code(self.bits) as f32;
         for (ch, &(lo, hi)) in self.codes.chunks_exact(plane.max(1)).zip(&self.ranges) {
-            let step = (hi - lo) / 255.0;
+            let step = (hi - lo) / top;
             out.extend(ch.iter().map(|&c| lo + c as f32 * step));
         }
         out
@@ -87,6 +104,19 @@ mod tests {
             }
             let d = QuantisedLatent::row_delta(&q.codes, 5);
             prop_assert_eq!(QuantisedLatent::row_undelta(&d, 5), q.codes);
+        }
+    }
+
+    /// With fewer bits the codes stay within range and the error within half a (larger) step.
+    #[test]
+    fn fewer_bits_coarser_steps() {
+        let v: Vec<f32> = (0..64).map(|i| i as f32 * 0.37).collect();
+        for bits in [2u8, 4, 6] {
+            let q = QuantisedLatent::quantise_bits(&v, [1, 8, 8], bits);
+            let top = QuantisedLatent::max_code(bits);
+            assert!(q.codes.iter().all(|&c| c <= top) && q.codes.contains(&top));
+            let half = (q.ranges[0].1 - q.ranges[0].0) / top as f32 / 2.0 + 1e-5;
+            assert!(q.dequantise().iter().zip(&v).all(|(a, b)| (a - b).abs() <= half), "{bits} bits");
         }
     }
 

@@ -3,6 +3,7 @@
 
 pub mod canon;
 pub mod chart;
+pub mod closure;
 pub mod loops;
 pub mod place;
 pub mod pr;

@@ -59,18 +59,7 @@ pub struct Truth<'a> {
 impl Truth<'_> {
     /// For each query with a real loop, its nearest database frame within the radius.
     fn true_matches(&self, p: &LoopProtocol) -> Vec<(usize, usize)> {
-        let mut out = Vec::new();
-        for i in p.queries(self.positions.len()) {
-            let Some(end) = p.database_end(i) else { continue };
-            let best = (0..end)
-                .map(|j| (j, (self.positions[j] - self.positions[i]).norm()))
-                .filter(|(_, d)| *d <= p.positive_radius)
-                .min_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((j, _)) = best {
-                out.push((i, j));
-            }
-        }
-        out
+        crate::eval::closure::true_loop_pairs(self.positions, p)
     }
 
     /// True yaw that turns candidate `j` onto query `i`.

@@ -24,6 +24,10 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     }
     let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    if sorted[lo] == sorted[hi] {
+        // Also keeps infinite values (failures) from turning into NaN.
+        return sorted[lo];
+    }
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 

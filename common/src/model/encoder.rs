@@ -44,31 +44,43 @@ impl Encoder {
     }
 }
 
-/// Latent `[N, C, h, w]` to DEM `[N, 1, 4h, 4w]` (trained with MSE against the input).
+/// Latent `[N, C, h, w]` to DEM `[N, 1, 4h, 4w]`: a 3x3 convolution over the latent, then
+/// twice a 2x2 transposed convolution (stride 2) followed by a 3x3 convolution, so every
+/// output cell sees a neighbourhood of latent cells, and a final 3x3 convolution to heights.
 #[derive(Module, Debug)]
 pub struct Decoder {
-    up1: ConvTranspose2d,
-    up2: ConvTranspose2d,
-    out: Conv2d,
+    expand: Conv2d,
+    upsample1: ConvTranspose2d,
+    smooth1: Conv2d,
+    upsample2: ConvTranspose2d,
+    smooth2: Conv2d,
+    to_height: Conv2d,
     act: Relu,
 }
 
 impl Decoder {
-    /// A decoder from `latent` channels with `hidden` channels inside.
+    /// A decoder from `latent` channels with `hidden` channels inside (twice that at the
+    /// latent's resolution).
     pub fn new(hidden: usize, latent: usize, device: &Device) -> Self {
         let up = |i, o| ConvTranspose2dConfig::new([i, o], [2, 2]).with_stride([2, 2]).init(device);
+        let conv = |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Same).init(device);
         Self {
-            up1: up(latent, hidden),
-            up2: up(hidden, hidden),
-            out: Conv2dConfig::new([hidden, 1], [3, 3]).with_padding(PaddingConfig2d::Same).init(device),
+            expand: conv(latent, 2 * hidden),
+            upsample1: up(2 * hidden, hidden),
+            smooth1: conv(hidden, hidden),
+            upsample2: up(hidden, hidden),
+            smooth2: conv(hidden, hidden),
+            to_height: conv(hidden, 1),
             act: Relu::new(),
         }
     }
 
     /// Decode latents to normalised DEMs.
     pub fn forward(&self, z: Tensor<4>) -> Tensor<4> {
-        let x = self.act.forward(self.up1.forward(z));
-        let x = self.act.forward(self.up2.forward(x));
-        self.act.forward(self.out.forward(x))
+        let a = |x| self.act.forward(x);
+        let x = a(self.expand.forward(z));
+        let x = a(self.smooth1.forward(a(self.upsample1.forward(x))));
+        let x = a(self.smooth2.forward(a(self.upsample2.forward(x))));
+        a(self.to_height.forward(x))
     }
 }

@@ -12,6 +12,7 @@ pub mod dyt;
 pub mod encoder;
 pub mod head;
 pub mod train;
+pub mod train_decoder;
 pub mod triplets;
 pub mod weights;
 

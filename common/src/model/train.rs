@@ -92,6 +92,9 @@ pub enum TrainError {
     /// No triplets to learn from.
     #[error("no training triplets: the sequences need revisits or neighbours within the positive radius")]
     NoTriplets,
+    /// No usable frames (with a ground plane) for training or validation.
+    #[error("no usable frames: training and validation need frames with a ground plane")]
+    NoFrames,
     /// Saving or loading weights failed.
     #[error(transparent)]
     Weights(#[from] WeightsError),

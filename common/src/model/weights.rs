@@ -94,3 +94,37 @@ pub fn from_bytes(config_json: &[u8], weights: &[u8], name: &str, device: &Devic
         .try_load_record(record)
         .map_err(|e| WeightsError::Record { path: name.into(), message: format!("{e:?}") })
 }
+
+/// The model in `dir` (or the embedded one) for training its decoder: when the weights come
+/// from an earlier decoder architecture, the encoder and distance head are loaded and the
+/// decoder starts freshly initialised (with a warning). Returns the model and whether the
+/// decoder was re-initialised.
+pub fn load_for_decoder_training(dir: Option<&Path>, device: &Device) -> Result<(FinderNet, bool), WeightsError> {
+    if let Ok(m) = load_or_embedded(dir, device) {
+        return Ok((m, false));
+    }
+    let (json, weights, name) = match dir {
+        Some(d) => {
+            let read = |p: std::path::PathBuf| {
+                std::fs::read(&p).map_err(|source| WeightsError::Io { path: p.display().to_string(), source })
+            };
+            (read(d.join("model.json"))?, read(d.join("model.bpk"))?, d.join("model.bpk").display().to_string())
+        }
+        None => (EMBEDDED_CONFIG.to_vec(), EMBEDDED_WEIGHTS.to_vec(), "embedded model".to_owned()),
+    };
+    let config: ModelConfig =
+        serde_json::from_slice(&json).map_err(|source| WeightsError::Config { path: name.clone(), source })?;
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(weights))
+        .map_err(|e| WeightsError::Record { path: name.clone(), message: format!("{e:?}") })?
+        .allow_partial(true)
+        .allow_unused(true);
+    let fresh = FinderNet::new(config, device);
+    let decoder_before = fresh.decoder.clone();
+    let mut model = fresh
+        .try_load_record(record)
+        .map_err(|e| WeightsError::Record { path: name.clone(), message: format!("{e:?}") })?;
+    // Whatever the record held for a decoder of another shape was left unused.
+    model.decoder = decoder_before;
+    tracing::warn!(model = %name, "weights from an earlier decoder architecture: encoder and head loaded, decoder re-initialised");
+    Ok((model, true))
+}

@@ -1,8 +1,10 @@
 //! `findernet`: the offline command-line tool (canonicalise, DEM, inspect, evaluate).
 
+mod closure_cmd;
 mod encode_cmd;
 mod eval_cmd;
 mod model_cmds;
+mod register_cmd;
 mod scan_cmds;
 
 use std::path::PathBuf;
@@ -11,6 +13,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use findernet::model::ModelConfig;
 use findernet::model::train::TrainConfig;
+use findernet::model::train_decoder::DecoderTrainConfig;
 
 /// FinderNet LiDAR loop detection and closure: offline tools.
 #[derive(Parser)]
@@ -117,6 +120,37 @@ enum Command {
         #[arg(long)]
         resume: bool,
     },
+    /// Train only the decoder (encoder, DYT and head frozen) on quantised latents of training
+    /// sequences, so DEMs decoded from keyframes are good enough for loop closure.
+    TrainDecoder {
+        /// Training sequence folders (KITTI layout; never the test sequence).
+        #[arg(long = "seq", required = true, num_args = 1..)]
+        seqs: Vec<PathBuf>,
+        /// Starting model folder; the shipped model by default.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Output folder (model.bpk, model.json, decoder_metrics.csv).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Passes over the training frames.
+        #[arg(long, default_value_t = DecoderTrainConfig::default().epochs)]
+        epochs: usize,
+        /// Frames per step.
+        #[arg(long, default_value_t = DecoderTrainConfig::default().batch)]
+        batch: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = DecoderTrainConfig::default().lr)]
+        lr: f64,
+        /// Extra loss weight of cells higher than 0.2 m.
+        #[arg(long, default_value_t = DecoderTrainConfig::default().occupied_weight)]
+        occupied_weight: f32,
+        /// Use every n-th frame.
+        #[arg(long, default_value_t = DecoderTrainConfig::default().frame_step)]
+        frame_step: usize,
+        /// Seed of the shuffling.
+        #[arg(long, default_value_t = DecoderTrainConfig::default().seed)]
+        seed: u64,
+    },
     /// Write the keyframe an agent would send for a scan (quantised, compressed latent with
     /// its header) and report its size against the raw scan.
     Encode {
@@ -128,7 +162,39 @@ enum Command {
         /// Model folder; the shipped model by default.
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Bits per latent code (1-8).
+        #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
+        bits: u8,
         /// Print JSON (keys bytes, raw_bytes, ratio).
+        #[arg(long)]
+        json: bool,
+    },
+    /// The 6-DOF transform between two scans from their keyframes alone (decoded DEMs,
+    /// DYT yaw, keypoints, RANSAC, lift to SE(3)), as the broker computes it.
+    Register {
+        /// Reference scan A (the result maps B's points into A's frame).
+        scan_a: PathBuf,
+        /// Scan B.
+        scan_b: PathBuf,
+        /// Force the format of both scans (kitti, nclt, pcd, ply).
+        #[arg(long)]
+        format: Option<findernet::cloud::CloudFormat>,
+        /// Model folder; the shipped model by default.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// A known transform mapping B into A (12 or 16 numbers, row-major) to report TE/RE.
+        #[arg(long)]
+        truth: Option<PathBuf>,
+        /// Write each scan's DEM and the DEM decoded from its keyframe as PNG here.
+        #[arg(long)]
+        dump: Option<PathBuf>,
+        /// Register this many times and report median stage timings (a quick benchmark).
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+        /// Bits per latent code in the keyframes (1-8).
+        #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
+        bits: u8,
+        /// Print JSON (keys transform, yaw_deg, inliers, distance, timings_ms, ...).
         #[arg(long)]
         json: bool,
     },
@@ -150,7 +216,23 @@ enum Command {
         /// AP-Pairs scores all pairs of every N-th query.
         #[arg(long, default_value_t = 50)]
         pairs_query_step: usize,
-        /// Print JSON (keys ap_fp, ap_fn, ap_pairs, yaw_err_median_deg, baselines, ...).
+        /// Skip loop detection (AP, Scan Context, ablations).
+        #[arg(long)]
+        no_place: bool,
+        /// Skip loop closure (TE/RE of the true loops, ICP baseline).
+        #[arg(long)]
+        no_closure: bool,
+        /// Register every n-th true loop only.
+        #[arg(long, default_value_t = 1)]
+        closure_step: usize,
+        /// Bits per latent code on the wire (1-8; fewer bits, smaller keyframes).
+        #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
+        bits: u8,
+        /// Only our method: skip Scan Context, the ablations and the registration baselines.
+        #[arg(long)]
+        only_ours: bool,
+        /// Print JSON (keys ap_fp, ap_fn, ap_pairs, yaw_err_median_deg, te_median_m,
+        /// re_median_deg, success_rate, baselines, ...).
         #[arg(long)]
         json: bool,
     },
@@ -208,14 +290,36 @@ fn main() -> Result<()> {
             let cfg = TrainConfig { epochs, batch, lr, margin, recon_weight, yaw_weight, seed, triplets_per_epoch };
             model_cmds::run_train(&seqs, &output, model_cfg, cfg, resume)
         }
-        Command::Encode { scan, output, model, json } => {
+        Command::Encode { scan, output, model, bits, json } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
-            encode_cmd::run_encode(&scan.scan, scan.format, &model, output.as_deref(), json)
+            encode_cmd::run_encode(&scan.scan, scan.format, &model, output.as_deref(), bits, json)
         }
-        Command::Eval { seq, model, out, k, pairs_query_step, json } => {
+        Command::Eval {
+            seq,
+            model,
+            out,
+            k,
+            pairs_query_step,
+            no_place,
+            no_closure,
+            closure_step,
+            bits,
+            only_ours,
+            json,
+        } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
             let cfg = findernet::eval::place::PlaceEvalConfig { k, pairs_query_step, ..Default::default() };
-            eval_cmd::run_eval(&seq, &model, out.as_deref(), json, cfg)
+            let tasks = eval_cmd::EvalTasks { place: !no_place, closure: !no_closure, closure_step, bits, only_ours };
+            eval_cmd::run_eval(&seq, &model, out.as_deref(), json, cfg, tasks)
+        }
+        Command::TrainDecoder { seqs, model, output, epochs, batch, lr, occupied_weight, frame_step, seed } => {
+            let cfg = DecoderTrainConfig { epochs, batch, lr, occupied_weight, frame_step, seed };
+            model_cmds::run_train_decoder(&seqs, model.as_deref(), &output, &cfg)
+        }
+        Command::Register { scan_a, scan_b, format, model, truth, dump, repeat, bits, json } => {
+            let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            let args = register_cmd::RegisterArgs { a: scan_a, b: scan_b, format, truth, dump, repeat, bits, json };
+            register_cmd::run_register(&model, &args, &findernet::register::RegisterConfig::standard())
         }
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
     }

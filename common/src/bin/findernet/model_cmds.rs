@@ -11,6 +11,7 @@ use findernet::dem::DemConfig;
 use findernet::demcache::DemSet;
 use findernet::model::ModelConfig;
 use findernet::model::train::{TrainConfig, TrainData, train};
+use findernet::model::train_decoder::{DecoderTrainConfig, train_decoder};
 use findernet::model::triplets::{Triplet, TripletConfig, mine};
 
 /// Open a sequence and load (or build and cache) its DEMs, with a progress bar.
@@ -80,5 +81,42 @@ pub fn run_train(seqs: &[PathBuf], out: &Path, model_cfg: ModelConfig, cfg: Trai
         );
     }
     println!("model written to {} ({} training and {} validation triplets)", out.display(), train_t.len(), val_t.len());
+    Ok(())
+}
+
+/// `findernet train-decoder`.
+pub fn run_train_decoder(seqs: &[PathBuf], model: Option<&Path>, out: &Path, cfg: &DecoderTrainConfig) -> Result<()> {
+    let device = burn::prelude::Device::flex().autodiff();
+    let (model, fresh) = findernet::model::weights::load_for_decoder_training(model, &device)?;
+    if fresh {
+        println!("the starting weights have an earlier decoder: it starts from scratch");
+    }
+    let mut sets = Vec::new();
+    for dir in seqs {
+        sets.push(load_dems(dir, model.config.dem)?.1);
+    }
+    let frames: usize = sets.iter().map(|s| s.len().div_ceil(cfg.frame_step.max(1))).sum();
+    let steps = (frames * 9 / 10).div_ceil(cfg.batch).max(1) as u64;
+    let bar = ProgressBar::new(steps * cfg.epochs as u64).with_style(
+        ProgressStyle::with_template(
+            "decoder epoch {msg} {bar:40} {pos}/{len} steps [{elapsed_precise} < {eta_precise}]",
+        )
+        .expect("valid template"),
+    );
+    let mut smoothed = f64::NAN;
+    let (_, history) = train_decoder(model, &sets, cfg, out, &mut |epoch, step, steps, loss| {
+        smoothed = if smoothed.is_nan() { loss } else { 0.95 * smoothed + 0.05 * loss };
+        bar.set_message(format!("{epoch}/{} loss {smoothed:.4}", cfg.epochs));
+        bar.set_position((epoch as u64 - 1) * steps as u64 + step as u64);
+    })?;
+    bar.finish();
+    println!("{:>5} {:>9} {:>11} {:>15} {:>8}", "epoch", "loss", "val_rmse_m", "val_rmse_occ_m", "seconds");
+    for m in &history {
+        println!(
+            "{:>5} {:>9.5} {:>11.4} {:>15.4} {:>8.0}",
+            m.epoch, m.loss, m.val_rmse_m, m.val_rmse_occupied_m, m.seconds
+        );
+    }
+    println!("model written to {}", out.display());
     Ok(())
 }

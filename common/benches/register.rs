@@ -1,0 +1,56 @@
+//! Loop-closure speed on this machine: register one candidate pair from its keyframes
+//! (dequantise + decode + DYT + keypoints + RANSAC + dense refinement + SE(3)), against
+//! point-to-plane ICP on the raw clouds of the same pair in the same run.
+//!
+//! Run: `cargo bench --workspace --bench register`. Uses the shipped model and the real
+//! KITTI 00 pair 94/95.
+
+use std::hint::black_box;
+use std::path::PathBuf;
+
+use burn::prelude::*;
+use criterion::{Criterion, criterion_group, criterion_main};
+use findernet::baseline::icp::{IcpConfig, icp};
+use findernet::cloud::read_cloud;
+use findernet::codec::Keyframe;
+use findernet::model::weights;
+use findernet::pipeline::keyframe_of;
+use findernet::register::{RegisterConfig, register_keyframes};
+use nalgebra::Isometry3;
+
+fn real(name: &str) -> PathBuf {
+    let root = std::env::var_os("FINDERNET_REAL_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into());
+    root.join("kitti00_samples").join(name)
+}
+
+fn bench(c: &mut Criterion) {
+    let device = Device::flex();
+    let model = weights::embedded(&device).expect("shipped model loads");
+    let clouds: Vec<_> =
+        ["000094.bin", "000095.bin"].iter().map(|f| read_cloud(&real(f)).expect("real scan").cloud).collect();
+    let kfs: Vec<Keyframe> = clouds
+        .iter()
+        .map(|cl| {
+            Keyframe::decode(
+                &keyframe_of(&model, cl, findernet::pipeline::DEFAULT_BITS, &device).expect("ground").0.encode(),
+            )
+            .expect("round trip")
+        })
+        .collect();
+    let cfg = RegisterConfig::standard();
+    c.bench_function("register_pair_from_keyframes", |b| {
+        b.iter(|| register_keyframes(&model, black_box(&kfs[0]), black_box(&kfs[1]), &cfg, &device).expect("registers"))
+    });
+    let icp_cfg = IcpConfig::default();
+    let mut group = c.benchmark_group("baseline");
+    group.sample_size(10);
+    group.bench_function("icp_point_to_plane_raw_clouds", |b| {
+        b.iter(|| icp(black_box(&clouds[1]), black_box(&clouds[0]), Isometry3::identity(), &icp_cfg).expect("icp"))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,161 @@
+//! `findernet register`: the 6-DOF transform between two scans computed from their
+//! keyframes alone (as the broker does), optionally checked against a known transform.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use burn::prelude::*;
+use nalgebra::Isometry3;
+use serde_json::json;
+
+use findernet::cloud::CloudFormat;
+use findernet::cloud::poses::read_transform;
+use findernet::codec::Keyframe;
+use findernet::dem::{Dem, DemConfig};
+use findernet::model::{FinderNet, latent_tensor};
+use findernet::pipeline::keyframe_of;
+use findernet::register::se3::errors;
+use findernet::register::{RegisterConfig, decode_dems, register_keyframes};
+
+use crate::scan_cmds::load;
+
+/// What `findernet register` was asked to do.
+pub struct RegisterArgs {
+    /// Reference scan (its frame is the target).
+    pub a: PathBuf,
+    /// Scan mapped into a's frame.
+    pub b: PathBuf,
+    /// Forced format of both scans.
+    pub format: Option<CloudFormat>,
+    /// A known `T_ab` (12 or 16 numbers) to report errors against.
+    pub truth: Option<PathBuf>,
+    /// Write the DEMs and decoded DEMs of both scans as PNG here.
+    pub dump: Option<PathBuf>,
+    /// Bits per latent code in the keyframes.
+    pub bits: u8,
+    /// Repeat the registration this many times and report the median timings.
+    pub repeat: usize,
+    /// Print JSON.
+    pub json: bool,
+}
+
+fn row_major(t: &Isometry3<f64>) -> Vec<f64> {
+    let m = t.to_homogeneous();
+    (0..4).flat_map(|r| (0..4).map(move |c| m[(r, c)])).collect()
+}
+
+/// `findernet register`.
+pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig) -> Result<()> {
+    let device = Device::flex();
+    let started = Instant::now();
+    let mut keyframes = Vec::new();
+    let mut dems = Vec::new();
+    for path in [&args.a, &args.b] {
+        let cloud = load(path, args.format)?.cloud;
+        let (kf, dem) = keyframe_of(model, &cloud, args.bits, &device).with_context(|| path.display().to_string())?;
+        // What the broker receives: the keyframe after its trip through the wire format.
+        let wire = kf.encode();
+        keyframes.push((Keyframe::decode(&wire).context("keyframe round trip")?, wire.len()));
+        dems.push(dem);
+    }
+    let encode_ms = started.elapsed().as_secs_f64() * 1e3;
+    let (ka, kb) = (&keyframes[0].0, &keyframes[1].0);
+    let mut runs = Vec::with_capacity(args.repeat.max(1));
+    for _ in 0..args.repeat.max(1) {
+        let r = register_keyframes(model, ka, kb, cfg, &device)
+            .with_context(|| format!("registering {} onto {}", args.b.display(), args.a.display()))?;
+        runs.push(r);
+    }
+    let median = |f: fn(&findernet::register::Timings) -> f64| {
+        let mut v: Vec<f64> = runs.iter().map(|r| f(&r.timings)).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut reg = runs[0];
+    reg.timings = findernet::register::Timings {
+        decode: median(|t| t.decode),
+        dyt: median(|t| t.dyt),
+        planar: median(|t| t.planar),
+        total: median(|t| t.total),
+    };
+    let (la, lb) = (ka.latent.dequantise(), kb.latent.dequantise());
+    let c = &model.config;
+    let distance = model.pair(latent_tensor(c, &[&la], &device), latent_tensor(c, &[&lb], &device)).distance;
+    let distance = distance.into_data().try_into_vec::<f32>().expect("f32 distance")[0];
+    if let Some(dir) = &args.dump {
+        dump(dir, model, &dems, &[&la, &lb], &device)?;
+    }
+    let truth = args.truth.as_deref().map(read_transform).transpose()?;
+    let err = truth.map(|t| errors(&reg.transform, &t));
+    let p = &reg.planar;
+    if args.json {
+        let mut out = json!({
+            "transform": row_major(&reg.transform),
+            "yaw_deg": p.motion.yaw.to_degrees(),
+            "dyt_yaw_deg": reg.dyt_yaw.to_degrees(),
+            "translation_2d_m": p.motion.t,
+            "inliers": p.inliers,
+            "matches": p.matches,
+            "keypoints": p.keypoints,
+            "distance": distance,
+            "keyframe_bytes": [keyframes[0].1, keyframes[1].1],
+            "timings_ms": {
+                "encode_both_scans": encode_ms,
+                "decode": reg.timings.decode,
+                "dyt": reg.timings.dyt,
+                "keypoints_ransac_refine": reg.timings.planar,
+                "register_total": reg.timings.total,
+                "runs": runs.len(),
+            },
+        });
+        if let Some((te, re_yaw, re)) = err {
+            out["te_m"] = json!(te);
+            out["re_yaw_deg"] = json!(re_yaw);
+            out["re_deg"] = json!(re);
+        }
+        println!("{out}");
+        return Ok(());
+    }
+    println!("T_ab (maps points of {} into {}):", args.b.display(), args.a.display());
+    for row in row_major(&reg.transform).chunks(4) {
+        println!("  {:>10.5} {:>10.5} {:>10.5} {:>10.5}", row[0], row[1], row[2], row[3]);
+    }
+    println!(
+        "planar yaw {:.2} deg (DYT {:.2} deg), {} inliers of {} matches ({} / {} keypoints), loop distance {distance:.3}",
+        p.motion.yaw.to_degrees(),
+        reg.dyt_yaw.to_degrees(),
+        p.inliers,
+        p.matches,
+        p.keypoints[0],
+        p.keypoints[1]
+    );
+    let t = &reg.timings;
+    println!(
+        "registration from the keyframes: {:.1} ms (decode {:.1}, DYT {:.1}, keypoints + RANSAC + refinement {:.1}; median of {} runs); keyframes {} and {} bytes",
+        t.total,
+        t.decode,
+        t.dyt,
+        t.planar,
+        runs.len(),
+        keyframes[0].1,
+        keyframes[1].1
+    );
+    if let Some((te, re_yaw, re)) = err {
+        println!("against the given transform: TE {te:.3} m, RE {re:.3} deg (yaw only {re_yaw:.3} deg)");
+    }
+    Ok(())
+}
+
+/// DEM, decoded DEM (what the broker sees) for both scans, 10 m full scale.
+fn dump(dir: &Path, model: &FinderNet, dems: &[Dem], latents: &[&[f32]], device: &Device) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+    let decoded = decode_dems(model, latents, device);
+    for (k, (dem, dec)) in dems.iter().zip(&decoded).enumerate() {
+        let name = ["a", "b"][k];
+        dem.write_png_scaled(&dir.join(format!("{name}_dem.png")), 10.0)?;
+        let cfg: DemConfig = model.config.dem;
+        Dem { config: cfg, data: dec.data.clone() }.write_png_scaled(&dir.join(format!("{name}_decoded.png")), 10.0)?;
+    }
+    Ok(())
+}

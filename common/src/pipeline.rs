@@ -1,0 +1,37 @@
+//! The per-scan pipeline an agent runs: canonicalise, build the DEM, encode, quantise.
+
+use burn::prelude::*;
+
+use crate::canon::{CanonError, canonicalise};
+use crate::cloud::PointCloud;
+use crate::codec::{Keyframe, QuantisedLatent};
+use crate::dem::Dem;
+use crate::model::{FinderNet, latents_to_vecs};
+
+/// Bits per latent code on the wire by default.
+pub const DEFAULT_BITS: u8 = 8;
+
+/// The keyframe of one scan with its latent quantised to `bits` bits (agent 0, sequence
+/// number 0, no stamp or odometry: the caller fills those in), and its DEM.
+pub fn keyframe_of(
+    model: &FinderNet,
+    cloud: &PointCloud,
+    bits: u8,
+    device: &Device,
+) -> Result<(Keyframe, Dem), CanonError> {
+    let c = canonicalise(cloud)?;
+    let dem = Dem::from_scan(cloud, &c, model.config.dem);
+    let latent = latents_to_vecs(model.encode(model.dem_tensor(&[&dem.data], device))).swap_remove(0);
+    let side = model.config.latent_side() as u16;
+    let keyframe = Keyframe {
+        agent: 0,
+        seq: 0,
+        stamp_ns: 0,
+        odometry: None,
+        roll: c.roll as f32,
+        pitch: c.pitch as f32,
+        ground_height: c.ground_height as f32,
+        latent: QuantisedLatent::quantise_bits(&latent, [model.config.latent_channels as u16, side, side], bits),
+    };
+    Ok((keyframe, dem))
+}

@@ -1,0 +1,233 @@
+//! Planar rigid motion between two DEMs: 1-point RANSAC given the DYT yaw, robust least
+//! squares on the inliers, and a dense Gauss-Newton refinement on the heights.
+
+use super::grid::Grid;
+
+/// `p_a = R(yaw) p_b + t`, in metric-cell coordinates of the grids.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Se2 {
+    /// Rotation (radians, counter-clockwise seen from above).
+    pub yaw: f32,
+    /// Translation (cells).
+    pub t: [f32; 2],
+}
+
+impl Se2 {
+    /// Map a point of grid b into grid a.
+    pub fn apply(&self, p: [f32; 2]) -> [f32; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        [c * p[0] - s * p[1] + self.t[0], s * p[0] + c * p[1] + self.t[1]]
+    }
+}
+
+/// RANSAC and refinement settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Se2Config {
+    /// Inlier distance (cells).
+    pub inlier_cells: f32,
+    /// The fitted yaw may leave the DYT yaw by at most this (degrees); beyond it the yaw
+    /// stays the DYT's and only the translation is fitted.
+    pub yaw_gate_deg: f32,
+    /// Gauss-Newton iterations of the dense refinement (0 turns it off).
+    pub refine_iterations: usize,
+    /// The dense refinement may move the keypoint solution by at most this (cells).
+    pub refine_max_shift_cells: f32,
+}
+
+impl Default for Se2Config {
+    fn default() -> Self {
+        Self { inlier_cells: 2.0, yaw_gate_deg: 6.0, refine_iterations: 15, refine_max_shift_cells: 3.0 }
+    }
+}
+
+/// Least-squares rigid motion (2-D Kabsch) mapping `b[k]` onto `a[k]`.
+pub fn fit_rigid(a: &[[f32; 2]], b: &[[f32; 2]]) -> Option<Se2> {
+    if a.len() < 2 || a.len() != b.len() {
+        return None;
+    }
+    let n = a.len() as f64;
+    let mean = |p: &[[f32; 2]]| {
+        let (sx, sy) = p.iter().fold((0.0f64, 0.0f64), |(x, y), q| (x + q[0] as f64, y + q[1] as f64));
+        [sx / n, sy / n]
+    };
+    let (ma, mb) = (mean(a), mean(b));
+    let (mut sxx, mut sxy) = (0.0f64, 0.0f64);
+    for (pa, pb) in a.iter().zip(b) {
+        let (ax, ay) = (pa[0] as f64 - ma[0], pa[1] as f64 - ma[1]);
+        let (bx, by) = (pb[0] as f64 - mb[0], pb[1] as f64 - mb[1]);
+        sxx += bx * ax + by * ay;
+        sxy += bx * ay - by * ax;
+    }
+    let yaw = sxy.atan2(sxx);
+    let (s, c) = yaw.sin_cos();
+    let t = [ma[0] - (c * mb[0] - s * mb[1]), ma[1] - (s * mb[0] + c * mb[1])];
+    Some(Se2 { yaw: yaw as f32, t: [t[0] as f32, t[1] as f32] })
+}
+
+/// Translation-only least squares with a fixed yaw.
+fn fit_translation(a: &[[f32; 2]], b: &[[f32; 2]], yaw: f32) -> Se2 {
+    let rot = Se2 { yaw, t: [0.0, 0.0] };
+    let n = a.len().max(1) as f32;
+    let mut t = [0.0f32; 2];
+    for (pa, pb) in a.iter().zip(b) {
+        let q = rot.apply(*pb);
+        t[0] += (pa[0] - q[0]) / n;
+        t[1] += (pa[1] - q[1]) / n;
+    }
+    Se2 { yaw, t }
+}
+
+fn inliers(a: &[[f32; 2]], b: &[[f32; 2]], m: &Se2, tol: f32) -> Vec<usize> {
+    (0..a.len())
+        .filter(|&k| {
+            let q = m.apply(b[k]);
+            (q[0] - a[k][0]).hypot(q[1] - a[k][1]) <= tol
+        })
+        .collect()
+}
+
+/// 1-point RANSAC with the yaw fixed to `yaw` (every match is one hypothesis), then least
+/// squares on the inliers, repeated until the inlier set stops growing. Returns the motion
+/// and the inlier indices, or `None` with fewer than `min_inliers`.
+pub fn ransac_given_yaw(
+    a: &[[f32; 2]],
+    b: &[[f32; 2]],
+    yaw: f32,
+    cfg: &Se2Config,
+    min_inliers: usize,
+) -> Option<(Se2, Vec<usize>)> {
+    let rot = Se2 { yaw, t: [0.0, 0.0] };
+    let mut best: Option<(Se2, Vec<usize>)> = None;
+    for k in 0..a.len() {
+        let q = rot.apply(b[k]);
+        let m = Se2 { yaw, t: [a[k][0] - q[0], a[k][1] - q[1]] };
+        let inl = inliers(a, b, &m, cfg.inlier_cells);
+        if best.as_ref().is_none_or(|(_, bi)| inl.len() > bi.len()) {
+            best = Some((m, inl));
+        }
+    }
+    let (mut model, mut inl) = best?;
+    if inl.len() < min_inliers.max(2) {
+        return None;
+    }
+    let gate = cfg.yaw_gate_deg.to_radians();
+    for _ in 0..5 {
+        let (pa, pb): (Vec<_>, Vec<_>) = inl.iter().map(|&k| (a[k], b[k])).unzip();
+        let free = fit_rigid(&pa, &pb).filter(|m| crate::geom::angle_diff(m.yaw as f64, yaw as f64) <= gate as f64);
+        let next = free.unwrap_or_else(|| fit_translation(&pa, &pb, yaw));
+        let next_inl = inliers(a, b, &next, cfg.inlier_cells);
+        if next_inl.len() < inl.len() {
+            break;
+        }
+        let done = next_inl == inl;
+        (model, inl) = (next, next_inl);
+        if done {
+            break;
+        }
+    }
+    Some((model, inl))
+}
+
+/// Dense Gauss-Newton refinement of `m` minimising the squared height difference between
+/// grid `a` and grid `b` mapped into it (both already smoothed), over the cells of `a` where
+/// either grid has structure under `m`. Returns `m` unchanged if the problem is degenerate
+/// or the solution leaves the allowed neighbourhood.
+pub fn refine_dense(a: &Grid, b: &Grid, m: Se2, cfg: &Se2Config) -> Se2 {
+    if cfg.refine_iterations == 0 {
+        return m;
+    }
+    // The cells that take part are fixed once, so every iteration minimises the same sum.
+    let cells: Vec<(f32, [f32; 2])> = (0..a.n * a.n)
+        .filter_map(|i| {
+            let (va, xy) = (a.data[i], a.cell_xy(i / a.n, i % a.n));
+            let (s, c) = m.yaw.sin_cos();
+            let (dx, dy) = (xy[0] - m.t[0], xy[1] - m.t[1]);
+            let vb = b.sample(c * dx + s * dy, -s * dx + c * dy);
+            (va > 0.05 || vb > 0.05).then_some((va, xy))
+        })
+        .collect();
+    let mut cur = m;
+    for _ in 0..cfg.refine_iterations {
+        let (s, c) = cur.yaw.sin_cos();
+        let mut h = nalgebra::Matrix3::<f64>::zeros();
+        let mut g = nalgebra::Vector3::<f64>::zeros();
+        for &(va, [x, y]) in &cells {
+            // p_b = R^T (x_a - t)
+            let (dx, dy) = (x - cur.t[0], y - cur.t[1]);
+            let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
+            let Some((vb, grad)) = b.sample_with_gradient(bx, by) else { continue };
+            // d p_b / d yaw = dR^T/dyaw (x_a - t); d p_b / d t = -R^T.
+            let dyaw = [-s * dx + c * dy, -c * dx - s * dy];
+            let j = nalgebra::Vector3::new(
+                (grad[0] * dyaw[0] + grad[1] * dyaw[1]) as f64,
+                (-(grad[0] * c) + grad[1] * s) as f64,
+                (-(grad[0] * s) - grad[1] * c) as f64,
+            );
+            let r = (vb - va) as f64;
+            // Huber weight (1 m): walls seen by one scan only must not dominate.
+            let w = if r.abs() <= 1.0 { 1.0 } else { 1.0 / r.abs() };
+            h += w * j * j.transpose();
+            g += w * j * r;
+        }
+        let Some(step) = h.lu().solve(&(-g)) else { return m };
+        cur = Se2 { yaw: cur.yaw + step[0] as f32, t: [cur.t[0] + step[1] as f32, cur.t[1] + step[2] as f32] };
+        if !cur.yaw.is_finite() || !cur.t.iter().all(|v| v.is_finite()) {
+            return m;
+        }
+        if step.norm() < 1e-4 {
+            break;
+        }
+    }
+    let moved = (cur.t[0] - m.t[0]).hypot(cur.t[1] - m.t[1]);
+    let turned = crate::geom::angle_diff(cur.yaw as f64, m.yaw as f64).to_degrees() as f32;
+    if moved > cfg.refine_max_shift_cells || turned > cfg.yaw_gate_deg { m } else { cur }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Least squares recovers an exact rigid motion of random points.
+        #[test]
+        fn fit_rigid_recovers_motion(yaw in -3.1f32..3.1, tx in -20f32..20.0, ty in -20f32..20.0, seed in 0u64..1000) {
+            let m = Se2 { yaw, t: [tx, ty] };
+            let b: Vec<[f32; 2]> = (0..12).map(|k| {
+                let v = (seed as f32 * 0.37 + k as f32 * 1.91).sin() * 30.0;
+                [v, (k as f32 * 2.3 + seed as f32).cos() * 25.0]
+            }).collect();
+            let a: Vec<[f32; 2]> = b.iter().map(|p| m.apply(*p)).collect();
+            let f = fit_rigid(&a, &b).unwrap();
+            prop_assert!(crate::geom::angle_diff(f.yaw as f64, yaw as f64) < 1e-3);
+            prop_assert!((f.t[0] - tx).abs() < 1e-2 && (f.t[1] - ty).abs() < 1e-2, "{f:?}");
+        }
+    }
+
+    /// RANSAC given a slightly wrong yaw finds the motion despite 60 % outliers.
+    #[test]
+    fn ransac_rejects_outliers() {
+        let truth = Se2 { yaw: 0.5, t: [3.0, -7.0] };
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        for k in 0..50 {
+            let p = [((k * 37) % 61) as f32 - 30.0, ((k * 53) % 47) as f32 - 23.0];
+            b.push(p);
+            a.push(if k % 5 < 2 { truth.apply(p) } else { [p[1] * 0.7 + 11.0, -p[0] * 1.3 + 5.0] });
+        }
+        let (m, inl) = ransac_given_yaw(&a, &b, 0.5 + 2f32.to_radians(), &Se2Config::default(), 5).unwrap();
+        assert_eq!(inl.len(), 20, "{inl:?}");
+        assert!((m.yaw - 0.5).abs() < 1e-3 && (m.t[0] - 3.0).abs() < 1e-2 && (m.t[1] + 7.0).abs() < 1e-2, "{m:?}");
+    }
+
+    /// The dense refinement pulls a one-cell-off solution onto a shifted scene.
+    #[test]
+    fn dense_refinement_converges() {
+        let a = crate::register::keypoints::tests::scene(96, [0.0, 0.0], 0.0);
+        // Whole-cell shift, so both rasterisations of the boxes agree: p_a = p_b + (3, -2).
+        let b = crate::register::keypoints::tests::scene(96, [-3.0, 2.0], 0.0);
+        let start = Se2 { yaw: 0.02, t: [2.1, -1.2] };
+        let m = refine_dense(&a.blurred(1.0), &b.blurred(1.0), start, &Se2Config::default());
+        assert!((m.t[0] - 3.0).abs() < 0.1 && (m.t[1] + 2.0).abs() < 0.1 && m.yaw.abs() < 0.005, "{m:?}");
+    }
+}
