@@ -2,6 +2,9 @@
 //! (dequantise + decode + DYT + keypoints + RANSAC + dense refinement + SE(3)), against
 //! point-to-plane ICP on the raw clouds of the same pair in the same run.
 //!
+//! Also the broker's per-candidate cost once both keyframes are prepared (decoded, smoothed,
+//! keypoints detected) when stored.
+//!
 //! Run: `cargo bench --workspace --bench register`. Uses the shipped model and the real
 //! KITTI 00 pair 94/95.
 
@@ -15,7 +18,7 @@ use findernet::cloud::read_cloud;
 use findernet::codec::Keyframe;
 use findernet::model::weights;
 use findernet::pipeline::keyframe_of;
-use findernet::register::{RegisterConfig, register_keyframes};
+use findernet::register::{RegisterConfig, prepare_keyframes, register_keyframes, register_prepared};
 use nalgebra::Isometry3;
 
 fn real(name: &str) -> PathBuf {
@@ -42,6 +45,14 @@ fn bench(c: &mut Criterion) {
     let cfg = RegisterConfig::standard();
     c.bench_function("register_pair_from_keyframes", |b| {
         b.iter(|| register_keyframes(&model, black_box(&kfs[0]), black_box(&kfs[1]), &cfg, &device).expect("registers"))
+    });
+    // The broker's case: both keyframes decoded and prepared once, when stored.
+    let prepared = prepare_keyframes(&model, &[&kfs[0], &kfs[1]], &cfg, &device).expect("prepares");
+    c.bench_function("register_pair_prepared_keyframes", |b| {
+        b.iter(|| {
+            register_prepared(&model, black_box(&prepared[0]), black_box(&prepared[1]), &cfg, &device)
+                .expect("registers")
+        })
     });
     let icp_cfg = IcpConfig::default();
     let mut group = c.benchmark_group("baseline");

@@ -8,8 +8,10 @@ use crate::codec::{Keyframe, QuantisedLatent};
 use crate::dem::Dem;
 use crate::model::{FinderNet, latents_to_vecs};
 
-/// Bits per latent code on the wire by default.
-pub const DEFAULT_BITS: u8 = 8;
+/// Bits per latent code on the wire by default: 6, the best point of the rate-distortion
+/// sweep in `docs/EVALUATION.md` (the same loop detection and closure accuracy as 8 bits
+/// on LUF-like sequence 4, with 28 % fewer bytes; 4 bits loses 2 points of closure success).
+pub const DEFAULT_BITS: u8 = 6;
 
 /// The keyframe of one scan with its latent quantised to `bits` bits (agent 0, sequence
 /// number 0, no stamp or odometry: the caller fills those in), and its DEM.

@@ -77,8 +77,8 @@ pub enum CodecError {
     /// Shorter than a header and checksum.
     #[error("message of {0} bytes is too short for a keyframe")]
     TooShort(usize),
-    /// Does not start with the keyframe magic.
-    #[error("not a findernet keyframe (bad magic)")]
+    /// Does not start with the magic of the expected message.
+    #[error("not a findernet message of this kind (bad magic)")]
     BadMagic,
     /// Written by an incompatible version.
     #[error("keyframe wire version {found}, this build reads version {supported}")]
@@ -123,6 +123,48 @@ pub enum CodecError {
     NonFinite(&'static str),
 }
 
+/// `magic`, [`WIRE_VERSION`], the postcard encoding of `body`, CRC-32 of all before it.
+pub(crate) fn frame(magic: &[u8; 4], body: &impl Serialize) -> Vec<u8> {
+    let mut out = magic.to_vec();
+    out.push(WIRE_VERSION);
+    out.extend(postcard::to_stdvec(body).expect("postcard encodes in memory"));
+    let crc = crc32fast::hash(&out);
+    out.extend(crc.to_le_bytes());
+    out
+}
+
+/// The body of a framed message, after the size, magic, version and checksum checks.
+pub(crate) fn unframe<T: serde::de::DeserializeOwned>(
+    magic: &[u8; 4],
+    bytes: &[u8],
+    max: usize,
+) -> Result<T, CodecError> {
+    if bytes.len() > max {
+        return Err(CodecError::TooLarge { len: bytes.len(), max });
+    }
+    if bytes.len() < magic.len() + 1 + 4 {
+        return Err(CodecError::TooShort(bytes.len()));
+    }
+    if &bytes[..4] != magic {
+        return Err(CodecError::BadMagic);
+    }
+    if bytes[4] != WIRE_VERSION {
+        return Err(CodecError::Version { found: bytes[4], supported: WIRE_VERSION });
+    }
+    let (content, tail) = bytes.split_at(bytes.len() - 4);
+    let expected = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
+    let actual = crc32fast::hash(content);
+    if expected != actual {
+        return Err(CodecError::Checksum { expected, actual });
+    }
+    let (body, rest): (T, &[u8]) =
+        postcard::take_from_bytes(&content[5..]).map_err(|e| CodecError::Malformed(e.to_string()))?;
+    if !rest.is_empty() {
+        return Err(CodecError::Malformed(format!("{} trailing bytes", rest.len())));
+    }
+    Ok(body)
+}
+
 impl Keyframe {
     /// Encode to wire bytes (the smaller of the unfiltered and row-delta payloads).
     pub fn encode(&self) -> Vec<u8> {
@@ -146,39 +188,12 @@ impl Keyframe {
             filter,
             payload,
         };
-        let mut out = MAGIC.to_vec();
-        out.push(WIRE_VERSION);
-        out.extend(postcard::to_stdvec(&body).expect("postcard encodes in memory"));
-        let crc = crc32fast::hash(&out);
-        out.extend(crc.to_le_bytes());
-        out
+        frame(MAGIC, &body)
     }
 
     /// Decode wire bytes strictly (see the module documentation).
     pub fn decode(bytes: &[u8]) -> Result<Self, CodecError> {
-        if bytes.len() > MAX_MESSAGE_BYTES {
-            return Err(CodecError::TooLarge { len: bytes.len(), max: MAX_MESSAGE_BYTES });
-        }
-        if bytes.len() < MAGIC.len() + 1 + 4 {
-            return Err(CodecError::TooShort(bytes.len()));
-        }
-        if &bytes[..4] != MAGIC {
-            return Err(CodecError::BadMagic);
-        }
-        if bytes[4] != WIRE_VERSION {
-            return Err(CodecError::Version { found: bytes[4], supported: WIRE_VERSION });
-        }
-        let (content, tail) = bytes.split_at(bytes.len() - 4);
-        let expected = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
-        let actual = crc32fast::hash(content);
-        if expected != actual {
-            return Err(CodecError::Checksum { expected, actual });
-        }
-        let (body, rest): (Body, &[u8]) =
-            postcard::take_from_bytes(&content[5..]).map_err(|e| CodecError::Malformed(e.to_string()))?;
-        if !rest.is_empty() {
-            return Err(CodecError::Malformed(format!("{} trailing bytes", rest.len())));
-        }
+        let body: Body = unframe(MAGIC, bytes, MAX_MESSAGE_BYTES)?;
         for (v, name) in [(body.roll, "roll"), (body.pitch, "pitch"), (body.ground_height, "ground height")] {
             if !v.is_finite() {
                 return Err(CodecError::NonFinite(name));

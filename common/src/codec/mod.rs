@@ -3,10 +3,14 @@
 //! - [`quantise`]: per-channel 8-bit quantisation of a latent, with an optional row-delta
 //!   filter that makes the bytes more compressible;
 //! - [`keyframe`]: the keyframe message an agent sends (header, canonical frame, quantised
-//!   latent compressed with zstd, CRC-32), and its strict decoder.
+//!   latent compressed with zstd, CRC-32), and its strict decoder;
+//! - [`reply`]: the loop reply the broker sends (the two keyframes, relative SE(3) pose,
+//!   distance, inliers).
 
 pub mod keyframe;
 pub mod quantise;
+pub mod reply;
 
 pub use keyframe::{CodecError, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
 pub use quantise::QuantisedLatent;
+pub use reply::{KeyframeId, LoopReply, MAX_REPLY_BYTES};

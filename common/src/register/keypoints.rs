@@ -143,7 +143,17 @@ fn harris(g: &Grid, cfg: &KeypointConfig, margin: f32) -> Vec<[f32; 2]> {
 /// pattern is turned by `-yaw`, so it covers the same ground as the reference's upright
 /// pattern.
 pub fn describe(smooth: &Grid, yaw: f32, cfg: &KeypointConfig) -> Features {
-    let points = harris(smooth, cfg, cfg.patch_radius * 0.5);
+    describe_points(smooth, detect(smooth, cfg), yaw, cfg)
+}
+
+/// Keypoints of a smoothed DEM (Harris corners far enough inside for a full pattern).
+pub fn detect(smooth: &Grid, cfg: &KeypointConfig) -> Vec<[f32; 2]> {
+    harris(smooth, cfg, cfg.patch_radius * 0.5)
+}
+
+/// Descriptors of given keypoints of a smoothed DEM, the pattern turned by `-yaw` (see
+/// [`describe`]).
+pub fn describe_points(smooth: &Grid, points: Vec<[f32; 2]>, yaw: f32, cfg: &KeypointConfig) -> Features {
     let (s, c) = yaw.sin_cos();
     let turn = |d: [f32; 2]| [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
     let pairs: Vec<([f32; 2], [f32; 2])> =

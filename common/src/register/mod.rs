@@ -23,7 +23,7 @@ use serde::Serialize;
 use crate::codec::Keyframe;
 use crate::model::{FinderNet, latent_tensor};
 use grid::Grid;
-use keypoints::{KeypointConfig, describe, match_features};
+use keypoints::{Features, KeypointConfig, describe_points, detect, match_features};
 use se2::{Se2, Se2Config, ransac_given_yaw, refine_dense};
 use se3::{GroundFrame, lift};
 
@@ -61,11 +61,11 @@ pub struct PlanarMatch {
 /// Time spent per stage (milliseconds).
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct Timings {
-    /// Dequantise and decode both latents.
+    /// Dequantise and decode both latents, smooth the DEMs and detect their keypoints.
     pub decode: f64,
     /// DYT yaw.
     pub dyt: f64,
-    /// Keypoints, descriptors, matching, RANSAC and the dense refinement.
+    /// The candidate's steered descriptors, matching, RANSAC and the dense refinement.
     pub planar: f64,
     /// Everything.
     pub total: f64,
@@ -116,19 +116,39 @@ pub enum RegisterError {
     },
 }
 
-/// Planar motion between two DEMs (heights in metres, `cells x cells`, `resolution` metres
-/// per cell), seeded by `yaw`: the rotation that turns DEM b onto DEM a.
-pub fn register_dems(
-    a: &Grid,
-    b: &Grid,
+/// A DEM made ready for registration: smoothed, with its keypoints and their upright
+/// descriptors (its side of a pair when it is the reference).
+#[derive(Clone, Debug)]
+pub struct PreparedDem {
+    /// The DEM smoothed by the keypoint configuration's sigma (heights in metres).
+    pub smooth: Grid,
+    /// Keypoints with upright descriptors.
+    pub upright: Features,
+}
+
+impl PreparedDem {
+    /// Smooth a DEM, detect its keypoints and describe them upright.
+    pub fn new(dem: &Grid, cfg: &RegisterConfig) -> Self {
+        let smooth = dem.blurred(cfg.keypoints.smooth_sigma);
+        let points = detect(&smooth, &cfg.keypoints);
+        let upright = describe_points(&smooth, points, 0.0, &cfg.keypoints);
+        Self { smooth, upright }
+    }
+}
+
+/// Planar motion between two prepared DEMs (`resolution` metres per cell), seeded by `yaw`:
+/// the rotation that turns DEM b onto DEM a. Only b's descriptors are computed here (steered
+/// by the yaw).
+pub fn register_prepared_dems(
+    a: &PreparedDem,
+    b: &PreparedDem,
     yaw: f32,
     resolution: f32,
     cfg: &RegisterConfig,
 ) -> Result<PlanarMatch, RegisterError> {
-    let (a, b) = (a.blurred(cfg.keypoints.smooth_sigma), b.blurred(cfg.keypoints.smooth_sigma));
-    let fa = describe(&a, 0.0, &cfg.keypoints);
-    let fb = describe(&b, yaw, &cfg.keypoints);
-    let matches = match_features(&fa, &fb, &cfg.keypoints);
+    let fa = &a.upright;
+    let fb = describe_points(&b.smooth, b.upright.points.clone(), yaw, &cfg.keypoints);
+    let matches = match_features(fa, &fb, &cfg.keypoints);
     let pa: Vec<[f32; 2]> = matches.iter().map(|&(i, _)| fa.points[i]).collect();
     let pb: Vec<[f32; 2]> = matches.iter().map(|&(_, j)| fb.points[j]).collect();
     let no_consensus =
@@ -138,12 +158,90 @@ pub fn register_dems(
     if inliers.len() < cfg.min_inliers {
         return Err(no_consensus(inliers.len()));
     }
-    let refined = refine_dense(&a, &b, motion, &cfg.se2);
+    let refined = refine_dense(&a.smooth, &b.smooth, motion, &cfg.se2);
     Ok(PlanarMatch {
         motion: Se2 { yaw: refined.yaw, t: [refined.t[0] * resolution, refined.t[1] * resolution] },
         inliers: inliers.len(),
         matches: matches.len(),
         keypoints: [fa.points.len(), fb.points.len()],
+    })
+}
+
+/// Planar motion between two DEMs (heights in metres, `cells x cells`, `resolution` metres
+/// per cell), seeded by `yaw`: the rotation that turns DEM b onto DEM a.
+pub fn register_dems(
+    a: &Grid,
+    b: &Grid,
+    yaw: f32,
+    resolution: f32,
+    cfg: &RegisterConfig,
+) -> Result<PlanarMatch, RegisterError> {
+    register_prepared_dems(&PreparedDem::new(a, cfg), &PreparedDem::new(b, cfg), yaw, resolution, cfg)
+}
+
+/// A keyframe made ready for registration, as a broker keeps it: its dequantised latent,
+/// its decoded and prepared DEM, and its canonical frame. Preparing once per keyframe
+/// takes the decoder out of the per-candidate cost.
+#[derive(Clone, Debug)]
+pub struct PreparedKeyframe {
+    /// The dequantised latent.
+    pub latent: Vec<f32>,
+    /// The decoded DEM, prepared.
+    pub dem: PreparedDem,
+    /// The canonical frame.
+    pub ground: GroundFrame,
+}
+
+/// Prepare keyframes (one batched decode); fails if a latent does not fit the model.
+pub fn prepare_keyframes(
+    model: &FinderNet,
+    keyframes: &[&Keyframe],
+    cfg: &RegisterConfig,
+    device: &Device,
+) -> Result<Vec<PreparedKeyframe>, RegisterError> {
+    let c = &model.config;
+    let expected = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
+    if let Some(k) = keyframes.iter().find(|k| k.latent.shape != expected) {
+        return Err(RegisterError::Shape { found: k.latent.shape, expected });
+    }
+    let latents: Vec<Vec<f32>> = keyframes.iter().map(|k| k.latent.dequantise()).collect();
+    let refs: Vec<&[f32]> = latents.iter().map(Vec::as_slice).collect();
+    let dems = decode_dems(model, &refs, device);
+    Ok(latents
+        .into_iter()
+        .zip(dems)
+        .zip(keyframes)
+        .map(|((latent, dem), k)| PreparedKeyframe {
+            latent,
+            dem: PreparedDem::new(&dem, cfg),
+            ground: ground_frame(k),
+        })
+        .collect())
+}
+
+/// Register prepared keyframe b onto prepared keyframe a (DYT yaw, keypoints, RANSAC,
+/// refinement, lift). The decode timing is zero: it happened in [`prepare_keyframes`].
+pub fn register_prepared(
+    model: &FinderNet,
+    a: &PreparedKeyframe,
+    b: &PreparedKeyframe,
+    cfg: &RegisterConfig,
+    device: &Device,
+) -> Result<Registration, RegisterError> {
+    let c = &model.config;
+    let start = Instant::now();
+    let yaw = model.yaw(latent_tensor(c, &[&a.latent], device), latent_tensor(c, &[&b.latent], device)).radians()[0];
+    let dyt = ms(start);
+    let t = Instant::now();
+    let planar = register_prepared_dems(&a.dem, &b.dem, yaw, c.dem.resolution, cfg)?;
+    let planar_ms = ms(t);
+    let m = planar.motion;
+    let transform = lift(&a.ground, &b.ground, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]);
+    Ok(Registration {
+        transform,
+        dyt_yaw: yaw,
+        planar,
+        timings: Timings { decode: 0.0, dyt, planar: planar_ms, total: ms(start) },
     })
 }
 
@@ -164,7 +262,7 @@ fn ms(since: Instant) -> f64 {
 }
 
 /// Register keyframe b onto keyframe a from what they carry: their quantised latents and
-/// canonical frames. No point cloud is read.
+/// canonical frames. No point cloud is read. (Prepare both, then [`register_prepared`].)
 pub fn register_keyframes(
     model: &FinderNet,
     a: &Keyframe,
@@ -173,30 +271,12 @@ pub fn register_keyframes(
     device: &Device,
 ) -> Result<Registration, RegisterError> {
     let start = Instant::now();
-    let c = &model.config;
-    let expected = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
-    for k in [a, b] {
-        if k.latent.shape != expected {
-            return Err(RegisterError::Shape { found: k.latent.shape, expected });
-        }
-    }
-    let (la, lb) = (a.latent.dequantise(), b.latent.dequantise());
-    let dems = decode_dems(model, &[&la, &lb], device);
+    let prepared = prepare_keyframes(model, &[a, b], cfg, device)?;
     let decode = ms(start);
-    let t = Instant::now();
-    let yaw = model.yaw(latent_tensor(c, &[&la], device), latent_tensor(c, &[&lb], device)).radians()[0];
-    let dyt = ms(t);
-    let t = Instant::now();
-    let planar = register_dems(&dems[0], &dems[1], yaw, c.dem.resolution, cfg)?;
-    let planar_ms = ms(t);
-    let m = planar.motion;
-    let transform = lift(&ground_frame(a), &ground_frame(b), m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]);
-    Ok(Registration {
-        transform,
-        dyt_yaw: yaw,
-        planar,
-        timings: Timings { decode, dyt, planar: planar_ms, total: ms(start) },
-    })
+    let mut r = register_prepared(model, &prepared[0], &prepared[1], cfg, device)?;
+    r.timings.decode = decode;
+    r.timings.total = ms(start);
+    Ok(r)
 }
 
 #[cfg(test)]
