@@ -79,7 +79,8 @@ fn train_then_eval_on_generated_sequences() {
 }
 
 /// `register --json` on the consecutive KITTI 00 pair 94/95: the transform maps 95 into 94
-/// within 0.3 m and 1 degree of the ground truth given with `--truth`, and every key is there.
+/// within 0.3 m and 1 degree of the ground truth given with `--truth`, and every key is there;
+/// `--refine` adds an ICP result on the raw clouds, reported separately.
 #[test]
 fn register_real_kitti_pair() {
     let dir = tempfile::tempdir().unwrap();
@@ -98,7 +99,15 @@ fn register_real_kitti_pair() {
     let (a, b) = (k.join("000094.bin"), k.join("000095.bin"));
     let v: serde_json::Value = serde_json::from_str(&run_ok(
         "findernet",
-        &["register", a.to_str().unwrap(), b.to_str().unwrap(), "--truth", truth.to_str().unwrap(), "--json"],
+        &[
+            "register",
+            a.to_str().unwrap(),
+            b.to_str().unwrap(),
+            "--truth",
+            truth.to_str().unwrap(),
+            "--refine",
+            "--json",
+        ],
     ))
     .unwrap();
     assert_eq!(v["transform"].as_array().unwrap().len(), 16);
@@ -107,6 +116,10 @@ fn register_real_kitti_pair() {
     }
     let (te, re) = (v["te_m"].as_f64().unwrap(), v["re_deg"].as_f64().unwrap());
     assert!(te <= 0.3 && re <= 1.0, "TE {te} m, RE {re} deg: {v}");
+    // ICP on the raw clouds, started there, is reported apart and lands closer still.
+    let refined = &v["refined"];
+    assert_eq!(refined["transform"].as_array().unwrap().len(), 16);
+    assert!(refined["te_m"].as_f64().unwrap() <= 0.1, "refined: {refined}");
 }
 
 /// `register` on a scan with no ground plane fails cleanly, naming the scan.

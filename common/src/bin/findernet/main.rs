@@ -188,6 +188,10 @@ enum Command {
         /// Write each scan's DEM and the DEM decoded from its keyframe as PNG here.
         #[arg(long)]
         dump: Option<PathBuf>,
+        /// Also refine with point-to-plane ICP on the raw clouds, started from the result
+        /// (reported separately under `refined`; the swarm has no raw clouds).
+        #[arg(long)]
+        refine: bool,
         /// Register this many times and report median stage timings (a quick benchmark).
         #[arg(long, default_value_t = 1)]
         repeat: usize,
@@ -316,9 +320,10 @@ fn main() -> Result<()> {
             let cfg = DecoderTrainConfig { epochs, batch, lr, occupied_weight, frame_step, seed };
             model_cmds::run_train_decoder(&seqs, model.as_deref(), &output, &cfg)
         }
-        Command::Register { scan_a, scan_b, format, model, truth, dump, repeat, bits, json } => {
+        Command::Register { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, json } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
-            let args = register_cmd::RegisterArgs { a: scan_a, b: scan_b, format, truth, dump, repeat, bits, json };
+            let args =
+                register_cmd::RegisterArgs { a: scan_a, b: scan_b, format, truth, dump, refine, repeat, bits, json };
             register_cmd::run_register(&model, &args, &findernet::register::RegisterConfig::standard())
         }
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),

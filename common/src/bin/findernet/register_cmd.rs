@@ -9,6 +9,7 @@ use burn::prelude::*;
 use nalgebra::Isometry3;
 use serde_json::json;
 
+use findernet::baseline::icp::{IcpConfig, icp};
 use findernet::cloud::CloudFormat;
 use findernet::cloud::poses::read_transform;
 use findernet::codec::Keyframe;
@@ -34,6 +35,8 @@ pub struct RegisterArgs {
     pub dump: Option<PathBuf>,
     /// Bits per latent code in the keyframes.
     pub bits: u8,
+    /// Also refine with point-to-plane ICP on the raw clouds, started from the result.
+    pub refine: bool,
     /// Repeat the registration this many times and report the median timings.
     pub repeat: usize,
     /// Print JSON.
@@ -51,6 +54,7 @@ pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig
     let started = Instant::now();
     let mut keyframes = Vec::new();
     let mut dems = Vec::new();
+    let mut clouds = Vec::new();
     for path in [&args.a, &args.b] {
         let cloud = load(path, args.format)?.cloud;
         let (kf, dem) = keyframe_of(model, &cloud, args.bits, &device).with_context(|| path.display().to_string())?;
@@ -58,6 +62,7 @@ pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig
         let wire = kf.encode();
         keyframes.push((Keyframe::decode(&wire).context("keyframe round trip")?, wire.len()));
         dems.push(dem);
+        clouds.push(cloud);
     }
     let encode_ms = started.elapsed().as_secs_f64() * 1e3;
     let (ka, kb) = (&keyframes[0].0, &keyframes[1].0);
@@ -88,6 +93,16 @@ pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig
     }
     let truth = args.truth.as_deref().map(read_transform).transpose()?;
     let err = truth.map(|t| errors(&reg.transform, &t));
+    // The swarm case has no raw clouds; here they are at hand, so ICP may polish the result.
+    let refined = if args.refine {
+        let t = Instant::now();
+        let r = icp(&clouds[1], &clouds[0], reg.transform, &IcpConfig::default())
+            .with_context(|| "ICP refinement: too few points or a degenerate scene")?;
+        Some((r, t.elapsed().as_secs_f64() * 1e3))
+    } else {
+        None
+    };
+    let refined_err = refined.as_ref().and_then(|(r, _)| truth.map(|t| errors(&r.transform, &t)));
     let p = &reg.planar;
     if args.json {
         let mut out = json!({
@@ -113,6 +128,19 @@ pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig
             out["te_m"] = json!(te);
             out["re_yaw_deg"] = json!(re_yaw);
             out["re_deg"] = json!(re);
+        }
+        if let Some((r, ms)) = &refined {
+            out["refined"] = json!({
+                "transform": row_major(&r.transform),
+                "icp_iterations": r.iterations,
+                "icp_correspondences": r.correspondences,
+                "icp_ms": ms,
+            });
+            if let Some((te, re_yaw, re)) = refined_err {
+                out["refined"]["te_m"] = json!(te);
+                out["refined"]["re_yaw_deg"] = json!(re_yaw);
+                out["refined"]["re_deg"] = json!(re);
+            }
         }
         println!("{out}");
         return Ok(());
@@ -143,6 +171,15 @@ pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig
     );
     if let Some((te, re_yaw, re)) = err {
         println!("against the given transform: TE {te:.3} m, RE {re:.3} deg (yaw only {re_yaw:.3} deg)");
+    }
+    if let Some((r, ms)) = &refined {
+        println!("refined by ICP on the raw clouds ({} iterations, {ms:.1} ms):", r.iterations);
+        for row in row_major(&r.transform).chunks(4) {
+            println!("  {:>10.5} {:>10.5} {:>10.5} {:>10.5}", row[0], row[1], row[2], row[3]);
+        }
+        if let Some((te, re_yaw, re)) = refined_err {
+            println!("refined, against the given transform: TE {te:.3} m, RE {re:.3} deg (yaw only {re_yaw:.3} deg)");
+        }
     }
     Ok(())
 }
