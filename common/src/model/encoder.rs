@@ -60,17 +60,17 @@ pub struct Decoder {
 
 impl Decoder {
     /// A decoder from `latent` channels with `hidden` channels inside (twice that at the
-    /// latent's resolution).
-    pub fn new(hidden: usize, latent: usize, device: &Device) -> Self {
+    /// latent's resolution) and `full` channels at the DEM's resolution.
+    pub fn new(hidden: usize, full: usize, latent: usize, device: &Device) -> Self {
         let up = |i, o| ConvTranspose2dConfig::new([i, o], [2, 2]).with_stride([2, 2]).init(device);
         let conv = |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Same).init(device);
         Self {
             expand: conv(latent, 2 * hidden),
             upsample1: up(2 * hidden, hidden),
             smooth1: conv(hidden, hidden),
-            upsample2: up(hidden, hidden),
-            smooth2: conv(hidden, hidden),
-            to_height: conv(hidden, 1),
+            upsample2: up(hidden, full),
+            smooth2: conv(full, full),
+            to_height: conv(full, 1),
             act: Relu::new(),
         }
     }

@@ -35,6 +35,10 @@ pub struct ModelConfig {
     pub height_scale: f32,
     /// Channels inside the encoder and decoder.
     pub hidden_channels: usize,
+    /// Channels of the decoder at the DEM's resolution (`None`: `hidden_channels`); the
+    /// decoder's cost is mostly there.
+    #[serde(default)]
+    pub decoder_channels: Option<usize>,
     /// Latent channels `C` (the latent is `C x cells/4 x cells/4`).
     pub latent_channels: usize,
     /// Angles of the DYT's polar map.
@@ -56,6 +60,7 @@ impl Default for ModelConfig {
             height_clip: 12.0,
             height_scale: 4.0,
             hidden_channels: 16,
+            decoder_channels: None,
             latent_channels: 4,
             polar_angles: 120,
             polar_radii: 16,
@@ -67,6 +72,11 @@ impl Default for ModelConfig {
 }
 
 impl ModelConfig {
+    /// Channels of the decoder at the DEM's resolution.
+    pub fn decoder_width(&self) -> usize {
+        self.decoder_channels.unwrap_or(self.hidden_channels)
+    }
+
     /// Side of the latent (cells / 4).
     pub fn latent_side(&self) -> usize {
         self.dem.cells / 4
@@ -112,7 +122,7 @@ impl FinderNet {
         let c = &config;
         Self {
             encoder: Encoder::new(c.hidden_channels, c.latent_channels, device),
-            decoder: Decoder::new(c.hidden_channels, c.latent_channels, device),
+            decoder: Decoder::new(c.hidden_channels, c.decoder_width(), c.latent_channels, device),
             head: DistanceHead::new(c.latent_channels, c.latent_side(), c.head_features, c.head_hidden, device),
             config,
         }

@@ -129,6 +129,9 @@ enum Command {
         /// Starting model folder; the shipped model by default.
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Decoder channels at the DEM's resolution (a new width starts the decoder afresh).
+        #[arg(long)]
+        decoder_channels: Option<usize>,
         /// Output folder (model.bpk, model.json, decoder_metrics.csv).
         #[arg(short, long)]
         output: PathBuf,
@@ -316,9 +319,20 @@ fn main() -> Result<()> {
             let tasks = eval_cmd::EvalTasks { place: !no_place, closure: !no_closure, closure_step, bits, only_ours };
             eval_cmd::run_eval(&seq, &model, out.as_deref(), json, cfg, tasks)
         }
-        Command::TrainDecoder { seqs, model, output, epochs, batch, lr, occupied_weight, frame_step, seed } => {
+        Command::TrainDecoder {
+            seqs,
+            model,
+            decoder_channels,
+            output,
+            epochs,
+            batch,
+            lr,
+            occupied_weight,
+            frame_step,
+            seed,
+        } => {
             let cfg = DecoderTrainConfig { epochs, batch, lr, occupied_weight, frame_step, seed };
-            model_cmds::run_train_decoder(&seqs, model.as_deref(), &output, &cfg)
+            model_cmds::run_train_decoder(&seqs, model.as_deref(), &output, decoder_channels, &cfg)
         }
         Command::Register { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, json } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;

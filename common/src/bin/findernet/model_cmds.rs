@@ -85,11 +85,23 @@ pub fn run_train(seqs: &[PathBuf], out: &Path, model_cfg: ModelConfig, cfg: Trai
 }
 
 /// `findernet train-decoder`.
-pub fn run_train_decoder(seqs: &[PathBuf], model: Option<&Path>, out: &Path, cfg: &DecoderTrainConfig) -> Result<()> {
+pub fn run_train_decoder(
+    seqs: &[PathBuf],
+    model: Option<&Path>,
+    out: &Path,
+    decoder_channels: Option<usize>,
+    cfg: &DecoderTrainConfig,
+) -> Result<()> {
     let device = burn::prelude::Device::flex().autodiff();
-    let (model, fresh) = findernet::model::weights::load_for_decoder_training(model, &device)?;
+    let (mut model, fresh) = findernet::model::weights::load_for_decoder_training(model, &device)?;
     if fresh {
         println!("the starting weights have an earlier decoder: it starts from scratch");
+    }
+    if let Some(d) = decoder_channels.filter(|&d| d != model.config.decoder_width()) {
+        println!("decoder with {d} channels at full resolution: it starts from scratch");
+        model.config.decoder_channels = Some(d);
+        let c = &model.config;
+        model.decoder = findernet::model::encoder::Decoder::new(c.hidden_channels, d, c.latent_channels, &device);
     }
     let mut sets = Vec::new();
     for dir in seqs {
