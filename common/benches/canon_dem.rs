@@ -3,23 +3,17 @@
 //! Run: `cargo bench -p findernet --bench canon_dem`. The scan comes from
 //! `$FINDERNET_REAL_DATA` or `../shared/data/real` beside the repository.
 
+mod support;
+
 use std::hint::black_box;
-use std::path::PathBuf;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use findernet::canon::canonicalise;
 use findernet::cloud::read_cloud;
 use findernet::dem::{Dem, DemConfig};
 
-fn real_scan() -> PathBuf {
-    let root = std::env::var_os("FINDERNET_REAL_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into());
-    root.join("kitti00_samples/000094.bin")
-}
-
 fn bench(c: &mut Criterion) {
-    let path = real_scan();
+    let path = support::kitti_sample("000094.bin");
     let cloud = read_cloud(&path).unwrap_or_else(|e| panic!("{e}")).cloud;
     let cfg = DemConfig::default();
     let canon = canonicalise(&cloud).expect("KITTI scan has ground");

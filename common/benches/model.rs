@@ -7,8 +7,9 @@
 //! and their rotations by the DYT's rotation sampler: the index and re-ranking costs do not
 //! depend on what the latents show).
 
+mod support;
+
 use std::hint::black_box;
-use std::path::PathBuf;
 
 use burn::prelude::*;
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -19,13 +20,6 @@ use findernet::index::{KEY_DIM, KeyIndex, ring_key};
 use findernet::model::dyt::rotate;
 use findernet::model::{latent_tensor, latents_to_vecs, weights};
 
-fn real(name: &str) -> PathBuf {
-    let root = std::env::var_os("FINDERNET_REAL_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into());
-    root.join("kitti00_samples").join(name)
-}
-
 fn bench(c: &mut Criterion) {
     let device = Device::flex();
     let model = weights::embedded(&device).expect("shipped model loads");
@@ -33,7 +27,7 @@ fn bench(c: &mut Criterion) {
     let dems: Vec<Vec<f32>> = ["000094.bin", "000095.bin", "000198.bin", "000199.bin"]
         .iter()
         .map(|f| {
-            let scan = read_cloud(&real(f)).expect("real scan").cloud;
+            let scan = read_cloud(&support::kitti_sample(f)).expect("real scan").cloud;
             Dem::from_scan(&scan, &canonicalise(&scan).expect("ground"), cfg.dem).data
         })
         .collect();

@@ -8,8 +8,9 @@
 //! Run: `cargo bench --workspace --bench register`. Uses the shipped model and the real
 //! KITTI 00 pair 94/95.
 
+mod support;
+
 use std::hint::black_box;
-use std::path::PathBuf;
 
 use burn::prelude::*;
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -21,18 +22,13 @@ use findernet::pipeline::keyframe_of;
 use findernet::register::{RegisterConfig, prepare_keyframes, register_keyframes, register_prepared};
 use nalgebra::Isometry3;
 
-fn real(name: &str) -> PathBuf {
-    let root = std::env::var_os("FINDERNET_REAL_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into());
-    root.join("kitti00_samples").join(name)
-}
-
 fn bench(c: &mut Criterion) {
     let device = Device::flex();
     let model = weights::embedded(&device).expect("shipped model loads");
-    let clouds: Vec<_> =
-        ["000094.bin", "000095.bin"].iter().map(|f| read_cloud(&real(f)).expect("real scan").cloud).collect();
+    let clouds: Vec<_> = ["000094.bin", "000095.bin"]
+        .iter()
+        .map(|f| read_cloud(&support::kitti_sample(f)).expect("real scan").cloud)
+        .collect();
     let kfs: Vec<Keyframe> = clouds
         .iter()
         .map(|cl| {
@@ -42,7 +38,7 @@ fn bench(c: &mut Criterion) {
             .expect("round trip")
         })
         .collect();
-    let cfg = RegisterConfig::standard();
+    let cfg = RegisterConfig::default();
     c.bench_function("register_pair_from_keyframes", |b| {
         b.iter(|| register_keyframes(&model, black_box(&kfs[0]), black_box(&kfs[1]), &cfg, &device).expect("registers"))
     });

@@ -28,7 +28,7 @@ use se2::{Se2, Se2Config, ransac_given_yaw, refine_dense};
 use se3::{GroundFrame, lift};
 
 /// All registration settings.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct RegisterConfig {
     /// Detector, descriptor and matching.
     pub keypoints: KeypointConfig,
@@ -38,10 +38,10 @@ pub struct RegisterConfig {
     pub min_inliers: usize,
 }
 
-impl RegisterConfig {
-    /// The defaults with at least 6 inliers required.
-    pub fn standard() -> Self {
-        Self { min_inliers: 6, ..Self::default() }
+impl Default for RegisterConfig {
+    /// The default keypoint and RANSAC settings, with at least 6 inliers required.
+    fn default() -> Self {
+        Self { keypoints: KeypointConfig::default(), se2: Se2Config::default(), min_inliers: 6 }
     }
 }
 

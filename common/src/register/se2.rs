@@ -137,10 +137,10 @@ pub fn refine_dense(a: &Grid, b: &Grid, m: Se2, cfg: &Se2Config) -> Se2 {
         return m;
     }
     // The cells that take part are fixed once, so every iteration minimises the same sum.
+    let (s, c) = m.yaw.sin_cos();
     let cells: Vec<(f32, [f32; 2])> = (0..a.n * a.n)
         .filter_map(|i| {
             let (va, xy) = (a.data[i], a.cell_xy(i / a.n, i % a.n));
-            let (s, c) = m.yaw.sin_cos();
             let (dx, dy) = (xy[0] - m.t[0], xy[1] - m.t[1]);
             let vb = b.sample(c * dx + s * dy, -s * dx + c * dy);
             (va > 0.05 || vb > 0.05).then_some((va, xy))

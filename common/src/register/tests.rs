@@ -29,7 +29,7 @@ fn kitti00_truth(i: usize, j: usize) -> Isometry3<f64> {
 fn register(model: &FinderNet, a: &std::path::Path, b: &std::path::Path) -> (Isometry3<f64>, usize) {
     let device = Device::flex();
     let (ka, kb) = (wire_keyframe(model, a, &device), wire_keyframe(model, b, &device));
-    let r = register_keyframes(model, &ka, &kb, &RegisterConfig::standard(), &device).unwrap();
+    let r = register_keyframes(model, &ka, &kb, &RegisterConfig::default(), &device).unwrap();
     (r.transform, r.planar.inliers)
 }
 
@@ -51,7 +51,7 @@ fn kitti_consecutive_pairs_register_from_latents() {
     let device = Device::flex();
     let (ka, kb) = (wire_keyframe(&model, &f(94), &device), wire_keyframe(&model, &f(198), &device));
     let cross =
-        register_keyframes(&model, &ka, &kb, &RegisterConfig::standard(), &device).map_or(0, |r| r.planar.inliers);
+        register_keyframes(&model, &ka, &kb, &RegisterConfig::default(), &device).map_or(0, |r| r.planar.inliers);
     assert!(true_inliers.iter().all(|&n| n >= 2 * cross.max(3)), "true pairs {true_inliers:?}, cross pair {cross}");
 }
 
@@ -76,6 +76,6 @@ fn wrong_latent_shape_is_an_error() {
     let ka = wire_keyframe(&model, &dir.join("000094.bin"), &device);
     let mut kb = ka.clone();
     kb.latent = crate::codec::QuantisedLatent::quantise(&[0.0; 4 * 16 * 16], [4, 16, 16]);
-    let err = register_keyframes(&model, &ka, &kb, &RegisterConfig::standard(), &device).unwrap_err();
+    let err = register_keyframes(&model, &ka, &kb, &RegisterConfig::default(), &device).unwrap_err();
     assert!(err.to_string().contains("[4, 16, 16]") && err.to_string().contains("[4, 32, 32]"), "{err}");
 }

@@ -102,7 +102,7 @@ pub fn evaluate_closure(
     let truth: Vec<Isometry3<f64>> = pairs.iter().map(|&(i, j)| poses[i].inverse() * poses[j]).collect();
     bar.set_length(pairs.len() as u64);
     let device = Device::flex();
-    let cfg = RegisterConfig::standard();
+    let cfg = RegisterConfig::default();
     let no_refine =
         RegisterConfig { se2: findernet::register::se2::Se2Config { refine_iterations: 0, ..cfg.se2 }, ..cfg };
     let reg = |c: &RegisterConfig, i: usize, j: usize| {

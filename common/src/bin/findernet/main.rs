@@ -338,7 +338,7 @@ fn main() -> Result<()> {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
             let args =
                 register_cmd::RegisterArgs { a: scan_a, b: scan_b, format, truth, dump, refine, repeat, bits, json };
-            register_cmd::run_register(&model, &args, &findernet::register::RegisterConfig::standard())
+            register_cmd::run_register(&model, &args, &findernet::register::RegisterConfig::default())
         }
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
     }
