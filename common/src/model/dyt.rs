@@ -75,7 +75,8 @@ fn standardise(p: Tensor<4>) -> Tensor<4> {
     let [n, c, r, a] = p.dims();
     let flat = p.reshape([n, c * r * a]);
     let centred = flat.clone() - flat.mean_dim(1);
-    let norm = centred.clone().square().sum_dim(1).sqrt().add_scalar(1e-6);
+    // eps inside the root: a constant map (a dead latent) must give a finite gradient, not NaN.
+    let norm = centred.clone().square().sum_dim(1).add_scalar(1e-12).sqrt();
     (centred / norm).reshape([n, c, r, a])
 }
 
@@ -99,7 +100,7 @@ pub fn estimate_yaw(query_polar: Tensor<4>, cand_polar: Tensor<4>, temperature: 
     let angles = Tensor::<1, Int>::arange(0..a as i64, &device).float().mul_scalar(std::f32::consts::TAU / a as f32);
     let cx = (probs.clone() * angles.clone().cos().unsqueeze::<2>()).sum_dim(1).squeeze_dim::<1>(1);
     let sx = (probs.clone() * angles.sin().unsqueeze::<2>()).sum_dim(1).squeeze_dim::<1>(1);
-    let norm = (cx.clone().square() + sx.clone().square()).sqrt().add_scalar(1e-6);
+    let norm = (cx.clone().square() + sx.clone().square()).add_scalar(1e-12).sqrt();
     YawEstimate { cos: cx / norm.clone(), sin: sx / norm, probs }
 }
 

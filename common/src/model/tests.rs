@@ -10,6 +10,17 @@ use crate::canon::canonicalise;
 use crate::dem::{Dem, DemConfig};
 use crate::demcache::{DemSet, FrameCanon};
 
+/// burn's random source is one global: tests that seed it and then draw from it (model
+/// initialisation, training) hold this lock so parallel tests cannot interleave their draws.
+static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// A freshly initialised model, the same for the same seed whatever other tests run.
+fn seeded_model(cfg: ModelConfig, device: &Device, seed: u64) -> FinderNet {
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    device.seed(seed);
+    FinderNet::new(cfg, device)
+}
+
 fn small_config() -> ModelConfig {
     ModelConfig {
         dem: DemConfig { cells: 64, resolution: 0.8, max_height: 25.5 },
@@ -67,8 +78,7 @@ fn rotation_sampler_matches_scan_rotation() {
 fn dyt_recovers_known_rotation_within_one_bin() {
     let cfg = small_config();
     let device = Device::flex();
-    device.seed(3);
-    let model = FinderNet::new(cfg.clone(), &device);
+    let model = seeded_model(cfg.clone(), &device, 3);
     let dems = real_dems(cfg.dem);
     let z = model.encode(model.dem_tensor(&[&dems[0]], &device));
     for yaw in [-2.9f32, -1.3, -0.2, 0.05, 0.9, 2.2, 3.1] {
@@ -86,9 +96,8 @@ fn dyt_recovers_known_rotation_within_one_bin() {
 fn gradient_reaches_yaw_and_encoder() {
     let cfg = small_config();
     let device = Device::flex().autodiff();
-    device.seed(4);
     let dems = real_dems(cfg.dem);
-    let model = FinderNet::new(cfg.clone(), &device);
+    let model = seeded_model(cfg.clone(), &device, 4);
     // d yaw / d latent.
     let zq = model.encode(model.dem_tensor(&[&dems[0]], &device)).detach().require_grad();
     let zc = model.encode(model.dem_tensor(&[&dems[2]], &device)).detach();
@@ -99,7 +108,7 @@ fn gradient_reaches_yaw_and_encoder() {
     );
     let grads = y.sin.sum().backward();
     let g = values(zq.grad(&grads).expect("latent has a gradient").abs().sum());
-    assert!(g[0] > 0.0, "yaw does not depend on the latent");
+    assert!(g[0].is_finite() && g[0] > 0.0, "yaw does not depend on the latent: |grad| {}", g[0]);
     // d distance / d encoder weights.
     let x = model.dem_tensor(&[&dems[0], &dems[3]], &device);
     let z = model.encode(x);
@@ -109,14 +118,33 @@ fn gradient_reaches_yaw_and_encoder() {
     assert!(gw > 0.0, "no gradient reaches the encoder");
 }
 
+/// A constant latent (a dead encoder output, or a featureless DEM) gives a finite yaw and a
+/// finite gradient: the correlation normalisation must not take the root of zero.
+#[test]
+fn constant_latent_gives_finite_yaw_gradient() {
+    let cfg = small_config();
+    let device = Device::flex().autodiff();
+    let [c, n] = [cfg.latent_channels, cfg.latent_side()];
+    let zq = Tensor::<4>::zeros([1, c, n, n], &device).require_grad();
+    let zc = Tensor::<4>::ones([1, c, n, n], &device);
+    let y = estimate_yaw(
+        to_polar(zq.clone(), cfg.polar_radii, cfg.polar_angles),
+        to_polar(zc, cfg.polar_radii, cfg.polar_angles),
+        cfg.dyt_temperature,
+    );
+    assert!(values(y.sin.clone())[0].is_finite() && values(y.cos.clone())[0].is_finite());
+    let grads = (y.sin.sum() + y.cos.sum()).backward();
+    let g = values(zq.grad(&grads).expect("latent has a gradient").abs().sum());
+    assert!(g[0].is_finite(), "gradient of a constant latent is {}", g[0]);
+}
+
 /// Saved and reloaded weights give identical distances.
 #[test]
 fn save_and_reload_give_identical_distances() {
     let cfg = small_config();
     let device = Device::flex();
-    device.seed(5);
     let dems = real_dems(cfg.dem);
-    let model = FinderNet::new(cfg, &device);
+    let model = seeded_model(cfg, &device, 5);
     let score = |m: &FinderNet| {
         let z = m.encode(m.dem_tensor(&[&dems[0], &dems[1], &dems[2]], &device));
         values(m.pair(z.clone().narrow(0, 0, 2), z.narrow(0, 1, 2)).distance)
@@ -146,6 +174,7 @@ fn tiny_training_run_lowers_the_loss() {
     let dir = tempfile::tempdir().unwrap();
     let sets = [set];
     let data = TrainData { sets: &sets, train: &triplets, val: &triplets };
+    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let (_, history) = train(cfg, &data, &tc, dir.path(), false, &mut |_, _, _, _| {}).unwrap();
     let (first, last) = (history[0].loss, history.last().unwrap().loss);
     assert!(last < first * 0.9, "loss {first} -> {last}");
