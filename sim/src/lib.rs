@@ -1,4 +1,5 @@
-//! findernet-sim: a LUF-like synthetic world, a 6-DOF LiDAR simulator and a dataset writer.
+//! findernet-sim: a LUF-like synthetic world, a 6-DOF LiDAR simulator, a dataset writer and
+//! the swarm orchestrator.
 //!
 //! - [`world`]: seeded procedural towns (terrain, roads, buildings, trees, poles, walls,
 //!   parked cars) baked into one parry3d triangle mesh;
@@ -6,11 +7,13 @@
 //! - [`trajectory`]: quadrotor flights with revisits, ground vehicles on recorded paths;
 //! - [`sequence`]: the LUF-like sequence presets 1-4 and revisit statistics;
 //! - [`writer`]: KITTI-layout output with metadata;
-//! - [`render`]: a top-down PNG of a world and its trajectories.
+//! - [`render`]: a top-down PNG of a world and its trajectories;
+//! - [`swarm`]: a broker and agent processes on one world, and the swarm report.
 
 pub mod lidar;
 pub mod render;
 pub mod sequence;
+pub mod swarm;
 pub mod trajectory;
 pub mod world;
 pub mod writer;

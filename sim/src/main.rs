@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use findernet::cloud::{PoseFile, read_kitti_calib_tr, read_kitti_poses, velo_poses_from_cam};
 use findernet_sim::render::render_world;
 use findernet_sim::sequence::{LUF_AGENTS, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf};
+use findernet_sim::swarm::{SwarmConfig, generate_datasets, report, run_processes};
 use findernet_sim::writer::write_kitti_layout;
 
 /// Synthetic worlds and 6-DOF LiDAR sequences for findernet.
@@ -68,6 +69,44 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run a swarm: generate one world with N quadrotors, start the broker and one agent
+    /// process per quadrotor on this machine (iceoryx2 shared memory), and report bytes on
+    /// the wire, loops found against ground truth, pose errors, latency, CPU and memory.
+    Swarm {
+        /// Quadrotors (agent processes), 1-4.
+        #[arg(long, default_value_t = 4)]
+        agents: usize,
+        /// LUF-like world (sequence number 1-4; 4 is the test world).
+        #[arg(long, default_value_t = 4)]
+        seq: u32,
+        /// Seconds of keyframes each agent publishes.
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// Keyframes per second per agent.
+        #[arg(long, default_value_t = 2.0)]
+        rate: f64,
+        /// A keyframe every n-th scan (scans are 0.2 s of flight apart).
+        #[arg(long, default_value_t = 2)]
+        keyframe_every: usize,
+        /// Sensor preset instead of the world's own (os0-64, os1-64, hdl64 = KITTI geometry).
+        #[arg(long)]
+        sensor: Option<String>,
+        /// Output folder: datasets (reused when complete), database, logs, report.json, report.svg.
+        #[arg(long, default_value = "runs/swarm")]
+        out: PathBuf,
+        /// Folder of findernet-agent and findernet-broker (default: next to this program).
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+        /// Extra argument for the broker (repeatable), e.g. --broker-arg=--min-inliers=15.
+        #[arg(long = "broker-arg", allow_hyphen_values = true)]
+        broker_args: Vec<String>,
+        /// A found loop is correct when its keyframes are at most this far apart (m).
+        #[arg(long, default_value_t = 10.0)]
+        true_radius: f64,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Draw a LUF-like world from above with the routes of its quadrotors.
     World {
         /// LUF-like sequence number (1-4).
@@ -111,6 +150,26 @@ fn main() -> Result<()> {
                     .with_context(|| format!("--sensor {name}: presets are {:?}", findernet_sim::lidar::PRESETS))?;
             }
             generate(&spec, agent, &out, frames, recorded, json)
+        }
+        Command::Swarm {
+            agents,
+            seq,
+            duration,
+            rate,
+            keyframe_every,
+            sensor,
+            out,
+            bin_dir,
+            broker_args,
+            true_radius,
+            json,
+        } => {
+            let bin_dir = match bin_dir {
+                Some(d) => d,
+                None => std::env::current_exe()?.parent().context("program folder")?.to_path_buf(),
+            };
+            let cfg = SwarmConfig { agents, seq, duration, rate, keyframe_every, sensor, out, bin_dir, broker_args };
+            run_swarm(&cfg, true_radius, json)
         }
         Command::World { seq, output, mpp } => {
             let spec = luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 4"))?;
@@ -183,6 +242,40 @@ fn generate(
             stats.opposite_heading,
             100.0 * stats.opposite_heading as f64 / stats.revisit_frames.max(1) as f64
         );
+    }
+    Ok(())
+}
+
+fn run_swarm(cfg: &SwarmConfig, true_radius: f64, json: bool) -> Result<()> {
+    std::fs::create_dir_all(&cfg.out).with_context(|| cfg.out.display().to_string())?;
+    let bar = ProgressBar::new(0).with_style(
+        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} scans [{elapsed_precise} < {eta_precise}]")
+            .expect("valid template"),
+    );
+    let datasets = generate_datasets(cfg, &|a, k, n| {
+        bar.set_length(n as u64);
+        bar.set_message(format!("scans of quadrotor {a}"));
+        bar.set_position(k as u64);
+    })?;
+    bar.finish_and_clear();
+    eprintln!("running the broker and {} agents ({} keyframes/s each for {} s)", cfg.agents, cfg.rate, cfg.duration);
+    let files = run_processes(cfg, &datasets)?;
+    // The broker's default: its own recent keyframes are not loop candidates for an agent.
+    let own_recent = findernet_broker::places::PlaceConfig::default().own_recent;
+    let r = report::build(
+        &files,
+        own_recent,
+        true_radius,
+        findernet::eval::loops::LoopProtocol::default().positive_radius,
+    )?;
+    let json_text = serde_json::to_string_pretty(&r)?;
+    std::fs::write(cfg.out.join("report.json"), &json_text)?;
+    std::fs::write(cfg.out.join("report.svg"), report::svg(&files, &r)?)?;
+    if json {
+        println!("{json_text}");
+    } else {
+        print!("{}", report::text(&r));
+        println!("report: {} and {}", cfg.out.join("report.json").display(), cfg.out.join("report.svg").display());
     }
     Ok(())
 }

@@ -1,9 +1,11 @@
-//! Integration tests: they run the real `findernet` and `findernet-sim` executables.
+//! Integration tests: they run the real `findernet`, `findernet-sim`, `findernet-agent` and
+//! `findernet-broker` executables.
 //!
 //! The executables must be built first (`cargo build --workspace --bins`, which `.ci/run`
 //! does); the tests look for them beside the test binary's target folder.
 
 mod cli_scan;
 mod model_cli;
+mod service;
 mod sim_cli;
 mod util;

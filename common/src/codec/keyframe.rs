@@ -47,7 +47,7 @@ enum Filter {
     RowDelta,
 }
 
-#[derive(Serialize, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 struct Body {
     agent: u32,
     seq: u64,
@@ -123,14 +123,64 @@ pub enum CodecError {
     NonFinite(&'static str),
 }
 
+/// Bytes of a framed message around a body of `body_len` bytes: magic, version, CRC.
+const FRAMING_BYTES: usize = 4 + 1 + 4;
+
+/// Length of the postcard encoding of `body`.
+fn body_len(body: &impl Serialize) -> usize {
+    postcard::serialize_with_flavor(body, postcard::ser_flavors::Size::default()).expect("postcard sizes in memory")
+}
+
+/// Write `magic`, [`WIRE_VERSION`], the postcard encoding of `body` and the CRC-32 of all
+/// before it into `out`, which must be exactly `body_len + FRAMING_BYTES` long.
+fn write_frame(magic: &[u8; 4], body: &impl Serialize, out: &mut [u8]) {
+    let (content, crc) = out.split_at_mut(out.len() - 4);
+    content[..4].copy_from_slice(magic);
+    content[4] = WIRE_VERSION;
+    let used = postcard::to_slice(body, &mut content[5..]).expect("the buffer has the body's size").len();
+    assert_eq!(used + 5, content.len(), "frame buffer of the body's size");
+    crc.copy_from_slice(&crc32fast::hash(content).to_le_bytes());
+}
+
 /// `magic`, [`WIRE_VERSION`], the postcard encoding of `body`, CRC-32 of all before it.
 pub(crate) fn frame(magic: &[u8; 4], body: &impl Serialize) -> Vec<u8> {
-    let mut out = magic.to_vec();
-    out.push(WIRE_VERSION);
-    out.extend(postcard::to_stdvec(body).expect("postcard encodes in memory"));
-    let crc = crc32fast::hash(&out);
-    out.extend(crc.to_le_bytes());
+    let mut out = vec![0; body_len(body) + FRAMING_BYTES];
+    write_frame(magic, body, &mut out);
     out
+}
+
+/// A keyframe compressed for the wire, with its exact size known before it is written, so a
+/// transport can loan a buffer of that size (a shared-memory sample) and have the message
+/// written straight into it.
+#[derive(Debug)]
+pub struct EncodedKeyframe {
+    body: Body,
+    body_len: usize,
+}
+
+impl EncodedKeyframe {
+    /// Size on the wire (bytes, headers and checksum included).
+    pub fn len(&self) -> usize {
+        self.body_len + FRAMING_BYTES
+    }
+
+    /// Whether the message is empty (never: it has at least its framing).
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// Write the message into `out`, which must be exactly [`EncodedKeyframe::len`] long.
+    pub fn write_to(&self, out: &mut [u8]) {
+        assert_eq!(out.len(), self.len(), "buffer of the keyframe's wire size");
+        write_frame(MAGIC, &self.body, out);
+    }
+
+    /// The message as a new vector.
+    pub fn to_vec(&self) -> Vec<u8> {
+        let mut out = vec![0; self.len()];
+        self.write_to(&mut out);
+        out
+    }
 }
 
 /// The body of a framed message, after the size, magic, version and checksum checks.
@@ -168,6 +218,11 @@ pub(crate) fn unframe<T: serde::de::DeserializeOwned>(
 impl Keyframe {
     /// Encode to wire bytes (the smaller of the unfiltered and row-delta payloads).
     pub fn encode(&self) -> Vec<u8> {
+        self.encoded().to_vec()
+    }
+
+    /// Compress for the wire without writing the message yet (see [`EncodedKeyframe`]).
+    pub fn encoded(&self) -> EncodedKeyframe {
         let width = self.latent.shape[2] as usize;
         let plain = zstd::bulk::compress(&self.latent.codes, ZSTD_LEVEL).expect("zstd compresses in memory");
         let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&self.latent.codes, width), ZSTD_LEVEL)
@@ -188,7 +243,7 @@ impl Keyframe {
             filter,
             payload,
         };
-        frame(MAGIC, &body)
+        EncodedKeyframe { body_len: body_len(&body), body }
     }
 
     /// Decode wire bytes strictly (see the module documentation).
@@ -265,6 +320,18 @@ mod tests {
         let mut four = sample();
         four.latent = QuantisedLatent::quantise_bits(&four.latent.dequantise(), [4, 8, 8], 4);
         assert_eq!(Keyframe::decode(&four.encode()).unwrap(), four);
+    }
+
+    /// The size announced before writing is the size written, and writing in place into a
+    /// dirty buffer (as a loaned sample may be) gives the same bytes as `encode`.
+    #[test]
+    fn encoded_size_is_known_before_writing_in_place() {
+        let k = sample();
+        let enc = k.encoded();
+        let mut buf = vec![0xAB; enc.len()];
+        enc.write_to(&mut buf);
+        assert_eq!(buf, k.encode());
+        assert_eq!(Keyframe::decode(&buf).unwrap(), k);
     }
 
     /// A code wider than the message's bit width is refused (the CRC is recomputed so only

@@ -180,6 +180,14 @@ impl FinderNet {
 #[cfg(test)]
 mod tests;
 
+/// burn's random source is one global: tests that seed it and then draw from it (model
+/// initialisation, training) hold this lock so parallel tests cannot interleave their draws.
+#[cfg(test)]
+pub(crate) fn test_rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Latent tensor `[N, C, h, w]` from flat latents of `config.latent_len()` values each.
 pub fn latent_tensor(config: &ModelConfig, latents: &[&[f32]], device: &Device) -> Tensor<4> {
     let s = config.latent_side();

@@ -10,13 +10,9 @@ use crate::canon::canonicalise;
 use crate::dem::{Dem, DemConfig};
 use crate::demcache::{DemSet, FrameCanon};
 
-/// burn's random source is one global: tests that seed it and then draw from it (model
-/// initialisation, training) hold this lock so parallel tests cannot interleave their draws.
-static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// A freshly initialised model, the same for the same seed whatever other tests run.
 fn seeded_model(cfg: ModelConfig, device: &Device, seed: u64) -> FinderNet {
-    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _guard = super::test_rng_lock();
     device.seed(seed);
     FinderNet::new(cfg, device)
 }
@@ -174,7 +170,7 @@ fn tiny_training_run_lowers_the_loss() {
     let dir = tempfile::tempdir().unwrap();
     let sets = [set];
     let data = TrainData { sets: &sets, train: &triplets, val: &triplets };
-    let _guard = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _guard = super::test_rng_lock();
     let (_, history) = train(cfg, &data, &tc, dir.path(), false, &mut |_, _, _, _| {}).unwrap();
     let (first, last) = (history[0].loss, history.last().unwrap().loss);
     assert!(last < first * 0.9, "loss {first} -> {last}");

@@ -58,41 +58,59 @@ pub fn load_or_embedded(dir: Option<&Path>, device: &Device) -> Result<FinderNet
 
 /// Save `model` into `dir` (created if needed).
 pub fn save(model: &FinderNet, dir: &Path) -> Result<(), WeightsError> {
+    save_module(model, &model.config, dir, "model")
+}
+
+/// Save any module as `<dir>/<stem>.json` (its configuration) and `<dir>/<stem>.bpk`.
+pub fn save_module<M: Module>(
+    module: &M,
+    config: &impl serde::Serialize,
+    dir: &Path,
+    stem: &str,
+) -> Result<(), WeightsError> {
     let io = |p: &Path| {
         let path = p.display().to_string();
         move |source| WeightsError::Io { path, source }
     };
     std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let cfg_path = dir.join("model.json");
-    let json = serde_json::to_string_pretty(&model.config).expect("config serialises");
+    let cfg_path = dir.join(format!("{stem}.json"));
+    let json = serde_json::to_string_pretty(config).expect("config serialises");
     std::fs::write(&cfg_path, json + "\n").map_err(io(&cfg_path))?;
-    let bpk = dir.join("model.bpk");
-    model
+    let bpk = dir.join(format!("{stem}.bpk"));
+    module
         .clone()
         .into_record()
         .save(&bpk)
         .map_err(|e| WeightsError::Record { path: bpk.display().to_string(), message: format!("{e:?}") })
 }
 
+/// The bytes of `<dir>/<stem>.json` and `<dir>/<stem>.bpk`, and the weights' path for errors.
+pub fn read_module_files(dir: &Path, stem: &str) -> Result<(Vec<u8>, Vec<u8>, String), WeightsError> {
+    let read = |p: std::path::PathBuf| {
+        std::fs::read(&p).map_err(|source| WeightsError::Io { path: p.display().to_string(), source })
+    };
+    let bpk = dir.join(format!("{stem}.bpk"));
+    Ok((read(dir.join(format!("{stem}.json")))?, read(bpk.clone())?, bpk.display().to_string()))
+}
+
+/// Load burnpack `weights` into a freshly built module; `name` labels errors.
+pub fn load_weights<M: Module>(fresh: M, weights: &[u8], name: &str) -> Result<M, WeightsError> {
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(weights.to_vec()))
+        .map_err(|e| WeightsError::Record { path: name.into(), message: format!("{e:?}") })?;
+    fresh.try_load_record(record).map_err(|e| WeightsError::Record { path: name.into(), message: format!("{e:?}") })
+}
+
 /// Load a model saved by [`save`] onto `device`.
 pub fn load(dir: &Path, device: &Device) -> Result<FinderNet, WeightsError> {
-    let cfg_path = dir.join("model.json");
-    let json =
-        std::fs::read(&cfg_path).map_err(|source| WeightsError::Io { path: cfg_path.display().to_string(), source })?;
-    let bpk = dir.join("model.bpk");
-    let weights = std::fs::read(&bpk).map_err(|source| WeightsError::Io { path: bpk.display().to_string(), source })?;
-    from_bytes(&json, &weights, &bpk.display().to_string(), device)
+    let (json, weights, name) = read_module_files(dir, "model")?;
+    from_bytes(&json, &weights, &name, device)
 }
 
 /// Load a model from the bytes of its `model.json` and `model.bpk`; `name` labels errors.
 pub fn from_bytes(config_json: &[u8], weights: &[u8], name: &str, device: &Device) -> Result<FinderNet, WeightsError> {
     let config: ModelConfig =
         serde_json::from_slice(config_json).map_err(|source| WeightsError::Config { path: name.into(), source })?;
-    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(weights.to_vec()))
-        .map_err(|e| WeightsError::Record { path: name.into(), message: format!("{e:?}") })?;
-    FinderNet::new(config, device)
-        .try_load_record(record)
-        .map_err(|e| WeightsError::Record { path: name.into(), message: format!("{e:?}") })
+    load_weights(FinderNet::new(config, device), weights, name)
 }
 
 /// The model in `dir` (or the embedded one) for training its decoder: when the weights come
@@ -104,12 +122,7 @@ pub fn load_for_decoder_training(dir: Option<&Path>, device: &Device) -> Result<
         return Ok((m, false));
     }
     let (json, weights, name) = match dir {
-        Some(d) => {
-            let read = |p: std::path::PathBuf| {
-                std::fs::read(&p).map_err(|source| WeightsError::Io { path: p.display().to_string(), source })
-            };
-            (read(d.join("model.json"))?, read(d.join("model.bpk"))?, d.join("model.bpk").display().to_string())
-        }
+        Some(d) => read_module_files(d, "model")?,
         None => (EMBEDDED_CONFIG.to_vec(), EMBEDDED_WEIGHTS.to_vec(), "embedded model".to_owned()),
     };
     let config: ModelConfig =

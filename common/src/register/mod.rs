@@ -2,10 +2,13 @@
 //! their latents and canonical frames (paper, section Loop Closure).
 //!
 //! Pipeline ([`register_keyframes`]): decode both latents to DEMs with the model's decoder,
-//! the DYT yaw between them, classical keypoints on the decoded DEMs with descriptors
-//! steered by that yaw ([`keypoints`]), 1-point RANSAC given the yaw and least squares on
-//! the inliers ([`se2`]), a dense Gauss-Newton refinement on the decoded heights, and the
-//! lift to SE(3) with both scans' roll, pitch and ground height ([`se3`]).
+//! the DYT yaw between them, keypoints on the decoded DEMs matched in the query's
+//! orientation: the learned network's ([`crate::keynet`], on the candidate turned by the
+//! yaw) or the classical Harris + BRIEF steered by the yaw ([`keypoints`]), which is also
+//! the fallback when the learned matches find no consensus; then 1-point RANSAC given the
+//! yaw and least squares on the inliers ([`se2`]), a dense Gauss-Newton refinement on the
+//! decoded heights, and the lift to SE(3) with both scans' roll, pitch and ground height
+//! ([`se3`]).
 //!
 //! - [`grid`]: the height grid with metric coordinates and bilinear sampling.
 
@@ -21,6 +24,9 @@ use nalgebra::Isometry3;
 use serde::Serialize;
 
 use crate::codec::Keyframe;
+use crate::keynet::features::{LearnedConfig, LearnedFeatures, match_learned};
+use crate::keynet::features_turned;
+use crate::keynet::net::KeyNet;
 use crate::model::{FinderNet, latent_tensor};
 use grid::Grid;
 use keypoints::{Features, KeypointConfig, describe_points, detect, match_features};
@@ -30,8 +36,12 @@ use se3::{GroundFrame, lift};
 /// All registration settings.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct RegisterConfig {
-    /// Detector, descriptor and matching.
+    /// Classical detector, descriptor and matching.
     pub keypoints: KeypointConfig,
+    /// Learned keypoint extraction and matching.
+    pub learned: LearnedConfig,
+    /// With learned keypoints: retry with the classical ones when they find no consensus.
+    pub fallback: bool,
     /// RANSAC and refinement.
     pub se2: Se2Config,
     /// Fewest RANSAC inliers for a registration (below it: [`RegisterError::NoConsensus`]).
@@ -39,10 +49,36 @@ pub struct RegisterConfig {
 }
 
 impl Default for RegisterConfig {
-    /// The default keypoint and RANSAC settings, with at least 6 inliers required.
+    /// The default keypoint and RANSAC settings, the classical fallback on, and at least 6
+    /// inliers required.
     fn default() -> Self {
-        Self { keypoints: KeypointConfig::default(), se2: Se2Config::default(), min_inliers: 6 }
+        Self {
+            keypoints: KeypointConfig::default(),
+            learned: LearnedConfig::default(),
+            fallback: true,
+            se2: Se2Config::default(),
+            min_inliers: 6,
+        }
     }
+}
+
+/// Which keypoints a registration uses.
+#[derive(Clone, Copy, Debug)]
+pub enum Keypoints<'a> {
+    /// The keypoint network's (with the classical fallback if the configuration asks).
+    Learned(&'a KeyNet),
+    /// Harris corners with yaw-steered BRIEF descriptors.
+    Classical,
+}
+
+/// The keypoints that gave a registration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KeypointMethod {
+    /// The keypoint network's.
+    Learned,
+    /// The classical ones (chosen, or the fallback).
+    Classical,
 }
 
 /// The planar motion between two DEMs and how well it is supported.
@@ -56,12 +92,14 @@ pub struct PlanarMatch {
     pub matches: usize,
     /// Keypoints found in each DEM.
     pub keypoints: [usize; 2],
+    /// Which keypoints gave the motion.
+    pub method: KeypointMethod,
 }
 
 /// Time spent per stage (milliseconds).
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct Timings {
-    /// Dequantise and decode both latents, smooth the DEMs and detect their keypoints.
+    /// Dequantise and decode both latents, smooth the DEMs, detect the query's keypoints.
     pub decode: f64,
     /// DYT yaw.
     pub dyt: f64,
@@ -116,45 +154,140 @@ pub enum RegisterError {
     },
 }
 
-/// A DEM made ready for registration: smoothed, with its keypoints and their upright
-/// descriptors (its side of a pair when it is the reference).
+/// A DEM made ready for registration: smoothed, with its classical keypoints and their
+/// upright descriptors, and its learned features when a network is used (its side of a pair
+/// when it is the reference).
 #[derive(Clone, Debug)]
 pub struct PreparedDem {
-    /// The DEM smoothed by the keypoint configuration's sigma (heights in metres).
+    /// The DEM as decoded (heights in metres): what the keypoint network reads.
+    pub raw: Grid,
+    /// The DEM smoothed by the keypoint configuration's sigma.
     pub smooth: Grid,
-    /// Keypoints with upright descriptors.
-    pub upright: Features,
+    /// Classical keypoints with upright descriptors (with [`Keypoints::Classical`]; with
+    /// learned keypoints they are computed only if the fallback needs them).
+    pub upright: Option<Features>,
+    /// Learned keypoints and descriptors, upright (with [`Keypoints::Learned`]).
+    pub learned: Option<LearnedFeatures>,
 }
 
 impl PreparedDem {
-    /// Smooth a DEM, detect its keypoints and describe them upright.
-    pub fn new(dem: &Grid, cfg: &RegisterConfig) -> Self {
-        let smooth = dem.blurred(cfg.keypoints.smooth_sigma);
-        let points = detect(&smooth, &cfg.keypoints);
-        let upright = describe_points(&smooth, points, 0.0, &cfg.keypoints);
-        Self { smooth, upright }
+    /// Prepare DEMs: smooth each, detect and describe its classical keypoints upright and,
+    /// with a network, its learned features (one batched forward pass).
+    pub fn prepare(dems: Vec<Grid>, cfg: &RegisterConfig, keypoints: Keypoints, device: &Device) -> Vec<Self> {
+        let n = dems.len();
+        Self::prepare_first(dems, cfg, keypoints, n, device)
+    }
+
+    /// As [`PreparedDem::prepare`], with learned features for the first `learned` DEMs only
+    /// (a candidate's are computed per pair, on the DEM turned by the yaw).
+    fn prepare_first(
+        dems: Vec<Grid>,
+        cfg: &RegisterConfig,
+        keypoints: Keypoints,
+        learned: usize,
+        device: &Device,
+    ) -> Vec<Self> {
+        let mut learned: Vec<Option<LearnedFeatures>> = match keypoints {
+            Keypoints::Learned(net) => {
+                let upright: Vec<(&Grid, f32)> = dems.iter().take(learned).map(|g| (g, 0.0)).collect();
+                features_turned(net, &upright, &cfg.learned, device).into_iter().map(Some).collect()
+            }
+            Keypoints::Classical => Vec::new(),
+        };
+        learned.resize(dems.len(), None);
+        let classical = matches!(keypoints, Keypoints::Classical);
+        dems.into_iter()
+            .zip(learned)
+            .map(|(raw, learned)| {
+                let smooth = raw.blurred(cfg.keypoints.smooth_sigma);
+                let upright = classical.then(|| classical_upright(&smooth, &cfg.keypoints));
+                Self { raw, smooth, upright, learned }
+            })
+            .collect()
     }
 }
 
+fn classical_upright(smooth: &Grid, cfg: &KeypointConfig) -> Features {
+    describe_points(smooth, detect(smooth, cfg), 0.0, cfg)
+}
+
 /// Planar motion between two prepared DEMs (`resolution` metres per cell), seeded by `yaw`:
-/// the rotation that turns DEM b onto DEM a. Only b's descriptors are computed here (steered
-/// by the yaw).
+/// the rotation that turns DEM b onto DEM a. Only b's side is computed here: its learned
+/// features on the DEM turned by the yaw, or its classical descriptors steered by the yaw.
 pub fn register_prepared_dems(
     a: &PreparedDem,
     b: &PreparedDem,
     yaw: f32,
     resolution: f32,
     cfg: &RegisterConfig,
+    keypoints: Keypoints,
+    device: &Device,
 ) -> Result<PlanarMatch, RegisterError> {
-    let fa = &a.upright;
-    let fb = describe_points(&b.smooth, b.upright.points.clone(), yaw, &cfg.keypoints);
+    let Keypoints::Learned(net) = keypoints else { return planar_classical(a, b, yaw, resolution, cfg) };
+    let (fa, fb) = match &a.learned {
+        Some(fa) => (fa.clone(), features_turned(net, &[(&b.raw, yaw)], &cfg.learned, device).remove(0)),
+        // Both sides in one batched pass of the network.
+        None => {
+            let mut f = features_turned(net, &[(&a.raw, 0.0), (&b.raw, yaw)], &cfg.learned, device);
+            let fb = f.pop().expect("two feature sets");
+            (f.pop().expect("two feature sets"), fb)
+        }
+    };
+    let matches = match_learned(&fa, &fb, &cfg.learned);
+    let (pa, pb) = matched_points(&matches, &fa.points, &fb.points);
+    match planar_motion(a, b, &pa, &pb, yaw, resolution, cfg, [fa.len(), fb.len()], KeypointMethod::Learned) {
+        Err(RegisterError::NoConsensus { .. }) if cfg.fallback => planar_classical(a, b, yaw, resolution, cfg),
+        other => other,
+    }
+}
+
+/// The classical keypoints' planar motion (a's upright features computed now if they were
+/// not prepared).
+fn planar_classical(
+    a: &PreparedDem,
+    b: &PreparedDem,
+    yaw: f32,
+    resolution: f32,
+    cfg: &RegisterConfig,
+) -> Result<PlanarMatch, RegisterError> {
+    let computed;
+    let fa = match &a.upright {
+        Some(f) => f,
+        None => {
+            computed = classical_upright(&a.smooth, &cfg.keypoints);
+            &computed
+        }
+    };
+    let points_b = match &b.upright {
+        Some(f) => f.points.clone(),
+        None => detect(&b.smooth, &cfg.keypoints),
+    };
+    let fb = describe_points(&b.smooth, points_b, yaw, &cfg.keypoints);
     let matches = match_features(fa, &fb, &cfg.keypoints);
-    let pa: Vec<[f32; 2]> = matches.iter().map(|&(i, _)| fa.points[i]).collect();
-    let pb: Vec<[f32; 2]> = matches.iter().map(|&(_, j)| fb.points[j]).collect();
-    let no_consensus =
-        |inliers| RegisterError::NoConsensus { inliers, matches: matches.len(), required: cfg.min_inliers };
-    let (motion, inliers) =
-        ransac_given_yaw(&pa, &pb, yaw, &cfg.se2, cfg.min_inliers).ok_or_else(|| no_consensus(0))?;
+    let (pa, pb) = matched_points(&matches, &fa.points, &fb.points);
+    let found = [fa.points.len(), fb.points.len()];
+    planar_motion(a, b, &pa, &pb, yaw, resolution, cfg, found, KeypointMethod::Classical)
+}
+
+fn matched_points(matches: &[(usize, usize)], a: &[[f32; 2]], b: &[[f32; 2]]) -> (Vec<[f32; 2]>, Vec<[f32; 2]>) {
+    matches.iter().map(|&(i, j)| (a[i], b[j])).unzip()
+}
+
+/// RANSAC given the yaw on matched points, then the dense refinement.
+#[allow(clippy::too_many_arguments)]
+fn planar_motion(
+    a: &PreparedDem,
+    b: &PreparedDem,
+    pa: &[[f32; 2]],
+    pb: &[[f32; 2]],
+    yaw: f32,
+    resolution: f32,
+    cfg: &RegisterConfig,
+    keypoints: [usize; 2],
+    method: KeypointMethod,
+) -> Result<PlanarMatch, RegisterError> {
+    let no_consensus = |inliers| RegisterError::NoConsensus { inliers, matches: pa.len(), required: cfg.min_inliers };
+    let (motion, inliers) = ransac_given_yaw(pa, pb, yaw, &cfg.se2, cfg.min_inliers).ok_or_else(|| no_consensus(0))?;
     if inliers.len() < cfg.min_inliers {
         return Err(no_consensus(inliers.len()));
     }
@@ -162,8 +295,9 @@ pub fn register_prepared_dems(
     Ok(PlanarMatch {
         motion: Se2 { yaw: refined.yaw, t: [refined.t[0] * resolution, refined.t[1] * resolution] },
         inliers: inliers.len(),
-        matches: matches.len(),
-        keypoints: [fa.points.len(), fb.points.len()],
+        matches: pa.len(),
+        keypoints,
+        method,
     })
 }
 
@@ -175,8 +309,11 @@ pub fn register_dems(
     yaw: f32,
     resolution: f32,
     cfg: &RegisterConfig,
+    keypoints: Keypoints,
+    device: &Device,
 ) -> Result<PlanarMatch, RegisterError> {
-    register_prepared_dems(&PreparedDem::new(a, cfg), &PreparedDem::new(b, cfg), yaw, resolution, cfg)
+    let p = PreparedDem::prepare_first(vec![a.clone(), b.clone()], cfg, keypoints, 0, device);
+    register_prepared_dems(&p[0], &p[1], yaw, resolution, cfg, keypoints, device)
 }
 
 /// A keyframe made ready for registration, as a broker keeps it: its dequantised latent,
@@ -192,11 +329,35 @@ pub struct PreparedKeyframe {
     pub ground: GroundFrame,
 }
 
+/// Decode keyframes and smooth their DEMs, without keypoints: a candidate's side of a
+/// learned registration (its features come from its DEM turned by the yaw, per pair).
+pub fn prepare_candidates(
+    model: &FinderNet,
+    keynet: &KeyNet,
+    keyframes: &[&Keyframe],
+    cfg: &RegisterConfig,
+    device: &Device,
+) -> Result<Vec<PreparedKeyframe>, RegisterError> {
+    prepare_first_keyframes(model, keyframes, cfg, Keypoints::Learned(keynet), 0, device)
+}
+
 /// Prepare keyframes (one batched decode); fails if a latent does not fit the model.
 pub fn prepare_keyframes(
     model: &FinderNet,
     keyframes: &[&Keyframe],
     cfg: &RegisterConfig,
+    keypoints: Keypoints,
+    device: &Device,
+) -> Result<Vec<PreparedKeyframe>, RegisterError> {
+    prepare_first_keyframes(model, keyframes, cfg, keypoints, keyframes.len(), device)
+}
+
+fn prepare_first_keyframes(
+    model: &FinderNet,
+    keyframes: &[&Keyframe],
+    cfg: &RegisterConfig,
+    keypoints: Keypoints,
+    learned: usize,
     device: &Device,
 ) -> Result<Vec<PreparedKeyframe>, RegisterError> {
     let c = &model.config;
@@ -206,16 +367,12 @@ pub fn prepare_keyframes(
     }
     let latents: Vec<Vec<f32>> = keyframes.iter().map(|k| k.latent.dequantise()).collect();
     let refs: Vec<&[f32]> = latents.iter().map(Vec::as_slice).collect();
-    let dems = decode_dems(model, &refs, device);
+    let dems = PreparedDem::prepare_first(decode_dems(model, &refs, device), cfg, keypoints, learned, device);
     Ok(latents
         .into_iter()
         .zip(dems)
         .zip(keyframes)
-        .map(|((latent, dem), k)| PreparedKeyframe {
-            latent,
-            dem: PreparedDem::new(&dem, cfg),
-            ground: ground_frame(k),
-        })
+        .map(|((latent, dem), k)| PreparedKeyframe { latent, dem, ground: ground_frame(k) })
         .collect())
 }
 
@@ -226,6 +383,7 @@ pub fn register_prepared(
     a: &PreparedKeyframe,
     b: &PreparedKeyframe,
     cfg: &RegisterConfig,
+    keypoints: Keypoints,
     device: &Device,
 ) -> Result<Registration, RegisterError> {
     let c = &model.config;
@@ -233,7 +391,7 @@ pub fn register_prepared(
     let yaw = model.yaw(latent_tensor(c, &[&a.latent], device), latent_tensor(c, &[&b.latent], device)).radians()[0];
     let dyt = ms(start);
     let t = Instant::now();
-    let planar = register_prepared_dems(&a.dem, &b.dem, yaw, c.dem.resolution, cfg)?;
+    let planar = register_prepared_dems(&a.dem, &b.dem, yaw, c.dem.resolution, cfg, keypoints, device)?;
     let planar_ms = ms(t);
     let m = planar.motion;
     let transform = lift(&a.ground, &b.ground, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]);
@@ -268,12 +426,15 @@ pub fn register_keyframes(
     a: &Keyframe,
     b: &Keyframe,
     cfg: &RegisterConfig,
+    keypoints: Keypoints,
     device: &Device,
 ) -> Result<Registration, RegisterError> {
     let start = Instant::now();
-    let prepared = prepare_keyframes(model, &[a, b], cfg, device)?;
+    // No learned features yet: both come from one batched pass once the yaw is known (b's
+    // on its DEM turned by the yaw).
+    let prepared = prepare_first_keyframes(model, &[a, b], cfg, keypoints, 0, device)?;
     let decode = ms(start);
-    let mut r = register_prepared(model, &prepared[0], &prepared[1], cfg, device)?;
+    let mut r = register_prepared(model, &prepared[0], &prepared[1], cfg, keypoints, device)?;
     r.timings.decode = decode;
     r.timings.total = ms(start);
     Ok(r)

@@ -1,6 +1,8 @@
 //! The loop-closure part of `findernet eval`: every true loop of the sequence registered
-//! from keyframes (ours), by keypoints on the uncompressed DEMs (what compression costs),
-//! and by point-to-plane ICP from the identity on the raw clouds.
+//! from keyframes (ours: learned keypoints with the classical fallback), with the learned
+//! keypoints alone, with the classical keypoints alone, without the dense refinement, by
+//! keypoints on the uncompressed DEMs (what compression costs), and by point-to-plane ICP
+//! from the identity on the raw clouds.
 
 use std::time::Instant;
 
@@ -19,7 +21,7 @@ use findernet::eval::loops::LoopProtocol;
 use findernet::model::{FinderNet, latent_tensor};
 use findernet::register::grid::Grid;
 use findernet::register::se3::{GroundFrame, lift};
-use findernet::register::{RegisterConfig, register_dems, register_keyframes};
+use findernet::register::{Keypoints, RegisterConfig, register_dems, register_keyframes};
 
 use crate::eval_cmd::{EvalData, EvalTasks};
 
@@ -90,7 +92,7 @@ pub fn evaluate_closure(
     bar: &ProgressBar,
 ) -> Result<Vec<ClosureResult>> {
     // Keyframes are quantised from the float latents, as an agent does.
-    let EvalData { model, seq, dems, float_latents: latents, .. } = *data;
+    let EvalData { model, keynet, seq, dems, float_latents: latents, .. } = *data;
     let (step, bits, only_ours) = (tasks.closure_step, tasks.bits, tasks.only_ours);
     let poses = seq.poses.as_ref().expect("checked by the caller");
     let positions: Vec<_> = poses.iter().map(|p| p.translation.vector).collect();
@@ -105,15 +107,22 @@ pub fn evaluate_closure(
     let cfg = RegisterConfig::default();
     let no_refine =
         RegisterConfig { se2: findernet::register::se2::Se2Config { refine_iterations: 0, ..cfg.se2 }, ..cfg };
-    let reg = |c: &RegisterConfig, i: usize, j: usize| {
+    let learned = Keypoints::Learned(keynet);
+    let reg = |c: &RegisterConfig, k: Keypoints, i: usize, j: usize| {
         let (a, b) = (keyframe(model, dems, latents, bits, i), keyframe(model, dems, latents, bits, j));
-        register_keyframes(model, &a, &b, c, &device).ok().map(|r| r.transform)
+        register_keyframes(model, &a, &b, c, k, &device).ok().map(|r| r.transform)
     };
-    let ours = run("findernet (from keyframes)", &pairs, &truth, bar, |i, j| reg(&cfg, i, j));
+    let ours = run("findernet (from keyframes)", &pairs, &truth, bar, |i, j| reg(&cfg, learned, i, j));
     if only_ours {
         return Ok(vec![ours]);
     }
-    let keypoints_only = run("findernet without dense refinement", &pairs, &truth, bar, |i, j| reg(&no_refine, i, j));
+    let no_fallback = RegisterConfig { fallback: false, ..cfg };
+    let learned_only =
+        run("learned keypoints, no fallback", &pairs, &truth, bar, |i, j| reg(&no_fallback, learned, i, j));
+    let classical =
+        run("classical keypoints (from keyframes)", &pairs, &truth, bar, |i, j| reg(&cfg, Keypoints::Classical, i, j));
+    let keypoints_only =
+        run("findernet without dense refinement", &pairs, &truth, bar, |i, j| reg(&no_refine, learned, i, j));
     let n = model.config.dem.cells;
     let uncompressed = run("keypoints on uncompressed DEMs", &pairs, &truth, bar, |i, j| {
         let yaw = model
@@ -124,7 +133,7 @@ pub fn evaluate_closure(
             .radians()[0];
         let a = Grid::new(n, dems.dem(i).to_vec())?;
         let b = Grid::new(n, dems.dem(j).to_vec())?;
-        let m = register_dems(&a, &b, yaw, model.config.dem.resolution, &cfg).ok()?.motion;
+        let m = register_dems(&a, &b, yaw, model.config.dem.resolution, &cfg, learned, &device).ok()?.motion;
         Some(lift(&ground(dems, i), &ground(dems, j), m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]))
     });
     let icp_cfg = IcpConfig::default();
@@ -132,5 +141,5 @@ pub fn evaluate_closure(
         let (a, b) = (seq.read_scan(i).ok()?.cloud, seq.read_scan(j).ok()?.cloud);
         icp(&b, &a, Isometry3::identity(), &icp_cfg).map(|r| r.transform)
     });
-    Ok(vec![ours, keypoints_only, uncompressed, icp_result])
+    Ok(vec![ours, learned_only, classical, keypoints_only, uncompressed, icp_result])
 }

@@ -15,6 +15,7 @@ use findernet::eval::place::{
     LatentScorer, MethodResult, PlaceEvalConfig, Truth, evaluate_learned, evaluate_scancontext,
 };
 use findernet::eval::pr::write_pr_svg;
+use findernet::keynet::net::KeyNet;
 use findernet::model::{FinderNet, latents_to_vecs};
 
 use findernet::codec::QuantisedLatent;
@@ -84,6 +85,8 @@ pub struct EvalTasks {
 pub struct EvalData<'a> {
     /// The model.
     pub model: &'a FinderNet,
+    /// The keypoint network of loop closure.
+    pub keynet: &'a KeyNet,
     /// The sequence (scans and ground-truth poses).
     pub seq: &'a Sequence,
     /// Its DEMs and canonical frames.
@@ -98,6 +101,7 @@ pub struct EvalData<'a> {
 pub fn run_eval(
     dir: &Path,
     model: &FinderNet,
+    keynet: &KeyNet,
     out: Option<&Path>,
     as_json: bool,
     cfg: PlaceEvalConfig,
@@ -127,7 +131,7 @@ pub fn run_eval(
     });
     let mut lines =
         vec![format!("{} bits per latent code: {bytes_per_keyframe:.0} bytes per keyframe on average", tasks.bits)];
-    let data = EvalData { model, seq: &seq, dems: &dems, float_latents: &float_latents, latents: &latents };
+    let data = EvalData { model, keynet, seq: &seq, dems: &dems, float_latents: &float_latents, latents: &latents };
     if tasks.place {
         let place = run_place(&data, out, cfg, tasks, &mut lines)?;
         merge(&mut report, place);
@@ -136,7 +140,14 @@ pub fn run_eval(
         let b = bar(0, "loop closure");
         let results = evaluate_closure(&data, &cfg.protocol, tasks, &b)?;
         b.finish_and_clear();
-        let keys = ["findernet_closure", "closure_no_refinement", "closure_uncompressed_dems", "icp"];
+        let keys = [
+            "findernet_closure",
+            "closure_learned_no_fallback",
+            "closure_classical_keypoints",
+            "closure_no_refinement",
+            "closure_uncompressed_dems",
+            "icp",
+        ];
         let mut closure = closure_json(&results[0]);
         closure["closure_protocol"] = json!({"success_te_m": SUCCESS_TE_M, "success_re_deg": SUCCESS_RE_DEG, "every_nth_true_loop": tasks.closure_step});
         closure["baselines"] =

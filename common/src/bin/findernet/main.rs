@@ -3,6 +3,7 @@
 mod closure_cmd;
 mod encode_cmd;
 mod eval_cmd;
+mod keynet_cmd;
 mod model_cmds;
 mod register_cmd;
 mod scan_cmds;
@@ -11,6 +12,8 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use findernet::keynet::net::KeyNetConfig;
+use findernet::keynet::train::KeyTrainConfig;
 use findernet::model::ModelConfig;
 use findernet::model::train::TrainConfig;
 use findernet::model::train_decoder::DecoderTrainConfig;
@@ -21,6 +24,27 @@ use findernet::model::train_decoder::DecoderTrainConfig;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// Which keypoints registration uses (shared by `register` and `eval`).
+#[derive(clap::Args, Clone)]
+struct KeypointArgs {
+    /// Keypoint network folder (keynet.json + keynet.bpk); the shipped network by default.
+    #[arg(long)]
+    keynet: Option<PathBuf>,
+    /// Use the classical Harris + BRIEF keypoints instead of the learned ones.
+    #[arg(long, conflicts_with = "keynet")]
+    classical: bool,
+}
+
+impl KeypointArgs {
+    /// The keypoint network to use, or None for the classical keypoints.
+    fn load(&self) -> Result<Option<findernet::keynet::net::KeyNet>> {
+        if self.classical {
+            return Ok(None);
+        }
+        Ok(Some(findernet::keynet::load_or_embedded(self.keynet.as_deref(), &burn::prelude::Device::flex())?))
+    }
 }
 
 /// Options shared by the commands that read one scan.
@@ -154,6 +178,47 @@ enum Command {
         #[arg(long, default_value_t = DecoderTrainConfig::default().seed)]
         seed: u64,
     },
+    /// Train the keypoint network self-supervised on DEMs decoded from keyframes of training
+    /// sequences (random planar warps of each DEM as the supervision), then compare its
+    /// matches with the classical keypoints' on held-out warped pairs.
+    TrainKeypoints {
+        /// Training sequence folders (KITTI layout; never the test sequence).
+        #[arg(long = "seq", required = true, num_args = 1..)]
+        seqs: Vec<PathBuf>,
+        /// Model whose decoder makes the DEMs; the shipped model by default.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Output folder (keynet.json, keynet.bpk, keynet_metrics.csv).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Bits per latent code of the keyframes the DEMs are decoded from.
+        #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
+        bits: u8,
+        /// Use every n-th frame.
+        #[arg(long, default_value_t = 2)]
+        frame_step: usize,
+        /// Optimiser steps.
+        #[arg(long, default_value_t = KeyTrainConfig::default().steps)]
+        steps: usize,
+        /// Pairs per step.
+        #[arg(long, default_value_t = KeyTrainConfig::default().batch)]
+        batch: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = KeyTrainConfig::default().lr)]
+        lr: f64,
+        /// Largest residual yaw between the DEMs of a training pair (degrees).
+        #[arg(long, default_value_t = KeyTrainConfig::default().max_yaw_deg)]
+        max_yaw_deg: f32,
+        /// Descriptor length.
+        #[arg(long, default_value_t = KeyNetConfig::default().descriptor_dim)]
+        descriptor_dim: usize,
+        /// Benchmark every this many steps.
+        #[arg(long, default_value_t = KeyTrainConfig::default().eval_every)]
+        eval_every: usize,
+        /// Seed of everything random.
+        #[arg(long, default_value_t = KeyTrainConfig::default().seed)]
+        seed: u64,
+    },
     /// Write the keyframe an agent would send for a scan (quantised, compressed latent with
     /// its header) and report its size against the raw scan.
     Encode {
@@ -201,6 +266,8 @@ enum Command {
         /// Bits per latent code in the keyframes (1-8).
         #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
         bits: u8,
+        #[command(flatten)]
+        keypoints: KeypointArgs,
         /// Print JSON (keys transform, yaw_deg, inliers, distance, timings_ms, ...).
         #[arg(long)]
         json: bool,
@@ -238,6 +305,9 @@ enum Command {
         /// Only our method: skip Scan Context, the ablations and the registration baselines.
         #[arg(long)]
         only_ours: bool,
+        /// Keypoint network for loop closure; the shipped network by default.
+        #[arg(long)]
+        keynet: Option<PathBuf>,
         /// Print JSON (keys ap_fp, ap_fn, ap_pairs, yaw_err_median_deg, te_median_m,
         /// re_median_deg, success_rate, baselines, ...).
         #[arg(long)]
@@ -312,12 +382,14 @@ fn main() -> Result<()> {
             closure_step,
             bits,
             only_ours,
+            keynet,
             json,
         } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            let keynet = findernet::keynet::load_or_embedded(keynet.as_deref(), &burn::prelude::Device::flex())?;
             let cfg = findernet::eval::place::PlaceEvalConfig { k, pairs_query_step, ..Default::default() };
             let tasks = eval_cmd::EvalTasks { place: !no_place, closure: !no_closure, closure_step, bits, only_ours };
-            eval_cmd::run_eval(&seq, &model, out.as_deref(), json, cfg, tasks)
+            eval_cmd::run_eval(&seq, &model, &keynet, out.as_deref(), json, cfg, tasks)
         }
         Command::TrainDecoder {
             seqs,
@@ -334,11 +406,32 @@ fn main() -> Result<()> {
             let cfg = DecoderTrainConfig { epochs, batch, lr, occupied_weight, frame_step, seed };
             model_cmds::run_train_decoder(&seqs, model.as_deref(), &output, decoder_channels, &cfg)
         }
-        Command::Register { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, json } => {
+        Command::TrainKeypoints {
+            seqs,
+            model,
+            output,
+            bits,
+            frame_step,
+            steps,
+            batch,
+            lr,
+            max_yaw_deg,
+            descriptor_dim,
+            eval_every,
+            seed,
+        } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            let cfg = KeyTrainConfig { steps, batch, lr, max_yaw_deg, eval_every, seed, ..KeyTrainConfig::default() };
+            let net = KeyNetConfig { descriptor_dim, ..KeyNetConfig::default() };
+            let args = keynet_cmd::KeynetArgs { seqs, output, bits, frame_step, net };
+            keynet_cmd::run_train_keypoints(&model, &args, &cfg)
+        }
+        Command::Register { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, keypoints, json } => {
+            let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            let keynet = keypoints.load()?;
             let args =
                 register_cmd::RegisterArgs { a: scan_a, b: scan_b, format, truth, dump, refine, repeat, bits, json };
-            register_cmd::run_register(&model, &args, &findernet::register::RegisterConfig::default())
+            register_cmd::run_register(&model, keynet.as_ref(), &args, &findernet::register::RegisterConfig::default())
         }
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
     }

@@ -14,10 +14,11 @@ use findernet::cloud::CloudFormat;
 use findernet::cloud::poses::read_transform;
 use findernet::codec::Keyframe;
 use findernet::dem::{Dem, DemConfig};
+use findernet::keynet::net::KeyNet;
 use findernet::model::{FinderNet, latent_tensor};
 use findernet::pipeline::keyframe_of;
 use findernet::register::se3::errors;
-use findernet::register::{RegisterConfig, decode_dems, register_keyframes};
+use findernet::register::{Keypoints, RegisterConfig, decode_dems, register_keyframes};
 
 use crate::scan_cmds::load;
 
@@ -49,8 +50,14 @@ fn row_major(t: &Isometry3<f64>) -> Vec<f64> {
 }
 
 /// `findernet register`.
-pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig) -> Result<()> {
+pub fn run_register(
+    model: &FinderNet,
+    keynet: Option<&KeyNet>,
+    args: &RegisterArgs,
+    cfg: &RegisterConfig,
+) -> Result<()> {
     let device = Device::flex();
+    let keypoints = keynet.map_or(Keypoints::Classical, Keypoints::Learned);
     let started = Instant::now();
     let mut keyframes = Vec::new();
     let mut dems = Vec::new();
@@ -68,7 +75,7 @@ pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig
     let (ka, kb) = (&keyframes[0].0, &keyframes[1].0);
     let mut runs = Vec::with_capacity(args.repeat.max(1));
     for _ in 0..args.repeat.max(1) {
-        let r = register_keyframes(model, ka, kb, cfg, &device)
+        let r = register_keyframes(model, ka, kb, cfg, keypoints, &device)
             .with_context(|| format!("registering {} onto {}", args.b.display(), args.a.display()))?;
         runs.push(r);
     }
@@ -111,6 +118,7 @@ pub fn run_register(model: &FinderNet, args: &RegisterArgs, cfg: &RegisterConfig
             "dyt_yaw_deg": reg.dyt_yaw.to_degrees(),
             "translation_2d_m": p.motion.t,
             "inliers": p.inliers,
+            "keypoint_method": p.method,
             "matches": p.matches,
             "keypoints": p.keypoints,
             "distance": distance,

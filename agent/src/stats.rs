@@ -1,0 +1,65 @@
+//! What an agent reports at exit.
+
+use std::collections::BTreeMap;
+
+use findernet::codec::reply::LoopReply;
+use serde::{Deserialize, Serialize};
+
+/// One loop reply as the agent received it.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct ReplyRecord {
+    /// Querying agent and keyframe.
+    pub query: (u32, u64),
+    /// Matched agent and keyframe.
+    pub matched: (u32, u64),
+    /// `T_query_matched`, row-major 4 x 4.
+    pub transform: Vec<f64>,
+    /// Learned distance.
+    pub distance: f32,
+    /// Registration inliers.
+    pub inliers: u32,
+    /// Scan read to reply received (ms), when this agent made the query.
+    pub latency_ms: Option<f64>,
+}
+
+impl ReplyRecord {
+    /// The record of a reply.
+    pub fn of(r: &LoopReply, latency_ms: Option<f64>) -> Self {
+        let m = r.transform.to_homogeneous();
+        Self {
+            query: (r.query.agent, r.query.seq),
+            matched: (r.matched.agent, r.matched.seq),
+            transform: (0..16).map(|k| m[(k / 4, k % 4)]).collect(),
+            distance: r.distance,
+            inliers: r.inliers,
+            latency_ms,
+        }
+    }
+}
+
+/// An agent's counters.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct AgentStats {
+    /// Agent number.
+    pub agent: u32,
+    /// Keyframes delivered to the broker.
+    pub published: u64,
+    /// Keyframes never delivered.
+    pub unsent: u64,
+    /// Messages sent as given by `--inject` (not counted as published).
+    pub injected: u64,
+    /// Scans without a keyframe, by reason.
+    pub skipped: BTreeMap<String, u64>,
+    /// Wire bytes of the delivered keyframes.
+    pub bytes_total: u64,
+    /// File bytes of the raw scans of the keyframes.
+    pub raw_bytes_total: u64,
+    /// Scan (frame) index of each keyframe sequence number.
+    pub keyframe_frames: Vec<usize>,
+    /// Loop replies received.
+    pub replies: Vec<ReplyRecord>,
+    /// Replies that did not decode.
+    pub bad_replies: u64,
+    /// CPU time and peak memory.
+    pub usage: Option<findernet::procstats::ProcessUsage>,
+}

@@ -1,0 +1,82 @@
+//! The broker's query time against place databases of 1k, 10k and 100k keyframes: prepare
+//! the query (decode, keypoints), retrieval pre-filter, DYT + learned distance on the
+//! candidates, decoding and registering the best ones. Prints p50 / p99 per size.
+//!
+//! The places are the four real KITTI 00 sample keyframes under many yaws (each turned
+//! latent quantised as an agent does), so every query has true candidates to verify.
+//!
+//! Run: `cargo bench --workspace --bench query`.
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use findernet::cloud::read_cloud;
+use findernet::codec::reply::KeyframeId;
+use findernet::codec::{Keyframe, QuantisedLatent};
+use findernet::model::dyt::rotate;
+use findernet::model::{latent_tensor, latents_to_vecs};
+use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
+use findernet_broker::places::{PlaceConfig, Places};
+
+const QUERIES: usize = 30;
+
+fn sample(name: &str) -> std::path::PathBuf {
+    let root = std::env::var_os("FINDERNET_REAL_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into());
+    root.join("kitti00_samples").join(name)
+}
+
+fn main() {
+    let device = Device::flex();
+    let model = findernet::model::weights::embedded(&device).expect("shipped model");
+    let keynet = findernet::keynet::embedded(&device).expect("shipped keypoint network");
+    let c = model.config.clone();
+    let shape = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
+    let real: Vec<Keyframe> = ["000094.bin", "000095.bin", "000198.bin", "000199.bin"]
+        .iter()
+        .map(|f| {
+            keyframe_of(&model, &read_cloud(&sample(f)).expect("real scan").cloud, DEFAULT_BITS, &device)
+                .expect("ground")
+                .0
+        })
+        .collect();
+    let mut places = Places::new(model.clone(), keynet, PlaceConfig::default(), device.clone());
+    let mut stored = 0usize;
+    for size in [1_000usize, 10_000, 100_000] {
+        // Grow the database to `size` places: keyframes 95 and 199 turned by many yaws.
+        while stored < size {
+            let n = (size - stored).min(256);
+            let base = &real[1 + 2 * (stored % 2)];
+            let yaws: Vec<f32> =
+                (0..n).map(|k| ((stored + k) as f32 * 0.618_034).fract() * std::f32::consts::TAU).collect();
+            let t = latent_tensor(&c, &vec![base.latent.dequantise().as_slice(); n], &device);
+            let cs =
+                Tensor::<1>::from_data(TensorData::new(yaws.iter().map(|y| y.cos()).collect::<Vec<_>>(), [n]), &device);
+            let sn =
+                Tensor::<1>::from_data(TensorData::new(yaws.iter().map(|y| y.sin()).collect::<Vec<_>>(), [n]), &device);
+            for (k, l) in latents_to_vecs(rotate(t, cs, sn)).iter().enumerate() {
+                let kf = Keyframe {
+                    agent: 9,
+                    seq: (stored + k) as u64,
+                    latent: QuantisedLatent::quantise_bits(l, shape, DEFAULT_BITS),
+                    ..base.clone()
+                };
+                places.insert(KeyframeId { agent: 9, seq: kf.seq }, kf);
+            }
+            stored += n;
+        }
+        let mut times = Vec::with_capacity(QUERIES);
+        let mut found = 0;
+        for q in 0..QUERIES {
+            let kf = Keyframe { agent: 1, seq: q as u64, ..real[2 * (q % 2)].clone() };
+            let t = Instant::now();
+            let prepared = places.prepare(&kf).expect("fits the model");
+            found += usize::from(places.search(KeyframeId { agent: 1, seq: kf.seq }, &prepared).is_some());
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        times.sort_by(f64::total_cmp);
+        let (p50, p99) = (times[QUERIES / 2], times[((QUERIES - 1) as f64 * 0.99).round() as usize]);
+        println!("{size:>7} places: query p50 {p50:.1} ms, p99 {p99:.1} ms ({found}/{QUERIES} found their loop)");
+    }
+}

@@ -1,0 +1,11 @@
+//! The findernet broker: keyframes from every agent of a swarm, a durable place database,
+//! loop search (retrieval, DYT + learned distance, registration) and replies to both agents
+//! of each loop.
+//!
+//! - [`db`]: the redb place database;
+//! - [`places`]: the in-memory index and the loop search;
+//! - [`service`]: the receive / store / search / reply loop and its counters.
+
+pub mod db;
+pub mod places;
+pub mod service;

@@ -1,0 +1,279 @@
+//! The link over iceoryx2 shared memory (one machine).
+//!
+//! Services, all under a per-run prefix so parallel runs never see each other:
+//! - `findernet/keyframes`: publish-subscribe of byte slices, one publisher per agent, the
+//!   broker subscribes; `findernet/keyframes/ready`: the event agents raise after a send.
+//! - `findernet/replies/<agent>` and `.../ready`: the broker's replies to one agent.
+//!
+//! Keyframe queues never overwrite (safe overflow off): a publisher whose subscriber's queue
+//! is full waits until there is room. A send that reaches no subscriber is reported as
+//! [`LinkError::NoReceiver`] so the agent can keep the keyframe and retry. Dead nodes of
+//! earlier runs under the same prefix are cleaned up when a node starts.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use super::{AgentLink, BrokerLink, LinkError};
+use crate::codec::MAX_MESSAGE_BYTES;
+
+/// Sizes and names of the shared-memory link.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IpcSettings {
+    /// Prefix of every shared-memory name: runs with different prefixes are isolated.
+    pub prefix: String,
+    /// Most agents that may publish keyframes at once.
+    pub max_agents: usize,
+    /// Messages a subscriber queue holds before its publisher waits.
+    pub queue: usize,
+    /// Largest message (bytes).
+    pub max_message: usize,
+}
+
+impl Default for IpcSettings {
+    fn default() -> Self {
+        Self { prefix: "findernet_".into(), max_agents: 64, queue: 64, max_message: MAX_MESSAGE_BYTES }
+    }
+}
+
+const KEYFRAMES: &str = "findernet/keyframes";
+const KEYFRAMES_READY: &str = "findernet/keyframes/ready";
+
+fn replies(agent: u32) -> String {
+    format!("findernet/replies/{agent}")
+}
+
+fn replies_ready(agent: u32) -> String {
+    format!("findernet/replies/{agent}/ready")
+}
+
+fn setup(what: &str) -> impl Fn(&dyn std::fmt::Display) -> LinkError + '_ {
+    move |e| LinkError::Setup(format!("{what}: {e}"))
+}
+
+fn service_name(name: &str) -> Result<ServiceName, LinkError> {
+    ServiceName::new(name).map_err(|e| setup(name)(&e))
+}
+
+/// A node under the settings' prefix, after cleaning up the remains of dead nodes.
+fn node(settings: &IpcSettings, name: &str) -> Result<Node<ipc::Service>, LinkError> {
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(settings.prefix.as_bytes()).map_err(|e| setup("prefix")(&e))?;
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(name).map_err(|e| setup("node name")(&e))?)
+        .config(&cfg)
+        .create::<ipc::Service>()
+        .map_err(|e| setup("node")(&e))?;
+    let cleaned = node.try_cleanup_dead_nodes();
+    if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
+        tracing::info!(cleaned = cleaned.cleanups, failed = cleaned.failed_cleanups, "dead iceoryx2 nodes cleaned up");
+    }
+    Ok(node)
+}
+
+type BytesPublisher = Publisher<ipc::Service, [u8], ()>;
+type BytesSubscriber = Subscriber<ipc::Service, [u8], ()>;
+
+/// One byte-message channel: its publish-subscribe service and ready event, opened or
+/// created with the same limits by every participant.
+struct Channel {
+    data: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>,
+    ready: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+}
+
+impl Channel {
+    fn open(
+        node: &Node<ipc::Service>,
+        name: &str,
+        ready: &str,
+        publishers: usize,
+        s: &IpcSettings,
+    ) -> Result<Self, LinkError> {
+        let data = node
+            .service_builder(&service_name(name)?)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(publishers)
+            .max_subscribers(2)
+            .max_nodes(publishers + 4)
+            .subscriber_max_buffer_size(s.queue)
+            .subscriber_max_borrowed_samples(2)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .open_or_create()
+            .map_err(|e| setup(name)(&e))?;
+        let ready = node
+            .service_builder(&service_name(ready)?)
+            .event()
+            .max_notifiers(publishers + 2)
+            .max_listeners(2)
+            .max_nodes(publishers + 4)
+            .open_or_create()
+            .map_err(|e| setup(ready)(&e))?;
+        Ok(Self { data, ready })
+    }
+
+    fn publisher(&self, s: &IpcSettings, block: bool) -> Result<(BytesPublisher, Notifier<ipc::Service>), LinkError> {
+        let strategy =
+            if block { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
+        let publisher = self
+            .data
+            .publisher_builder()
+            .initial_max_slice_len(4096.min(s.max_message))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(strategy)
+            .create()
+            .map_err(|e| setup("publisher")(&e))?;
+        let notifier = self.ready.notifier_builder().create().map_err(|e| setup("notifier")(&e))?;
+        Ok((publisher, notifier))
+    }
+
+    fn subscriber(&self, s: &IpcSettings) -> Result<(BytesSubscriber, Listener<ipc::Service>), LinkError> {
+        let sub = self.data.subscriber_builder().buffer_size(s.queue).create().map_err(|e| setup("subscriber")(&e))?;
+        let listener = self.ready.listener_builder().create().map_err(|e| setup("listener")(&e))?;
+        Ok((sub, listener))
+    }
+}
+
+/// Write a message of `len` bytes in place into a loaned sample and send it; the number of
+/// subscribers it reached.
+fn publish(
+    publisher: &BytesPublisher,
+    notifier: &Notifier<ipc::Service>,
+    max: usize,
+    len: usize,
+    write: &mut dyn FnMut(&mut [u8]),
+) -> Result<usize, LinkError> {
+    if len > max {
+        return Err(LinkError::TooLarge { len, max });
+    }
+    let mut sample = publisher.loan_slice(len).map_err(|e| LinkError::Send(format!("loan: {e}")))?;
+    write(sample.payload_mut());
+    let reached = sample.send().map_err(|e| LinkError::Send(e.to_string()))?;
+    if reached > 0 {
+        notifier.notify().map_err(|e| LinkError::Send(format!("notify: {e}")))?;
+    }
+    Ok(reached)
+}
+
+/// Hand every waiting sample to `on_message`; if none waits, block on the ready event up to
+/// `timeout`, then drain again.
+fn drain(
+    node: &Node<ipc::Service>,
+    sub: &BytesSubscriber,
+    listener: &Listener<ipc::Service>,
+    timeout: Duration,
+    on_message: &mut dyn FnMut(&[u8]),
+) -> Result<usize, LinkError> {
+    if node.wait(Duration::ZERO).is_err() {
+        return Err(LinkError::Stopped);
+    }
+    let mut n = take_all(sub, on_message)?;
+    if n == 0 {
+        listener.timed_wait(|_| {}, timeout).map_err(wait_error)?;
+        n = take_all(sub, on_message)?;
+    } else {
+        // Consume the events of the samples just taken, or the next wait returns at once.
+        listener.try_wait(|_| {}).map_err(wait_error)?;
+    }
+    Ok(n)
+}
+
+/// A signal during a wait is a stop request; anything else a receive failure.
+fn wait_error(e: iceoryx2::port::listener::ListenerWaitError) -> LinkError {
+    match e {
+        iceoryx2::port::listener::ListenerWaitError::InterruptSignal => LinkError::Stopped,
+        e => LinkError::Receive(format!("wait: {e}")),
+    }
+}
+
+fn take_all(sub: &BytesSubscriber, on_message: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
+    let mut n = 0;
+    while let Some(sample) = sub.receive().map_err(|e| LinkError::Receive(e.to_string()))? {
+        on_message(sample.payload());
+        n += 1;
+    }
+    Ok(n)
+}
+
+/// An agent's end of the shared-memory link.
+pub struct IpcAgent {
+    node: Node<ipc::Service>,
+    settings: IpcSettings,
+    keyframes: BytesPublisher,
+    keyframes_ready: Notifier<ipc::Service>,
+    replies: BytesSubscriber,
+    replies_ready: Listener<ipc::Service>,
+}
+
+impl IpcAgent {
+    /// Connect agent `agent`: its keyframe publisher and its reply subscriber.
+    pub fn connect(agent: u32, settings: &IpcSettings) -> Result<Self, LinkError> {
+        let node = node(settings, &format!("findernet-agent-{agent}"))?;
+        let kf = Channel::open(&node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
+        let (keyframes, keyframes_ready) = kf.publisher(settings, true)?;
+        let rp = Channel::open(&node, &replies(agent), &replies_ready(agent), 2, settings)?;
+        let (replies, replies_ready) = rp.subscriber(settings)?;
+        Ok(Self { node, settings: settings.clone(), keyframes, keyframes_ready, replies, replies_ready })
+    }
+}
+
+impl AgentLink for IpcAgent {
+    fn send_keyframe(&mut self, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<(), LinkError> {
+        match publish(&self.keyframes, &self.keyframes_ready, self.settings.max_message, len, write)? {
+            0 => Err(LinkError::NoReceiver(KEYFRAMES.into())),
+            _ => Ok(()),
+        }
+    }
+
+    fn receive_replies(&mut self, timeout: Duration, on_reply: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
+        drain(&self.node, &self.replies, &self.replies_ready, timeout, on_reply)
+    }
+}
+
+/// The broker's end of the shared-memory link.
+pub struct IpcBroker {
+    node: Node<ipc::Service>,
+    settings: IpcSettings,
+    keyframes: BytesSubscriber,
+    keyframes_ready: Listener<ipc::Service>,
+    replies: HashMap<u32, (BytesPublisher, Notifier<ipc::Service>)>,
+}
+
+impl IpcBroker {
+    /// Open the keyframe service as its subscriber (reply publishers open on first use).
+    pub fn connect(settings: &IpcSettings) -> Result<Self, LinkError> {
+        let node = node(settings, "findernet-broker")?;
+        let kf = Channel::open(&node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
+        let (keyframes, keyframes_ready) = kf.subscriber(settings)?;
+        Ok(Self { node, settings: settings.clone(), keyframes, keyframes_ready, replies: HashMap::new() })
+    }
+}
+
+impl BrokerLink for IpcBroker {
+    fn receive_keyframes(&mut self, timeout: Duration, on_keyframe: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
+        drain(&self.node, &self.keyframes, &self.keyframes_ready, timeout, on_keyframe)
+    }
+
+    fn send_reply(&mut self, agent: u32, bytes: &[u8]) -> Result<(), LinkError> {
+        if !self.replies.contains_key(&agent) {
+            let ch = Channel::open(&self.node, &replies(agent), &replies_ready(agent), 2, &self.settings)?;
+            // A reply never blocks the broker: an agent that stopped reading loses its own.
+            self.replies.insert(agent, ch.publisher(&self.settings, false)?);
+        }
+        let (publisher, notifier) = &self.replies[&agent];
+        match publish(publisher, notifier, self.settings.max_message, bytes.len(), &mut |out| {
+            out.copy_from_slice(bytes)
+        })? {
+            0 => Err(LinkError::NoReceiver(replies(agent))),
+            _ => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

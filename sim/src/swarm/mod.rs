@@ -1,0 +1,181 @@
+//! `findernet-sim swarm`: one generated world, N quadrotors, and real processes: a broker and
+//! one agent per quadrotor on this machine, talking over iceoryx2. When the agents are done,
+//! the broker is stopped and the report compares what the swarm found with the ground truth.
+
+pub mod report;
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+
+use crate::lidar::LidarConfig;
+use crate::sequence::{LUF_AGENTS, agent_poses, build_world, luf};
+use crate::writer::write_kitti_layout;
+
+/// What a swarm run does.
+#[derive(Clone, Debug)]
+pub struct SwarmConfig {
+    /// Quadrotors (agent processes).
+    pub agents: usize,
+    /// LUF-like world (sequence number).
+    pub seq: u32,
+    /// Seconds of keyframes each agent publishes.
+    pub duration: f64,
+    /// Keyframes per second per agent.
+    pub rate: f64,
+    /// A keyframe every n-th scan (scans are 0.2 s of flight apart).
+    pub keyframe_every: usize,
+    /// Sensor preset (None: the world's own).
+    pub sensor: Option<String>,
+    /// Output folder (datasets, database, logs, report).
+    pub out: PathBuf,
+    /// Folder of the `findernet-agent` and `findernet-broker` binaries.
+    pub bin_dir: PathBuf,
+    /// Extra arguments for the broker.
+    pub broker_args: Vec<String>,
+}
+
+/// Write each agent's scans (KITTI layout) under `out/agent_<k>`; skips a dataset that is
+/// already complete.
+pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usize)) -> Result<Vec<PathBuf>> {
+    let mut spec = luf(cfg.seq).with_context(|| format!("--seq {}: LUF-like sequences are 1 to 4", cfg.seq))?;
+    if let Some(name) = &cfg.sensor {
+        spec.lidar = LidarConfig::preset(name)
+            .with_context(|| format!("--sensor {name}: presets are {:?}", crate::lidar::PRESETS))?;
+    }
+    if cfg.agents == 0 || cfg.agents > LUF_AGENTS {
+        bail!("--agents {}: a LUF-like world has 1 to {LUF_AGENTS} quadrotors", cfg.agents);
+    }
+    let world = build_world(&spec)?;
+    let frames = ((cfg.duration * cfg.rate).ceil() as usize).max(1) * cfg.keyframe_every.max(1);
+    let mut dirs = Vec::new();
+    for a in 0..cfg.agents {
+        let dir = cfg.out.join(format!("agent_{a}"));
+        let mut poses = agent_poses(&spec, &world, a, None);
+        poses.truncate(frames);
+        let done = std::fs::read_to_string(dir.join("poses.txt")).is_ok_and(|p| p.lines().count() == poses.len());
+        if !done {
+            write_kitti_layout(&dir, &spec, &world, a, &poses, &|k| progress(a, k, poses.len()))?;
+        }
+        dirs.push(dir);
+    }
+    Ok(dirs)
+}
+
+/// A child process that is killed if still running when dropped.
+struct Proc {
+    name: String,
+    child: Child,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Start `program` with its stderr in `log` (and its stdout piped if asked).
+fn spawn(name: &str, program: &Path, args: &[String], log: &Path, stdout: bool) -> Result<Proc> {
+    let err = std::fs::File::create(log).with_context(|| log.display().to_string())?;
+    let child = Command::new(program)
+        .args(args)
+        .stdout(if stdout { Stdio::piped() } else { Stdio::null() })
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {} (build it with cargo build --release --workspace)", program.display()))?;
+    Ok(Proc { name: name.into(), child })
+}
+
+/// Ask a process to stop (SIGTERM) and wait for it, killing it after `grace`.
+fn stop(p: &mut Proc, grace: Duration) -> Result<std::process::ExitStatus> {
+    let pid = p.child.id().to_string();
+    let _ = Command::new("kill").args(["-TERM", &pid]).status();
+    let start = Instant::now();
+    loop {
+        if let Some(s) = p.child.try_wait()? {
+            return Ok(s);
+        }
+        if start.elapsed() > grace {
+            p.child.kill()?;
+            return Ok(p.child.wait()?);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Start the broker and the agents, wait for the agents, let the broker drain, stop it.
+/// Returns the run's files for the report.
+pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::RunFiles> {
+    let out = &cfg.out;
+    let prefix = format!("fnsw_{}_", std::process::id());
+    let files = report::RunFiles::new(out, datasets);
+    for f in [&files.db, &files.loops, &files.broker_stats] {
+        let _ = std::fs::remove_file(f);
+    }
+    let mut broker_args: Vec<String> = vec![
+        "--db".into(),
+        files.db.display().to_string(),
+        "--prefix".into(),
+        prefix.clone(),
+        "--stats".into(),
+        files.broker_stats.display().to_string(),
+        "--loops".into(),
+        files.loops.display().to_string(),
+        "--tick".into(),
+        "1".into(),
+    ];
+    broker_args.extend(cfg.broker_args.iter().cloned());
+    let broker_log = out.join("broker.log");
+    let mut broker = spawn("broker", &cfg.bin_dir.join("findernet-broker"), &broker_args, &broker_log, true)?;
+    let stdout = broker.child.stdout.take().context("broker stdout")?;
+    let mut first = String::new();
+    BufReader::new(stdout).read_line(&mut first)?;
+    if !first.contains("ready") {
+        bail!("the broker did not start (see {})", out.join("broker.log").display());
+    }
+    let mut agents = Vec::new();
+    for (a, dir) in datasets.iter().enumerate() {
+        let args: Vec<String> = vec![
+            "--agent".into(),
+            a.to_string(),
+            "--replay".into(),
+            dir.display().to_string(),
+            "--rate".into(),
+            cfg.rate.to_string(),
+            "--keyframe-every".into(),
+            cfg.keyframe_every.to_string(),
+            "--prefix".into(),
+            prefix.clone(),
+            "--stats".into(),
+            files.agent_stats[a].display().to_string(),
+        ];
+        let log = out.join(format!("agent_{a}.log"));
+        agents.push(spawn(&format!("agent {a}"), &cfg.bin_dir.join("findernet-agent"), &args, &log, false)?);
+    }
+    for p in &mut agents {
+        let status = p.child.wait()?;
+        if !status.success() {
+            bail!("{} failed ({status}); see its log in {}", p.name, out.display());
+        }
+    }
+    // Every published keyframe must be handled before the broker stops.
+    let published: u64 = files.read_agents()?.iter().map(|s| s.published).sum();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(60) {
+        match files.read_broker() {
+            Ok(b) if b.handled() >= published => break,
+            _ => std::thread::sleep(Duration::from_millis(200)),
+        }
+    }
+    let status = stop(&mut broker, Duration::from_secs(20))?;
+    if !status.success() {
+        bail!("the broker failed ({status}); see {}", out.join("broker.log").display());
+    }
+    Ok(files)
+}

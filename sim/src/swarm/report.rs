@@ -1,0 +1,359 @@
+//! The swarm report: what the agents sent and received and what the broker stored, against
+//! the ground-truth poses of the generated datasets.
+
+use std::collections::{BTreeMap, HashSet};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use findernet::cloud::read_kitti_poses;
+use findernet::eval::closure::{SUCCESS_RE_DEG, SUCCESS_TE_M};
+use findernet::procstats::ProcessUsage;
+use findernet::register::se3::errors;
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+/// The files of one run.
+#[derive(Clone, Debug)]
+pub struct RunFiles {
+    /// Place database.
+    pub db: PathBuf,
+    /// Loop log of the broker (JSON lines).
+    pub loops: PathBuf,
+    /// Broker counters.
+    pub broker_stats: PathBuf,
+    /// Each agent's counters.
+    pub agent_stats: Vec<PathBuf>,
+    /// Each agent's dataset.
+    pub datasets: Vec<PathBuf>,
+}
+
+/// The part of an agent's stats file the report reads.
+#[derive(Clone, Debug, Default, Deserialize)]
+pub struct AgentFile {
+    /// Agent number.
+    pub agent: u32,
+    /// Keyframes delivered.
+    pub published: u64,
+    /// Keyframes never delivered.
+    pub unsent: u64,
+    /// Wire bytes delivered.
+    pub bytes_total: u64,
+    /// Raw scan bytes of the keyframes.
+    pub raw_bytes_total: u64,
+    /// Frame of each keyframe.
+    pub keyframe_frames: Vec<usize>,
+    /// Replies received.
+    pub replies: Vec<ReplyFile>,
+    /// CPU and memory.
+    pub usage: Option<ProcessUsage>,
+}
+
+/// One reply in an agent's stats file.
+#[derive(Clone, Debug, Default, Deserialize)]
+pub struct ReplyFile {
+    /// Querying agent and keyframe.
+    pub query: (u32, u64),
+    /// Matched agent and keyframe.
+    pub matched: (u32, u64),
+    /// `T_query_matched`, row-major.
+    pub transform: Vec<f64>,
+    /// Scan-to-reply latency (ms), on the querying agent.
+    pub latency_ms: Option<f64>,
+}
+
+/// The part of the broker's stats file the report reads.
+#[derive(Clone, Debug, Default, Deserialize)]
+pub struct BrokerFile {
+    /// Messages received.
+    pub received: u64,
+    /// Keyframes stored.
+    pub stored: u64,
+    /// Refused, by reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// Retries of stored keyframes.
+    pub duplicates: u64,
+    /// Loops found.
+    pub loops: u64,
+    /// CPU and memory.
+    pub usage: Option<ProcessUsage>,
+}
+
+impl BrokerFile {
+    /// Keyframe messages the broker has dealt with (stored, refused or duplicate).
+    pub fn handled(&self) -> u64 {
+        self.stored + self.rejected.values().sum::<u64>() + self.duplicates
+    }
+}
+
+impl RunFiles {
+    /// The files of a run in `out` with these datasets.
+    pub fn new(out: &Path, datasets: &[PathBuf]) -> Self {
+        Self {
+            db: out.join("places.redb"),
+            loops: out.join("loops.jsonl"),
+            broker_stats: out.join("broker_stats.json"),
+            agent_stats: (0..datasets.len()).map(|a| out.join(format!("agent_{a}_stats.json"))).collect(),
+            datasets: datasets.to_vec(),
+        }
+    }
+
+    /// Every agent's stats.
+    pub fn read_agents(&self) -> Result<Vec<AgentFile>> {
+        self.agent_stats.iter().map(|p| read_json(p)).collect()
+    }
+
+    /// The broker's stats.
+    pub fn read_broker(&self) -> Result<BrokerFile> {
+        read_json(&self.broker_stats)
+    }
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(p: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+    serde_json::from_str(&text).with_context(|| format!("{}: bad stats file", p.display()))
+}
+
+/// The swarm report (also its JSON).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SwarmReport {
+    /// Agents.
+    pub agents: usize,
+    /// Mean wire bytes per keyframe (headers and checksum included).
+    pub bytes_per_keyframe: f64,
+    /// Mean raw scan bytes per keyframe.
+    pub raw_bytes_per_scan: f64,
+    /// Raw over wire.
+    pub ratio: f64,
+    /// Loops the broker found.
+    pub loops_found: usize,
+    /// Found loops whose keyframes are within `true_radius_m` of each other.
+    pub loop_precision: f64,
+    /// Query keyframes with a stored keyframe within `positive_radius_m` that got a loop.
+    pub loop_recall: f64,
+    /// Radius of a correct loop (m).
+    pub true_radius_m: f64,
+    /// Radius of a loop opportunity (m).
+    pub positive_radius_m: f64,
+    /// Loop opportunities.
+    pub loop_opportunities: usize,
+    /// Median translation error of the poses of correct loops (m).
+    pub te_median_m: f64,
+    /// Median 3-D rotation error of the poses of correct loops (degrees).
+    pub re_median_deg: f64,
+    /// Correct loops with TE <= 2 m and RE <= 5 degrees.
+    pub pose_success_rate: f64,
+    /// Scan read to loop reply on the querying agent (ms).
+    pub latency_p50_ms: f64,
+    /// See `latency_p50_ms`.
+    pub latency_p99_ms: f64,
+    /// Keyframes the agents delivered.
+    pub keyframes_published: u64,
+    /// Keyframes the broker stored.
+    pub keyframes_stored: u64,
+    /// Keyframes the broker refused (with a reason in its stats).
+    pub keyframes_rejected: u64,
+    /// Keyframes neither stored nor refused, or never delivered.
+    pub keyframes_lost: u64,
+    /// CPU seconds and peak memory of each process.
+    pub processes: BTreeMap<String, ProcessUsage>,
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+fn isometry(m: &[f64]) -> Option<Isometry3<f64>> {
+    findernet::cloud::poses::isometry_from_row_major(m.get(..12)?).ok()
+}
+
+/// Build the report of a finished run.
+pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radius: f64) -> Result<SwarmReport> {
+    let agents = files.read_agents()?;
+    let broker = files.read_broker()?;
+    let poses: Vec<Vec<Isometry3<f64>>> = files
+        .datasets
+        .iter()
+        .map(|d| read_kitti_poses(&d.join("poses.txt")).map(|f| f.poses))
+        .collect::<Result<_, _>>()?;
+    let pose_of = |agent: u32, seq: u64| -> Option<Isometry3<f64>> {
+        let a = agents.iter().find(|s| s.agent == agent)?;
+        poses.get(agent as usize)?.get(*a.keyframe_frames.get(seq as usize)?).copied()
+    };
+    let mut r = SwarmReport {
+        agents: agents.len(),
+        true_radius_m: true_radius,
+        positive_radius_m: positive_radius,
+        ..Default::default()
+    };
+    r.keyframes_published = agents.iter().map(|a| a.published).sum();
+    let keyframes: usize = agents.iter().map(|a| a.keyframe_frames.len()).sum();
+    r.bytes_per_keyframe =
+        agents.iter().map(|a| a.bytes_total).sum::<u64>() as f64 / r.keyframes_published.max(1) as f64;
+    r.raw_bytes_per_scan = agents.iter().map(|a| a.raw_bytes_total).sum::<u64>() as f64 / keyframes.max(1) as f64;
+    r.ratio = r.raw_bytes_per_scan / r.bytes_per_keyframe.max(1.0);
+    r.keyframes_stored = broker.stored;
+    r.keyframes_rejected = broker.rejected.values().sum();
+    let unsent: u64 = agents.iter().map(|a| a.unsent).sum();
+    r.keyframes_lost = r.keyframes_published.saturating_sub(broker.handled()) + unsent;
+    // Loops, each once (both agents of a loop get the reply).
+    let mut seen = HashSet::new();
+    let replies: Vec<&ReplyFile> =
+        agents.iter().flat_map(|a| &a.replies).filter(|x| seen.insert((x.query, x.matched))).collect();
+    r.loops_found = replies.len();
+    let (mut te, mut re, mut correct, mut ok) = (Vec::new(), Vec::new(), 0usize, 0usize);
+    for x in &replies {
+        let (Some(pq), Some(pm), Some(est)) =
+            (pose_of(x.query.0, x.query.1), pose_of(x.matched.0, x.matched.1), isometry(&x.transform))
+        else {
+            continue;
+        };
+        if (pq.translation.vector - pm.translation.vector).norm() <= true_radius {
+            correct += 1;
+            let (t, _, rot) = errors(&est, &(pq.inverse() * pm));
+            ok += usize::from(t <= SUCCESS_TE_M && rot <= SUCCESS_RE_DEG);
+            te.push(t);
+            re.push(rot);
+        }
+    }
+    r.loop_precision = correct as f64 / r.loops_found.max(1) as f64;
+    r.te_median_m = quantile(&mut te, 0.5);
+    r.re_median_deg = quantile(&mut re, 0.5);
+    r.pose_success_rate = ok as f64 / correct.max(1) as f64;
+    // Opportunities: a keyframe with an earlier keyframe (another agent's of a lower number,
+    // or its own older than `own_recent`) within the positive radius.
+    let answered: HashSet<(u32, u64)> = replies.iter().map(|x| x.query).collect();
+    let (mut chances, mut hits) = (0usize, 0usize);
+    for a in &agents {
+        for s in 0..a.keyframe_frames.len() as u64 {
+            let Some(p) = pose_of(a.agent, s) else { continue };
+            let near = agents.iter().any(|b| {
+                (0..b.keyframe_frames.len() as u64).any(|t| {
+                    let earlier = if b.agent == a.agent { t + own_recent <= s } else { t < s };
+                    earlier
+                        && pose_of(b.agent, t)
+                            .is_some_and(|q| (q.translation.vector - p.translation.vector).norm() <= positive_radius)
+                })
+            });
+            if near {
+                chances += 1;
+                hits += usize::from(answered.contains(&(a.agent, s)));
+            }
+        }
+    }
+    r.loop_opportunities = chances;
+    r.loop_recall = hits as f64 / chances.max(1) as f64;
+    let mut lat: Vec<f64> = agents.iter().flat_map(|a| a.replies.iter().filter_map(|x| x.latency_ms)).collect();
+    r.latency_p50_ms = quantile(&mut lat, 0.5);
+    r.latency_p99_ms = quantile(&mut lat, 0.99);
+    for a in &agents {
+        if let Some(u) = a.usage {
+            r.processes.insert(format!("agent_{}", a.agent), u);
+        }
+    }
+    if let Some(u) = broker.usage {
+        r.processes.insert("broker".into(), u);
+    }
+    Ok(r)
+}
+
+/// The report as terminal text.
+pub fn text(r: &SwarmReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "swarm of {} agents", r.agents);
+    let _ = writeln!(
+        s,
+        "  wire: {:.0} bytes per keyframe, raw scan {:.0} bytes, ratio {:.0}x",
+        r.bytes_per_keyframe, r.raw_bytes_per_scan, r.ratio
+    );
+    let _ = writeln!(
+        s,
+        "  keyframes: {} published, {} stored, {} rejected, {} lost",
+        r.keyframes_published, r.keyframes_stored, r.keyframes_rejected, r.keyframes_lost
+    );
+    let _ = writeln!(
+        s,
+        "  loops: {} found, precision {:.3} (within {} m), recall {:.3} of {} opportunities (within {} m)",
+        r.loops_found, r.loop_precision, r.true_radius_m, r.loop_recall, r.loop_opportunities, r.positive_radius_m
+    );
+    let _ = writeln!(
+        s,
+        "  loop poses: TE median {:.3} m, RE median {:.3} deg, {:.1} % within 2 m / 5 deg",
+        r.te_median_m,
+        r.re_median_deg,
+        100.0 * r.pose_success_rate
+    );
+    let _ = writeln!(s, "  latency scan to reply: p50 {:.1} ms, p99 {:.1} ms", r.latency_p50_ms, r.latency_p99_ms);
+    for (name, u) in &r.processes {
+        let _ = writeln!(s, "  {name}: {:.1} s CPU, peak {:.0} MiB", u.cpu_s, u.peak_rss_mib);
+    }
+    s
+}
+
+/// An SVG of the trajectories (keyframe positions) and the loops found (green: correct,
+/// red: wrong).
+pub fn svg(files: &RunFiles, r: &SwarmReport) -> Result<String> {
+    let agents = files.read_agents()?;
+    let mut tracks = Vec::new();
+    for a in &agents {
+        let poses = read_kitti_poses(&files.datasets[a.agent as usize].join("poses.txt"))?.poses;
+        tracks.push(
+            a.keyframe_frames.iter().map(|&f| [poses[f].translation.x, poses[f].translation.y]).collect::<Vec<_>>(),
+        );
+    }
+    let all: Vec<[f64; 2]> = tracks.iter().flatten().copied().collect();
+    let (minx, maxx) = all.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[0]), b.max(p[0])));
+    let (miny, maxy) = all.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[1]), b.max(p[1])));
+    let (w, h, m) = (800.0, 800.0, 40.0);
+    let scale = ((w - 2.0 * m) / (maxx - minx).max(1.0)).min((h - 2.0 * m) / (maxy - miny).max(1.0));
+    let xy = |p: [f64; 2]| (m + (p[0] - minx) * scale, h - m - (p[1] - miny) * scale);
+    let colours = ["#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#17becf", "#7f7f7f", "#bcbd22", "#e377c2"];
+    let mut s = format!(
+        "<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{h}' font-family='sans-serif' font-size='13'>\n<rect width='100%' height='100%' fill='white'/>\n"
+    );
+    for (k, t) in tracks.iter().enumerate() {
+        let pts: Vec<String> = t
+            .iter()
+            .map(|&p| {
+                let (x, y) = xy(p);
+                format!("{x:.1},{y:.1}")
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "<polyline fill='none' stroke='{}' stroke-width='2' points='{}'/>",
+            colours[k % colours.len()],
+            pts.join(" ")
+        );
+        let _ =
+            writeln!(s, "<text x='{}' y='{}' fill='{}'>agent {k}</text>", 10, 20 + 16 * k, colours[k % colours.len()]);
+    }
+    let mut seen = HashSet::new();
+    for x in agents.iter().flat_map(|a| &a.replies).filter(|x| seen.insert((x.query, x.matched))) {
+        let at = |(a, q): (u32, u64)| -> Option<[f64; 2]> { tracks.get(a as usize)?.get(q as usize).copied() };
+        let (Some(p), Some(q)) = (at(x.query), at(x.matched)) else { continue };
+        let good = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() <= r.true_radius_m;
+        let ((x1, y1), (x2, y2)) = (xy(p), xy(q));
+        let _ = writeln!(
+            s,
+            "<line x1='{x1:.1}' y1='{y1:.1}' x2='{x2:.1}' y2='{y2:.1}' stroke='{}' stroke-width='3' opacity='0.7'/><circle cx='{x1:.1}' cy='{y1:.1}' r='4' fill='{}'/>",
+            if good { "#2ca02c" } else { "#d62728" },
+            if good { "#2ca02c" } else { "#d62728" }
+        );
+    }
+    let _ = writeln!(
+        s,
+        "<text x='10' y='{}'>{} loops (green: within {} m, red: wrong), precision {:.3}, recall {:.3}, ratio {:.0}x</text>\n</svg>",
+        h - 10.0,
+        r.loops_found,
+        r.true_radius_m,
+        r.loop_precision,
+        r.loop_recall,
+        r.ratio
+    );
+    Ok(s)
+}

@@ -1,0 +1,222 @@
+//! The multi-agent service with real processes: a broker and agents over iceoryx2, on real
+//! KITTI scans (two places, each seen by two agents).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use findernet::cloud::poses::{read_kitti_calib_tr, read_kitti_poses, relative_velo};
+use findernet::register::se3::errors;
+
+use crate::util::{bin, real_data};
+
+/// A KITTI-layout folder holding the given KITTI 00 sample scans, in order.
+fn dataset(dir: &Path, frames: &[usize]) -> PathBuf {
+    let velo = dir.join("velodyne");
+    std::fs::create_dir_all(&velo).unwrap();
+    for (k, f) in frames.iter().enumerate() {
+        let src = real_data().join(format!("kitti00_samples/{f:06}.bin"));
+        std::fs::copy(src, velo.join(format!("{k:06}.bin"))).unwrap();
+    }
+    dir.to_path_buf()
+}
+
+/// A broker process that is stopped (SIGTERM) when dropped.
+struct Broker {
+    child: Child,
+}
+
+impl Broker {
+    fn start(dir: &Path, prefix: &str) -> Self {
+        let mut child = Command::new(bin("findernet-broker"))
+            .args(["--db", dir.join("places.redb").to_str().unwrap(), "--prefix", prefix])
+            .args(["--stats", dir.join("broker.json").to_str().unwrap(), "--tick", "0.2"])
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(dir.join("broker.log")).unwrap())
+            .spawn()
+            .expect("broker starts");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        assert!(line.contains("ready"), "broker did not start: {line}");
+        Self { child }
+    }
+
+    /// Stop it and return its final counters.
+    fn stop(mut self, dir: &Path) -> serde_json::Value {
+        let pid = self.child.id().to_string();
+        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        let start = Instant::now();
+        while self.child.try_wait().unwrap().is_none() {
+            assert!(start.elapsed() < Duration::from_secs(20), "broker ignores SIGTERM");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(self.child.wait().unwrap().success(), "broker exit status");
+        serde_json::from_str(&std::fs::read_to_string(dir.join("broker.json")).unwrap()).unwrap()
+    }
+}
+
+impl Drop for Broker {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Start an agent; it listens `linger` seconds for replies after its last keyframe.
+fn start_agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, extra: &[&str]) -> Child {
+    Command::new(bin("findernet-agent"))
+        .args(["--agent", &id.to_string(), "--replay", data.to_str().unwrap(), "--prefix", prefix])
+        .args(["--rate", "5", "--linger", linger, "--stats", dir.join(format!("agent{id}.json")).to_str().unwrap()])
+        .args(extra)
+        .stderr(std::fs::File::create(dir.join(format!("agent{id}.log"))).unwrap())
+        .spawn()
+        .expect("agent starts")
+}
+
+/// Wait for an agent to end and return its stats.
+fn finish_agent(dir: &Path, id: u32, mut child: Child) -> serde_json::Value {
+    let status = child.wait().unwrap();
+    let log = std::fs::read_to_string(dir.join(format!("agent{id}.log"))).unwrap_or_default();
+    assert!(status.success(), "agent {id}: {log}");
+    serde_json::from_str(&std::fs::read_to_string(dir.join(format!("agent{id}.json"))).unwrap()).unwrap()
+}
+
+/// Run an agent to its end.
+fn agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, extra: &[&str]) -> serde_json::Value {
+    finish_agent(dir, id, start_agent(dir, id, data, prefix, linger, extra))
+}
+
+/// Wait until the broker's stats file reports `n` stored keyframes.
+fn wait_stored(dir: &Path, n: u64) {
+    let start = Instant::now();
+    loop {
+        let stored = std::fs::read_to_string(dir.join("broker.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["stored"].as_u64());
+        if stored >= Some(n) {
+            return;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "the broker stored {stored:?} of {n} keyframes");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn truth(i: usize, j: usize) -> nalgebra::Isometry3<f64> {
+    let root = real_data();
+    let poses = read_kitti_poses(&root.join("kitti_poses/00.txt")).unwrap().poses;
+    let tr = read_kitti_calib_tr(&root.join("kitti_calib/Tr_velo_to_cam.txt"), Some(0)).unwrap();
+    relative_velo(&poses[i], &poses[j], &tr)
+}
+
+/// Agent 0 sees KITTI 00 frames 94 and 198, agent 1 then sees 95 and 199: the broker
+/// stores all four, finds both loops between the agents, and both agents receive replies
+/// whose poses are within 0.3 m and 1 degree of the ground truth. Damaged messages injected
+/// first are rejected with a counted reason while the broker keeps serving.
+#[test]
+fn two_agents_find_their_loops_and_bad_messages_are_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = format!("fnit_{}_", std::process::id());
+    let (a0, a1) = (dataset(&d.join("a0"), &[94, 198]), dataset(&d.join("a1"), &[95, 199]));
+    std::fs::write(d.join("garbage.bin"), b"this is not a keyframe at all").unwrap();
+    let broker = Broker::start(d, &prefix);
+    // Agent 0 keeps listening while agent 1 revisits its places.
+    let first = start_agent(d, 0, &a0, &prefix, "8", &["--inject", d.join("garbage.bin").to_str().unwrap()]);
+    wait_stored(d, 2);
+    let s1 = agent(d, 1, &a1, &prefix, "3", &[]);
+    let s0 = finish_agent(d, 0, first);
+    let b = broker.stop(d);
+    assert_eq!(s0["published"], 2);
+    assert_eq!(s1["published"], 2);
+    assert_eq!(b["stored"], 4, "broker stats {b}");
+    assert_eq!(b["rejected"]["bad_magic"], 1, "broker stats {b}");
+    assert_eq!(b["loops"], 2, "broker stats {b}");
+    // Agent 1 queried: each reply maps the matched scan (agent 0's) into its own frame.
+    let replies = s1["replies"].as_array().unwrap();
+    assert_eq!(replies.len(), 2, "{s1}");
+    for r in replies {
+        let (q, m) = (r["query"][1].as_u64().unwrap() as usize, r["matched"][1].as_u64().unwrap() as usize);
+        assert_eq!((r["query"][0].as_u64(), r["matched"][0].as_u64()), (Some(1), Some(0)));
+        let frames = |k: usize, list: [usize; 2]| list[k];
+        let (fq, fm) = (frames(q, [95, 199]), frames(m, [94, 198]));
+        assert_eq!(fm + 1, fq, "matched the other place: {r}");
+        let t: Vec<f64> = r["transform"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let est = findernet::cloud::poses::isometry_from_row_major(&t[..12]).unwrap();
+        let (te, _, re) = errors(&est, &truth(fq, fm));
+        assert!(te <= 0.3 && re <= 1.0, "{fq} -> {fm}: TE {te:.3} m, RE {re:.3} deg");
+        assert!(r["latency_ms"].as_f64().is_some_and(|l| l > 0.0), "{r}");
+    }
+    // Agent 0 is the other side of both loops and is told too.
+    assert_eq!(s0["replies"].as_array().unwrap().len(), 2, "{s0}");
+}
+
+/// The database outlives the broker: a restarted broker reloads every stored keyframe and
+/// finds a loop with a keyframe stored before the restart.
+#[test]
+fn restarted_broker_reloads_its_places() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = format!("fnrs_{}_", std::process::id());
+    let (a0, a1) = (dataset(&d.join("a0"), &[94]), dataset(&d.join("a1"), &[95]));
+    let broker = Broker::start(d, &prefix);
+    agent(d, 0, &a0, &prefix, "0.5", &[]);
+    assert_eq!(broker.stop(d)["stored"], 1);
+    let broker = Broker::start(d, &prefix);
+    let s1 = agent(d, 1, &a1, &prefix, "3", &[]);
+    let b = broker.stop(d);
+    assert_eq!(b["places"], 2, "{b}");
+    assert_eq!(s1["replies"].as_array().unwrap().len(), 1, "{s1}");
+}
+
+/// `findernet-sim swarm` end to end on a short flight of two quadrotors: every keyframe is
+/// stored, none is lost, and the report has every key the issue asks for.
+#[test]
+fn short_swarm_reports_every_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("swarm");
+    let bin_dir = bin("findernet-agent").parent().unwrap().to_path_buf();
+    let s = crate::util::run_ok(
+        "findernet-sim",
+        &[
+            "swarm",
+            "--agents",
+            "2",
+            "--duration",
+            "4",
+            "--rate",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+            "--bin-dir",
+            bin_dir.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    let r: serde_json::Value = serde_json::from_str(&s).unwrap();
+    for key in [
+        "bytes_per_keyframe",
+        "raw_bytes_per_scan",
+        "ratio",
+        "loops_found",
+        "loop_precision",
+        "loop_recall",
+        "te_median_m",
+        "re_median_deg",
+        "latency_p50_ms",
+        "latency_p99_ms",
+        "keyframes_published",
+        "keyframes_stored",
+        "keyframes_rejected",
+        "keyframes_lost",
+    ] {
+        assert!(r.get(key).is_some(), "report without {key}: {r}");
+    }
+    assert_eq!(r["keyframes_published"], 16, "{r}");
+    assert_eq!(r["keyframes_stored"], 16, "{r}");
+    assert_eq!(r["keyframes_lost"], 0, "{r}");
+    assert!(r["ratio"].as_f64().unwrap() > 100.0, "{r}");
+    assert!(out.join("report.svg").is_file() && out.join("report.json").is_file());
+    assert_eq!(r["processes"].as_object().unwrap().len(), 3, "two agents and the broker: {r}");
+}
