@@ -2,8 +2,9 @@
 //! the query (decode, keypoints), retrieval pre-filter, DYT + learned distance on the
 //! candidates, decoding and registering the best ones. Prints p50 / p99 per size.
 //!
-//! The places are the four real KITTI 00 sample keyframes under many yaws (each turned
-//! latent quantised as an agent does), so every query has true candidates to verify.
+//! The places are the real KITTI 00 frame 95 keyframe under many yaws (each turned latent
+//! quantised as an agent does). Queries alternate frame 94 (a true loop with every place)
+//! and frame 198 (another place: no loop, so every verification runs and fails).
 //!
 //! Run: `cargo bench --workspace --bench query`.
 
@@ -33,7 +34,7 @@ fn main() {
     let keynet = findernet::keynet::embedded(&device).expect("shipped keypoint network");
     let c = model.config.clone();
     let shape = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
-    let real: Vec<Keyframe> = ["000094.bin", "000095.bin", "000198.bin", "000199.bin"]
+    let real: Vec<Keyframe> = ["000094.bin", "000095.bin", "000198.bin"]
         .iter()
         .map(|f| {
             keyframe_of(&model, &read_cloud(&sample(f)).expect("real scan").cloud, DEFAULT_BITS, &device)
@@ -44,10 +45,10 @@ fn main() {
     let mut places = Places::new(model.clone(), keynet, PlaceConfig::default(), device.clone());
     let mut stored = 0usize;
     for size in [1_000usize, 10_000, 100_000] {
-        // Grow the database to `size` places: keyframes 95 and 199 turned by many yaws.
+        // Grow the database to `size` places: keyframe 95 turned by many yaws.
         while stored < size {
             let n = (size - stored).min(256);
-            let base = &real[1 + 2 * (stored % 2)];
+            let base = &real[1];
             let yaws: Vec<f32> =
                 (0..n).map(|k| ((stored + k) as f32 * 0.618_034).fract() * std::f32::consts::TAU).collect();
             let t = latent_tensor(&c, &vec![base.latent.dequantise().as_slice(); n], &device);

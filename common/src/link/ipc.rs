@@ -11,7 +11,7 @@
 //! earlier runs under the same prefix are cleaned up when a node starts.
 
 use std::collections::HashMap;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -163,13 +163,13 @@ fn publish(
 /// Hand every waiting sample to `on_message`; if none waits, block on the ready event up to
 /// `timeout`, then drain again.
 fn drain(
-    node: &Node<ipc::Service>,
+    stop: &mut StopCheck,
     sub: &BytesSubscriber,
     listener: &Listener<ipc::Service>,
     timeout: Duration,
     on_message: &mut dyn FnMut(&[u8]),
 ) -> Result<usize, LinkError> {
-    if node.wait(Duration::ZERO).is_err() {
+    if stop.requested() {
         return Err(LinkError::Stopped);
     }
     let mut n = take_all(sub, on_message)?;
@@ -191,6 +191,27 @@ fn wait_error(e: iceoryx2::port::listener::ListenerWaitError) -> LinkError {
     }
 }
 
+/// Looks for a stop request (SIGINT, SIGTERM) at most every 50 ms: asking is a system call,
+/// too dear for every receive of a busy link. (A signal during a wait is seen at once.)
+struct StopCheck {
+    node: Node<ipc::Service>,
+    last: Option<Instant>,
+}
+
+impl StopCheck {
+    fn new(node: Node<ipc::Service>) -> Self {
+        Self { node, last: None }
+    }
+
+    fn requested(&mut self) -> bool {
+        if self.last.is_some_and(|t| t.elapsed() < Duration::from_millis(50)) {
+            return false;
+        }
+        self.last = Some(Instant::now());
+        self.node.wait(Duration::ZERO).is_err()
+    }
+}
+
 fn take_all(sub: &BytesSubscriber, on_message: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
     let mut n = 0;
     while let Some(sample) = sub.receive().map_err(|e| LinkError::Receive(e.to_string()))? {
@@ -202,7 +223,7 @@ fn take_all(sub: &BytesSubscriber, on_message: &mut dyn FnMut(&[u8])) -> Result<
 
 /// An agent's end of the shared-memory link.
 pub struct IpcAgent {
-    node: Node<ipc::Service>,
+    stop: StopCheck,
     settings: IpcSettings,
     keyframes: BytesPublisher,
     keyframes_ready: Notifier<ipc::Service>,
@@ -218,7 +239,14 @@ impl IpcAgent {
         let (keyframes, keyframes_ready) = kf.publisher(settings, true)?;
         let rp = Channel::open(&node, &replies(agent), &replies_ready(agent), 2, settings)?;
         let (replies, replies_ready) = rp.subscriber(settings)?;
-        Ok(Self { node, settings: settings.clone(), keyframes, keyframes_ready, replies, replies_ready })
+        Ok(Self {
+            stop: StopCheck::new(node),
+            settings: settings.clone(),
+            keyframes,
+            keyframes_ready,
+            replies,
+            replies_ready,
+        })
     }
 }
 
@@ -231,13 +259,13 @@ impl AgentLink for IpcAgent {
     }
 
     fn receive_replies(&mut self, timeout: Duration, on_reply: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
-        drain(&self.node, &self.replies, &self.replies_ready, timeout, on_reply)
+        drain(&mut self.stop, &self.replies, &self.replies_ready, timeout, on_reply)
     }
 }
 
 /// The broker's end of the shared-memory link.
 pub struct IpcBroker {
-    node: Node<ipc::Service>,
+    stop: StopCheck,
     settings: IpcSettings,
     keyframes: BytesSubscriber,
     keyframes_ready: Listener<ipc::Service>,
@@ -250,18 +278,24 @@ impl IpcBroker {
         let node = node(settings, "findernet-broker")?;
         let kf = Channel::open(&node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
         let (keyframes, keyframes_ready) = kf.subscriber(settings)?;
-        Ok(Self { node, settings: settings.clone(), keyframes, keyframes_ready, replies: HashMap::new() })
+        Ok(Self {
+            stop: StopCheck::new(node),
+            settings: settings.clone(),
+            keyframes,
+            keyframes_ready,
+            replies: HashMap::new(),
+        })
     }
 }
 
 impl BrokerLink for IpcBroker {
     fn receive_keyframes(&mut self, timeout: Duration, on_keyframe: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
-        drain(&self.node, &self.keyframes, &self.keyframes_ready, timeout, on_keyframe)
+        drain(&mut self.stop, &self.keyframes, &self.keyframes_ready, timeout, on_keyframe)
     }
 
     fn send_reply(&mut self, agent: u32, bytes: &[u8]) -> Result<(), LinkError> {
         if !self.replies.contains_key(&agent) {
-            let ch = Channel::open(&self.node, &replies(agent), &replies_ready(agent), 2, &self.settings)?;
+            let ch = Channel::open(&self.stop.node, &replies(agent), &replies_ready(agent), 2, &self.settings)?;
             // A reply never blocks the broker: an agent that stopped reading loses its own.
             self.replies.insert(agent, ch.publisher(&self.settings, false)?);
         }
