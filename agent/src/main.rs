@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
+use findernet::codec::EncodedKeyframe;
 use findernet::codec::reply::LoopReply;
 use findernet::dataset::Sequence;
 use findernet::link::ipc::{IpcAgent, IpcSettings};
@@ -62,10 +63,17 @@ struct Args {
     inject: Vec<PathBuf>,
 }
 
-/// A keyframe waiting to be delivered.
+/// What waits to be delivered.
+enum Message {
+    /// One of this agent's keyframes (sequence number, compressed), written in place when sent.
+    Keyframe(u64, EncodedKeyframe),
+    /// Bytes given with `--inject`, sent as they are and not counted as published.
+    Injected(Vec<u8>),
+}
+
+/// A message waiting to be delivered.
 struct Pending {
-    seq: u64,
-    bytes: Vec<u8>,
+    message: Message,
     first_try: Instant,
 }
 
@@ -87,7 +95,7 @@ fn main() -> Result<()> {
     let mut pending: VecDeque<Pending> = VecDeque::new();
     for path in &args.inject {
         let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
-        pending.push_back(Pending { seq: u64::MAX, bytes, first_try: Instant::now() });
+        pending.push_back(Pending { message: Message::Injected(bytes), first_try: Instant::now() });
         st.injected += 1;
     }
     let mut scan_read: Vec<Option<Instant>> = Vec::new();
@@ -108,7 +116,7 @@ fn main() -> Result<()> {
                 st.keyframe_frames.push(frame);
                 st.raw_bytes_total += raw_bytes;
                 scan_read.push(Some(read));
-                pending.push_back(Pending { seq: kf.seq, bytes: enc.to_vec(), first_try: Instant::now() });
+                pending.push_back(Pending { message: Message::Keyframe(kf.seq, enc), first_try: Instant::now() });
             }
             Err(e) => {
                 tracing::warn!(frame, error = %e, "no keyframe for this scan");
@@ -143,20 +151,26 @@ fn main() -> Result<()> {
 /// after `timeout` seconds, counted as unsent). True when a stop was requested.
 fn flush(link: &mut IpcAgent, pending: &mut VecDeque<Pending>, st: &mut AgentStats, timeout: f64) -> bool {
     while let Some(p) = pending.front() {
-        let bytes = &p.bytes;
-        match link.send_keyframe(bytes.len(), &mut |out| out.copy_from_slice(bytes)) {
+        let sent = match &p.message {
+            Message::Keyframe(_, enc) => link.send_keyframe(enc.len(), &mut |out| enc.write_to(out)),
+            Message::Injected(bytes) => link.send_keyframe(bytes.len(), &mut |out| out.copy_from_slice(bytes)),
+        };
+        match sent {
             Ok(()) => {
-                // Injected messages are not keyframes of this agent: they are counted apart.
-                if p.seq != u64::MAX {
+                if let Message::Keyframe(_, enc) = &p.message {
                     st.published += 1;
-                    st.bytes_total += bytes.len() as u64;
+                    st.bytes_total += enc.len() as u64;
                 }
                 pending.pop_front();
             }
             Err(LinkError::NoReceiver(_)) if p.first_try.elapsed().as_secs_f64() < timeout => return false,
             Err(LinkError::Stopped) => return true,
             Err(e) => {
-                tracing::error!(seq = p.seq, error = %e, "keyframe given up");
+                let seq = match &p.message {
+                    Message::Keyframe(seq, _) => Some(*seq),
+                    Message::Injected(_) => None,
+                };
+                tracing::error!(?seq, error = %e, "message given up");
                 st.unsent += 1;
                 pending.pop_front();
             }

@@ -11,6 +11,6 @@ pub mod keyframe;
 pub mod quantise;
 pub mod reply;
 
-pub use keyframe::{CodecError, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
+pub use keyframe::{CodecError, EncodedKeyframe, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
 pub use quantise::QuantisedLatent;
 pub use reply::{KeyframeId, LoopReply, MAX_REPLY_BYTES};

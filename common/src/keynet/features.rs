@@ -5,6 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::net::{BLOCK, DenseKeypoints};
+use crate::register::matching::mutual_matches;
 
 /// Extraction and matching settings of the learned keypoints.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -127,38 +128,10 @@ fn distance(a: &[f32], b: &[f32]) -> f32 {
     (2.0 - 2.0 * dot).max(0.0).sqrt()
 }
 
-/// Best and second-best match of descriptor `d` among `others`: (index, distance, second).
-fn best_two(d: &[f32], others: &LearnedFeatures) -> Option<(usize, f32, f32)> {
-    let mut best: Option<(usize, f32)> = None;
-    let mut second = f32::INFINITY;
-    for j in 0..others.len() {
-        let h = distance(d, others.descriptor(j));
-        match best {
-            Some((_, b)) if h >= b => second = second.min(h),
-            _ => {
-                if let Some((_, b)) = best {
-                    second = second.min(b);
-                }
-                best = Some((j, h));
-            }
-        }
-    }
-    best.map(|(j, h)| (j, h, second))
-}
-
 /// Mutual nearest neighbours that pass the distance and ratio tests: `(index in a, index in b)`.
 pub fn match_learned(a: &LearnedFeatures, b: &LearnedFeatures, cfg: &LearnedConfig) -> Vec<(usize, usize)> {
-    let mut out = Vec::new();
-    for i in 0..a.len() {
-        let Some((j, h, second)) = best_two(a.descriptor(i), b) else { continue };
-        if h > cfg.max_distance || (second.is_finite() && h > cfg.ratio * second) {
-            continue;
-        }
-        if best_two(b.descriptor(j), a).is_some_and(|(back, _, _)| back == i) {
-            out.push((i, j));
-        }
-    }
-    out
+    let dist = |i, j| distance(a.descriptor(i), b.descriptor(j));
+    mutual_matches(a.len(), b.len(), dist, cfg.max_distance, cfg.ratio)
 }
 
 #[cfg(test)]

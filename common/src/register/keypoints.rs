@@ -10,6 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::grid::Grid;
+use super::matching::mutual_matches;
 
 /// Detector and descriptor settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -179,39 +180,11 @@ fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
     a.iter().zip(b).map(|(x, y)| (x ^ y).count_ones()).sum()
 }
 
-/// Best and second-best match of `d` among `others`: (index, distance, second distance).
-fn best_two(d: &Descriptor, others: &[Descriptor]) -> Option<(usize, u32, u32)> {
-    let mut best: Option<(usize, u32)> = None;
-    let mut second = u32::MAX;
-    for (j, o) in others.iter().enumerate() {
-        let h = hamming(d, o);
-        match best {
-            Some((_, b)) if h >= b => second = second.min(h),
-            _ => {
-                if let Some((_, b)) = best {
-                    second = second.min(b);
-                }
-                best = Some((j, h));
-            }
-        }
-    }
-    best.map(|(j, h)| (j, h, second))
-}
-
 /// Mutual nearest neighbours under the Hamming distance that also pass the distance and
 /// ratio tests: pairs `(index in a, index in b)`.
 pub fn match_features(a: &Features, b: &Features, cfg: &KeypointConfig) -> Vec<(usize, usize)> {
-    let mut out = Vec::new();
-    for (i, d) in a.descriptors.iter().enumerate() {
-        let Some((j, h, second)) = best_two(d, &b.descriptors) else { continue };
-        if h > cfg.max_hamming || (second != u32::MAX && h as f32 > cfg.ratio * second as f32) {
-            continue;
-        }
-        if best_two(&b.descriptors[j], &a.descriptors).is_some_and(|(back, _, _)| back == i) {
-            out.push((i, j));
-        }
-    }
-    out
+    let dist = |i: usize, j: usize| hamming(&a.descriptors[i], &b.descriptors[j]) as f32;
+    mutual_matches(a.descriptors.len(), b.descriptors.len(), dist, cfg.max_hamming as f32, cfg.ratio)
 }
 
 #[cfg(test)]

@@ -14,6 +14,7 @@
 
 pub mod grid;
 pub mod keypoints;
+pub mod matching;
 pub mod se2;
 pub mod se3;
 
