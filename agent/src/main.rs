@@ -1,24 +1,25 @@
 //! `findernet-agent`: one robot. Replays its scans at a given rate, makes a keyframe of
 //! each selected scan (canonicalise, DEM, encode, quantise, compress), publishes it to the
-//! broker, and collects the loop replies that concern it.
+//! broker, resends it until the broker acknowledges it, and collects the loop replies that
+//! concern it.
 
-mod stats;
-
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
-use findernet::codec::EncodedKeyframe;
-use findernet::codec::reply::LoopReply;
+use findernet::cloud::CloudError;
+use findernet::codec::{AckStatus, BrokerMessage};
 use findernet::dataset::Sequence;
 use findernet::link::ipc::{IpcAgent, IpcSettings};
 use findernet::link::{AgentLink, LinkError};
+use findernet::model::FinderNet;
 use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
-
-use stats::{AgentStats, ReplyRecord};
+use findernet_agent::journal::{Journal, JournalState, unix_ms};
+use findernet_agent::outbox::Outbox;
+use findernet_agent::stats::{AgentStats, ReplyRecord};
 
 /// Publish one robot's keyframes to the broker over shared memory and receive its loops.
 #[derive(Parser)]
@@ -30,15 +31,24 @@ struct Args {
     /// Replay this sequence folder (KITTI layout: velodyne/, times.txt).
     #[arg(long)]
     replay: PathBuf,
+    /// Replay the sequence again and again (keyframe numbers keep growing).
+    #[arg(long = "loop")]
+    looped: bool,
     /// Keyframes per second (wall clock).
     #[arg(long, default_value_t = 2.0)]
     rate: f64,
     /// Make a keyframe of every n-th scan.
     #[arg(long, default_value_t = 1)]
     keyframe_every: usize,
-    /// Stop after this many keyframes.
+    /// Stop after this many keyframes (counted from the first, across restarts).
     #[arg(long)]
-    keyframes: Option<usize>,
+    keyframes: Option<u64>,
+    /// Stop making keyframes after this many seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Stop making keyframes at this Unix time (milliseconds): one end for every restart.
+    #[arg(long)]
+    until_unix_ms: Option<u64>,
     /// Shared-memory prefix of the run (the broker's).
     #[arg(long, default_value_t = IpcSettings::default().prefix)]
     prefix: String,
@@ -48,12 +58,22 @@ struct Args {
     /// Bits per latent code.
     #[arg(long, default_value_t = DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
     bits: u8,
-    /// Seconds to keep listening for replies after the last keyframe.
+    /// Journal file of what was published and acknowledged. A restarted agent reads it,
+    /// resends what was never acknowledged and goes on after the last keyframe published.
+    #[arg(long)]
+    journal: Option<PathBuf>,
+    /// Resend a keyframe not acknowledged within this many seconds.
+    #[arg(long, default_value_t = 2.0)]
+    ack_timeout: f64,
+    /// Most keyframes waiting for acknowledgement; beyond it scans are skipped ("backlog").
+    #[arg(long, default_value_t = 4096)]
+    max_outstanding: usize,
+    /// After the last keyframe, wait up to this many seconds for every acknowledgement.
+    #[arg(long, default_value_t = 60.0)]
+    drain_timeout: f64,
+    /// Seconds to keep listening for loop replies once everything is acknowledged.
     #[arg(long, default_value_t = 3.0)]
     linger: f64,
-    /// Give up on a keyframe nobody receives after this many seconds.
-    #[arg(long, default_value_t = 30.0)]
-    send_timeout: f64,
     /// Write the agent's counters, replies and latencies as JSON here at exit.
     #[arg(long)]
     stats: Option<PathBuf>,
@@ -63,18 +83,193 @@ struct Args {
     inject: Vec<PathBuf>,
 }
 
-/// What waits to be delivered.
-enum Message {
-    /// One of this agent's keyframes (sequence number, compressed), written in place when sent.
-    Keyframe(u64, EncodedKeyframe),
-    /// Bytes given with `--inject`, sent as they are and not counted as published.
-    Injected(Vec<u8>),
+/// The keyframe schedule: which scan keyframe `seq` is made of.
+struct Schedule {
+    frames: Vec<usize>,
+    looped: bool,
+    limit: u64,
 }
 
-/// A message waiting to be delivered.
-struct Pending {
-    message: Message,
-    first_try: Instant,
+impl Schedule {
+    fn frame(&self, seq: u64) -> Option<usize> {
+        if seq >= self.limit || self.frames.is_empty() {
+            return None;
+        }
+        let n = self.frames.len() as u64;
+        if self.looped { Some(self.frames[(seq % n) as usize]) } else { self.frames.get(seq as usize).copied() }
+    }
+}
+
+/// The stop request (SIGINT, SIGTERM) seen by the link.
+struct Stopped;
+
+/// One running agent.
+struct Agent {
+    id: u32,
+    model: FinderNet,
+    device: Device,
+    seq: Sequence,
+    schedule: Schedule,
+    bits: u8,
+    max_outstanding: usize,
+    link: IpcAgent,
+    journal: Journal,
+    outbox: Outbox,
+    /// Every keyframe delivered at least once, by any incarnation.
+    published: BTreeSet<u64>,
+    /// Keyframes an earlier incarnation made (no latency is measured for them).
+    inherited: BTreeSet<u64>,
+    /// Scan read times of this incarnation's recent keyframes (for reply latency).
+    made: BTreeMap<u64, Instant>,
+    injected: VecDeque<Vec<u8>>,
+    stats: AgentStats,
+}
+
+/// Short name of why a scan gave no keyframe.
+fn skip_reason(e: &anyhow::Error) -> &'static str {
+    if let Some(c) = e.downcast_ref::<CloudError>() {
+        return match c {
+            CloudError::Io { .. } => "unreadable",
+            CloudError::TooLarge { .. } => "too_large",
+            CloudError::Truncated { .. } => "truncated",
+            _ => "malformed",
+        };
+    }
+    match e.downcast_ref::<findernet::canon::CanonError>() {
+        Some(findernet::canon::CanonError::TooFewPoints { .. }) => "too_few_points",
+        Some(findernet::canon::CanonError::NoGroundPlane { .. }) => "no_ground_plane",
+        None => "error",
+    }
+}
+
+impl Agent {
+    /// Make keyframe `seq` from its scan and put it in the outbox (a scan that gives none
+    /// is counted by reason and skipped).
+    fn make(&mut self, seq: u64) {
+        let Some(frame) = self.schedule.frame(seq) else { return };
+        let read = Instant::now();
+        let made = self.seq.read_scan(frame).map_err(anyhow::Error::from).and_then(|l| {
+            let raw = std::fs::metadata(&self.seq.scans[frame]).map(|m| m.len()).unwrap_or(0);
+            keyframe_of(&self.model, &l.cloud, self.bits, &self.device).map(|kf| (kf.0, raw)).map_err(Into::into)
+        });
+        match made {
+            Ok((mut kf, raw_bytes)) => {
+                kf.agent = self.id;
+                kf.seq = seq;
+                kf.stamp_ns = self.seq.times.as_ref().map_or(0, |t| (t[frame] * 1e9) as u64);
+                self.stats.raw_bytes_total += raw_bytes;
+                self.outbox.push(seq, kf.encoded(), read);
+                self.made.insert(seq, read);
+                while self.made.len() > 1024 {
+                    self.made.pop_first();
+                }
+            }
+            Err(e) => {
+                tracing::warn!(frame, seq, error = %e, "no keyframe for this scan");
+                *self.stats.skipped.entry(skip_reason(&e).to_owned()).or_default() += 1;
+            }
+        }
+    }
+
+    /// Send what is due: injected messages, then keyframes never sent or not acknowledged
+    /// in time, oldest first. A keyframe nobody receives stays for the next try.
+    fn flush(&mut self) -> Result<(), Stopped> {
+        while let Some(bytes) = self.injected.front() {
+            match self.link.send_keyframe(bytes.len(), &mut |out| out.copy_from_slice(bytes)) {
+                Ok(()) => {
+                    self.injected.pop_front();
+                }
+                Err(LinkError::Stopped) => return Err(Stopped),
+                Err(LinkError::NoReceiver(_)) => return Ok(()),
+                Err(e) => {
+                    tracing::warn!(error = %e, "injected message not sent");
+                    self.injected.pop_front();
+                }
+            }
+        }
+        let now = Instant::now();
+        for seq in self.outbox.due(now) {
+            let message = &self.outbox.get(seq).expect("due keyframes wait").message;
+            let len = message.len();
+            match self.link.send_keyframe(len, &mut |out| message.write_to(out)) {
+                Ok(()) => {
+                    self.outbox.sent(seq, now);
+                    if self.published.insert(seq) {
+                        self.stats.published += 1;
+                        self.stats.bytes_total += len as u64;
+                        if let Err(e) = self.journal.published(seq) {
+                            tracing::error!(error = %e, "journal not written");
+                        }
+                    } else {
+                        self.stats.resent += 1;
+                    }
+                }
+                Err(LinkError::Stopped) => return Err(Stopped),
+                Err(LinkError::NoReceiver(_)) => return Ok(()),
+                Err(e) => {
+                    // Kept in the outbox: tried again after the acknowledgement timeout.
+                    tracing::warn!(seq, error = %e, "keyframe not sent");
+                    self.outbox.sent(seq, now);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Receive acknowledgements and replies until `deadline`, sending what falls due.
+    fn listen_until(&mut self, deadline: Instant) -> Result<(), Stopped> {
+        loop {
+            self.flush()?;
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(());
+            }
+            let mut got = Vec::new();
+            let wait = (deadline - now).min(Duration::from_millis(100));
+            match self.link.receive_replies(wait, &mut |m| got.push(m.to_vec())) {
+                Ok(_) => {}
+                Err(LinkError::Stopped) => return Err(Stopped),
+                Err(e) => tracing::warn!(error = %e, "receiving replies failed"),
+            }
+            for bytes in got {
+                self.on_message(&bytes);
+            }
+        }
+    }
+
+    fn on_message(&mut self, bytes: &[u8]) {
+        match BrokerMessage::decode(bytes) {
+            Ok(BrokerMessage::Ack(a)) if a.keyframe.agent == self.id => {
+                let seq = a.keyframe.seq;
+                let Some(out) = self.outbox.acknowledge(seq) else { return };
+                let latency = (!self.inherited.contains(&seq)).then(|| out.made.elapsed().as_secs_f64() * 1e3);
+                *self.stats.acknowledged.entry(a.status.name().to_owned()).or_default() += 1;
+                if let Some(l) = latency {
+                    self.stats.ack_latency_ms.push(l);
+                }
+                if a.status == AckStatus::Refused {
+                    tracing::warn!(seq, "the broker refused a keyframe");
+                }
+                if let Err(e) = self.journal.acked(seq, a.status, latency) {
+                    tracing::error!(error = %e, "journal not written");
+                }
+            }
+            Ok(BrokerMessage::Ack(a)) => tracing::warn!(agent = a.keyframe.agent, "acknowledgement for another agent"),
+            Ok(BrokerMessage::Loop(r)) => {
+                let latency = (r.query.agent == self.id)
+                    .then(|| self.made.get(&r.query.seq))
+                    .flatten()
+                    .filter(|_| !self.inherited.contains(&r.query.seq))
+                    .map(|t| t.elapsed().as_secs_f64() * 1e3);
+                tracing::info!(query = ?r.query, matched = ?r.matched, latency_ms = ?latency, "loop reply");
+                self.stats.replies.push(ReplyRecord::of(&r, latency));
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "bad message from the broker");
+                self.stats.bad_replies += 1;
+            }
+        }
+    }
 }
 
 fn main() -> Result<()> {
@@ -83,133 +278,96 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
+    let started = Instant::now();
     let device = Device::flex();
     let model = findernet::model::weights::load_or_embedded(args.model.as_deref(), &device)?;
     let seq = Sequence::open(&args.replay).with_context(|| args.replay.display().to_string())?;
+    let earlier = match &args.journal {
+        Some(p) => JournalState::read(p).with_context(|| p.display().to_string())?,
+        None => JournalState::default(),
+    };
+    let journal = Journal::open(args.journal.as_deref())
+        .with_context(|| args.journal.as_ref().map(|p| p.display().to_string()).unwrap_or_default())?;
     let settings = IpcSettings { prefix: args.prefix.clone(), ..IpcSettings::default() };
-    let mut link = IpcAgent::connect(args.agent, &settings)?;
-    let mut st = AgentStats { agent: args.agent, ..AgentStats::default() };
-    let period = Duration::from_secs_f64(1.0 / args.rate.max(1e-3));
-    let frames: Vec<usize> =
-        (0..seq.len()).step_by(args.keyframe_every.max(1)).take(args.keyframes.unwrap_or(usize::MAX)).collect();
-    let mut pending: VecDeque<Pending> = VecDeque::new();
+    let link = IpcAgent::connect(args.agent, &settings)?;
+    let schedule = Schedule {
+        frames: (0..seq.len()).step_by(args.keyframe_every.max(1)).collect(),
+        looped: args.looped,
+        limit: args.keyframes.unwrap_or(u64::MAX),
+    };
+    let mut injected = VecDeque::new();
     for path in &args.inject {
-        let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
-        pending.push_back(Pending { message: Message::Injected(bytes), first_try: Instant::now() });
-        st.injected += 1;
+        injected.push_back(std::fs::read(path).with_context(|| path.display().to_string())?);
     }
-    let mut scan_read: Vec<Option<Instant>> = Vec::new();
-    let start = Instant::now();
-    let mut stop = false;
-    for (k, &frame) in frames.iter().enumerate() {
-        let deadline = start + period * (k as u32 + 1);
-        let read = Instant::now();
-        match seq.read_scan(frame).map_err(anyhow::Error::from).and_then(|l| {
-            let raw = std::fs::metadata(&seq.scans[frame]).map(|m| m.len()).unwrap_or(0);
-            keyframe_of(&model, &l.cloud, args.bits, &device).map(|kf| (kf.0, raw)).map_err(anyhow::Error::from)
-        }) {
-            Ok((mut kf, raw_bytes)) => {
-                kf.agent = args.agent;
-                kf.seq = st.keyframe_frames.len() as u64;
-                kf.stamp_ns = seq.times.as_ref().map_or(0, |t| (t[frame] * 1e9) as u64);
-                let enc = kf.encoded();
-                st.keyframe_frames.push(frame);
-                st.raw_bytes_total += raw_bytes;
-                scan_read.push(Some(read));
-                pending.push_back(Pending { message: Message::Keyframe(kf.seq, enc), first_try: Instant::now() });
+    let mut agent = Agent {
+        id: args.agent,
+        model,
+        device,
+        seq,
+        schedule,
+        bits: args.bits,
+        max_outstanding: args.max_outstanding.max(1),
+        link,
+        journal,
+        outbox: Outbox::new(Duration::from_secs_f64(args.ack_timeout.max(0.05))),
+        published: earlier.published.keys().copied().collect(),
+        inherited: earlier.unacknowledged(),
+        made: BTreeMap::new(),
+        stats: AgentStats { agent: args.agent, injected: args.inject.len() as u64, ..AgentStats::default() },
+        injected,
+    };
+    // Keyframes an earlier incarnation published and never saw acknowledged: made again
+    // (the same bytes: the pipeline is deterministic) and resent first.
+    if !agent.inherited.is_empty() {
+        tracing::info!(resend = agent.inherited.len(), bad_journal_lines = earlier.bad_lines, "resuming");
+    }
+    for s in agent.inherited.clone() {
+        agent.make(s);
+    }
+    let mut next = earlier.next_seq();
+    let now_ms = unix_ms();
+    let mut end = args.duration.map(|d| started + Duration::from_secs_f64(d));
+    if let Some(u) = args.until_unix_ms {
+        let at = Instant::now() + Duration::from_millis(u.saturating_sub(now_ms));
+        end = Some(end.map_or(at, |e| e.min(at)));
+    }
+    let period = Duration::from_secs_f64(1.0 / args.rate.max(1e-3));
+    let run = (|| -> Result<(), Stopped> {
+        let paced = Instant::now();
+        let mut k = 0u32;
+        while end.is_none_or(|e| Instant::now() < e) && agent.schedule.frame(next).is_some() {
+            if agent.outbox.len() >= agent.max_outstanding {
+                *agent.stats.skipped.entry("backlog".into()).or_default() += 1;
+            } else {
+                agent.make(next);
             }
-            Err(e) => {
-                tracing::warn!(frame, error = %e, "no keyframe for this scan");
-                *st.skipped.entry(e.to_string().split(':').next().unwrap_or("error").to_owned()).or_default() += 1;
-            }
+            next += 1;
+            k += 1;
+            agent.listen_until(paced + period * k)?;
         }
-        stop |= flush(&mut link, &mut pending, &mut st, args.send_timeout);
-        stop |= listen_until(&mut link, deadline, &scan_read, &mut st);
-        if stop {
-            tracing::info!("stop requested");
-            break;
+        // Everything made must be acknowledged before the agent goes.
+        let drain = Instant::now() + Duration::from_secs_f64(args.drain_timeout);
+        while !agent.outbox.is_empty() && Instant::now() < drain {
+            agent.listen_until((Instant::now() + Duration::from_millis(100)).min(drain))?;
         }
+        agent.listen_until(Instant::now() + Duration::from_secs_f64(args.linger))
+    })();
+    if run.is_err() {
+        tracing::info!("stop requested");
     }
-    let end = Instant::now() + Duration::from_secs_f64(args.linger);
-    while !stop && (!pending.is_empty() || Instant::now() < end) {
-        stop |= flush(&mut link, &mut pending, &mut st, args.send_timeout);
-        stop |= listen_until(&mut link, (Instant::now() + Duration::from_millis(100)).min(end), &scan_read, &mut st);
-        if pending.is_empty() && Instant::now() >= end {
-            break;
-        }
-    }
-    st.unsent = pending.len() as u64;
+    let mut st = agent.stats;
+    st.unsent = agent.outbox.len() as u64;
+    st.keyframe_frames = (0..next).map_while(|s| agent.schedule.frame(s)).collect();
     st.usage = findernet::procstats::self_usage();
-    tracing::info!(published = st.published, replies = st.replies.len(), unsent = st.unsent, "agent done");
+    tracing::info!(
+        published = st.published,
+        resent = st.resent,
+        replies = st.replies.len(),
+        unacknowledged = st.unsent,
+        "agent done"
+    );
     if let Some(p) = &args.stats {
         std::fs::write(p, serde_json::to_string_pretty(&st)?).with_context(|| p.display().to_string())?;
     }
     Ok(())
-}
-
-/// Send waiting keyframes in order; a keyframe nobody receives stays queued (and is given up
-/// after `timeout` seconds, counted as unsent). True when a stop was requested.
-fn flush(link: &mut IpcAgent, pending: &mut VecDeque<Pending>, st: &mut AgentStats, timeout: f64) -> bool {
-    while let Some(p) = pending.front() {
-        let sent = match &p.message {
-            Message::Keyframe(_, enc) => link.send_keyframe(enc.len(), &mut |out| enc.write_to(out)),
-            Message::Injected(bytes) => link.send_keyframe(bytes.len(), &mut |out| out.copy_from_slice(bytes)),
-        };
-        match sent {
-            Ok(()) => {
-                if let Message::Keyframe(_, enc) = &p.message {
-                    st.published += 1;
-                    st.bytes_total += enc.len() as u64;
-                }
-                pending.pop_front();
-            }
-            Err(LinkError::NoReceiver(_)) if p.first_try.elapsed().as_secs_f64() < timeout => return false,
-            Err(LinkError::Stopped) => return true,
-            Err(e) => {
-                let seq = match &p.message {
-                    Message::Keyframe(seq, _) => Some(*seq),
-                    Message::Injected(_) => None,
-                };
-                tracing::error!(?seq, error = %e, "message given up");
-                st.unsent += 1;
-                pending.pop_front();
-            }
-        }
-    }
-    false
-}
-
-/// Receive replies until `deadline`; true when a stop was requested.
-fn listen_until(link: &mut IpcAgent, deadline: Instant, scan_read: &[Option<Instant>], st: &mut AgentStats) -> bool {
-    loop {
-        let now = Instant::now();
-        if now >= deadline {
-            return false;
-        }
-        let mut got = Vec::new();
-        match link.receive_replies(deadline - now, &mut |m| got.push(m.to_vec())) {
-            Ok(_) => {}
-            Err(LinkError::Stopped) => return true,
-            Err(e) => {
-                tracing::warn!(error = %e, "receiving replies failed");
-                return false;
-            }
-        }
-        for bytes in got {
-            match LoopReply::decode(&bytes) {
-                Ok(r) => {
-                    let latency = (r.query.agent == st.agent)
-                        .then(|| scan_read.get(r.query.seq as usize).copied().flatten())
-                        .flatten()
-                        .map(|t| t.elapsed().as_secs_f64() * 1e3);
-                    tracing::info!(query = ?r.query, matched = ?r.matched, latency_ms = ?latency, "loop reply");
-                    st.replies.push(ReplyRecord::of(&r, latency));
-                }
-                Err(e) => {
-                    tracing::warn!(error = %e, "bad loop reply");
-                    st.bad_replies += 1;
-                }
-            }
-        }
-    }
 }

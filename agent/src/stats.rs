@@ -42,24 +42,31 @@ impl ReplyRecord {
 pub struct AgentStats {
     /// Agent number.
     pub agent: u32,
-    /// Keyframes delivered to the broker.
+    /// Keyframes delivered to the broker (each counted once, however often resent).
     pub published: u64,
-    /// Keyframes never delivered.
+    /// Deliveries of keyframes that were already delivered once (no acknowledgement came in
+    /// time, or a restarted agent resending).
+    pub resent: u64,
+    /// Acknowledgements received, by status (stored, duplicate, refused).
+    pub acknowledged: BTreeMap<String, u64>,
+    /// Keyframes still unacknowledged at exit.
     pub unsent: u64,
     /// Messages sent as given by `--inject` (not counted as published).
     pub injected: u64,
     /// Scans without a keyframe, by reason.
     pub skipped: BTreeMap<String, u64>,
-    /// Wire bytes of the delivered keyframes.
+    /// Wire bytes of the delivered keyframes (first deliveries).
     pub bytes_total: u64,
     /// File bytes of the raw scans of the keyframes.
     pub raw_bytes_total: u64,
-    /// Scan (frame) index of each keyframe sequence number.
+    /// Scan (frame) index of each keyframe sequence number (also of scans that gave none).
     pub keyframe_frames: Vec<usize>,
     /// Loop replies received.
     pub replies: Vec<ReplyRecord>,
     /// Replies that did not decode.
     pub bad_replies: u64,
+    /// Scan read to acknowledgement (ms) of each keyframe this incarnation made.
+    pub ack_latency_ms: Vec<f64>,
     /// CPU time and peak memory.
     pub usage: Option<findernet::procstats::ProcessUsage>,
 }

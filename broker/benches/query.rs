@@ -3,7 +3,8 @@
 //! candidates, decoding and registering the best ones. Prints p50 / p99 per size.
 //!
 //! The places are the real KITTI 00 frame 95 keyframe under many yaws (each turned latent
-//! quantised as an agent does). Queries alternate frame 94 (a true loop with every place)
+//! quantised as an agent does), stored in a real place database (redb, in a temporary
+//! folder) from which a query reads its candidates back, as the broker does. Queries alternate frame 94 (a true loop with every place)
 //! and frame 198 (another place: no loop, so every verification runs and fails).
 //!
 //! Run: `cargo bench --workspace --bench query`.
@@ -17,6 +18,7 @@ use findernet::codec::{Keyframe, QuantisedLatent};
 use findernet::model::dyt::rotate;
 use findernet::model::{latent_tensor, latents_to_vecs};
 use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
+use findernet_broker::db::PlaceDb;
 use findernet_broker::places::{PlaceConfig, Places};
 
 const QUERIES: usize = 30;
@@ -43,6 +45,9 @@ fn main() {
         })
         .collect();
     let mut places = Places::new(model.clone(), keynet, PlaceConfig::default(), device.clone());
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let db = PlaceDb::open(&dir.path().join("places.redb")).expect("place database");
+    let fetch = |id: KeyframeId| db.keyframe(id.agent, id.seq).ok().flatten().and_then(|b| Keyframe::decode(&b).ok());
     let mut stored = 0usize;
     for size in [1_000usize, 10_000, 100_000] {
         // Grow the database to `size` places: keyframe 95 turned by many yaws.
@@ -56,13 +61,21 @@ fn main() {
                 Tensor::<1>::from_data(TensorData::new(yaws.iter().map(|y| y.cos()).collect::<Vec<_>>(), [n]), &device);
             let sn =
                 Tensor::<1>::from_data(TensorData::new(yaws.iter().map(|y| y.sin()).collect::<Vec<_>>(), [n]), &device);
-            for (k, l) in latents_to_vecs(rotate(t, cs, sn)).iter().enumerate() {
-                let kf = Keyframe {
+            let kfs: Vec<Keyframe> = latents_to_vecs(rotate(t, cs, sn))
+                .iter()
+                .enumerate()
+                .map(|(k, l)| Keyframe {
                     agent: 9,
                     seq: (stored + k) as u64,
                     latent: QuantisedLatent::quantise_bits(l, shape, DEFAULT_BITS),
                     ..base.clone()
-                };
+                })
+                .collect();
+            let bytes: Vec<Vec<u8>> = kfs.iter().map(Keyframe::encode).collect();
+            let rows: Vec<(u32, u64, &[u8])> =
+                kfs.iter().zip(&bytes).map(|(k, b)| (k.agent, k.seq, b.as_slice())).collect();
+            db.insert_keyframes(&rows).expect("stored");
+            for kf in &kfs {
                 places.insert(KeyframeId { agent: 9, seq: kf.seq }, kf);
             }
             stored += n;
@@ -73,7 +86,7 @@ fn main() {
             let kf = Keyframe { agent: 1, seq: q as u64, ..real[2 * (q % 2)].clone() };
             let t = Instant::now();
             let prepared = places.prepare(&kf).expect("fits the model");
-            found += usize::from(places.search(KeyframeId { agent: 1, seq: kf.seq }, &prepared).is_some());
+            found += usize::from(places.search(KeyframeId { agent: 1, seq: kf.seq }, &prepared, &fetch).is_some());
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
         times.sort_by(f64::total_cmp);

@@ -26,6 +26,9 @@ pub enum DbError {
     },
 }
 
+/// redb's page cache (bytes).
+const CACHE_BYTES: usize = 8 << 20;
+
 /// A stored keyframe: its sender, its number and its wire bytes.
 pub type StoredKeyframe = (u32, u64, Vec<u8>);
 
@@ -40,7 +43,9 @@ impl PlaceDb {
     pub fn open(path: &Path) -> Result<Self, DbError> {
         let name = path.display().to_string();
         let fail = |e: redb::Error| DbError::Redb { path: name.clone(), source: e };
-        let db = Database::create(path).map_err(|e| fail(e.into()))?;
+        // A small page cache: the broker reads back only a query's few candidates, and a
+        // cache that grows with the file would grow the broker with it.
+        let db = redb::Builder::new().set_cache_size(CACHE_BYTES).create(path).map_err(|e| fail(e.into()))?;
         let me = Self { db, path: name.clone() };
         me.write(|tx| {
             tx.open_table(KEYFRAMES)?;
@@ -97,6 +102,13 @@ impl PlaceDb {
         Ok(out)
     }
 
+    /// The wire bytes of keyframe `seq` of `agent`, if stored.
+    pub fn keyframe(&self, agent: u32, seq: u64) -> Result<Option<Vec<u8>>, DbError> {
+        let tx = self.db.begin_read().map_err(|e| self.fail(e))?;
+        let t = tx.open_table(KEYFRAMES).map_err(|e| self.fail(e))?;
+        Ok(t.get((agent, seq)).map_err(|e| self.fail(e))?.map(|v| v.value().to_vec()))
+    }
+
     /// Every stored loop reply, in order.
     pub fn loops(&self) -> Result<Vec<Vec<u8>>, DbError> {
         let tx = self.db.begin_read().map_err(|e| self.fail(e))?;
@@ -106,6 +118,13 @@ impl PlaceDb {
             out.push(row.map_err(|e| self.fail(e))?.1.value().to_vec());
         }
         Ok(out)
+    }
+
+    /// The number the next loop is stored under (one past the highest stored).
+    pub fn next_loop_id(&self) -> Result<u64, DbError> {
+        let tx = self.db.begin_read().map_err(|e| self.fail(e))?;
+        let t = tx.open_table(LOOPS).map_err(|e| self.fail(e))?;
+        Ok(t.last().map_err(|e| self.fail(e))?.map_or(0, |(k, _)| k.value() + 1))
     }
 
     /// Number of stored keyframes.
@@ -137,7 +156,10 @@ mod tests {
         let ids: Vec<(u32, u64)> = got.iter().map(|k| (k.0, k.1)).collect();
         assert_eq!(ids, vec![(1, 3), (1, 9), (2, 5)]);
         assert_eq!(got[0].2, b"a3");
+        assert_eq!(db.keyframe(2, 5).unwrap().as_deref(), Some(&b"b5"[..]));
+        assert_eq!(db.keyframe(2, 6).unwrap(), None);
         assert_eq!(db.loops().unwrap(), vec![b"loop0".to_vec()]);
+        assert_eq!(db.next_loop_id().unwrap(), 1);
     }
 
     /// A file that is not a database is refused with an error naming the file.

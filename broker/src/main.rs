@@ -83,8 +83,15 @@ fn main() -> Result<()> {
         .map(|p| std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| p.display().to_string()))
         .transpose()?;
     let mut broker = Broker::new(link, db, Places::new(model, keynet, cfg, device), loop_log)?;
-    // The orchestrator waits for this line before it starts agents.
-    println!("findernet-broker ready (prefix {})", args.prefix);
+    // The orchestrator waits for this line before it starts agents (and reads the check).
+    let check = broker.stats().db_check;
+    println!(
+        "findernet-broker ready (prefix {}) keyframes={} loops={} damaged={}",
+        args.prefix,
+        check.keyframes,
+        check.loops,
+        check.damaged_keyframes + check.damaged_loops
+    );
     let stats_path = args.stats.clone();
     let mut on_tick = |s: &findernet_broker::service::BrokerStats| {
         tracing::info!(received = s.received, stored = s.stored, rejected = ?s.rejected, loops = s.loops, places = s.places, handle_ms_p99 = s.handle_ms_p99, "broker");

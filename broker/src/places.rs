@@ -1,9 +1,11 @@
-//! The broker's in-memory place index: every accepted keyframe as it arrived (quantised
-//! latent and canonical frame, about 4 KB) with its retrieval key. A query is prepared once
-//! (decoded, keypoints found); it runs the retrieval pre-filter, re-ranks the candidates with
-//! the DYT and the learned distance, and verifies the best ones geometrically: they are
-//! decoded on demand and registered, and the first with enough inliers is the loop. Keeping
-//! decoded DEMs of every place instead would cost 130 KB each (13 GB at 100k keyframes).
+//! The broker's in-memory place index: per accepted keyframe only its id and its retrieval
+//! key (about 100 bytes), so memory stays flat as the database grows; the keyframes
+//! themselves stay in the database and are read back for the few candidates of a query. A
+//! query is prepared once (decoded, keypoints found); it runs the retrieval pre-filter,
+//! re-ranks the candidates with the DYT and the learned distance, and verifies the best ones
+//! geometrically: they are decoded on demand and registered, and the first with enough
+//! inliers is the loop. Keeping decoded DEMs of every place instead would cost 130 KB each
+//! (13 GB at 100k keyframes), keeping the keyframes 4 KB each.
 
 use std::collections::HashMap;
 
@@ -49,18 +51,13 @@ impl Default for PlaceConfig {
     }
 }
 
-struct Place {
-    id: KeyframeId,
-    keyframe: Keyframe,
-}
-
 /// The place index.
 pub struct Places {
     model: FinderNet,
     keynet: KeyNet,
     device: Device,
     cfg: PlaceConfig,
-    places: Vec<Place>,
+    places: Vec<KeyframeId>,
     index: KeyIndex<KEY_DIM>,
     by_id: HashMap<KeyframeId, usize>,
 }
@@ -100,41 +97,49 @@ impl Places {
     }
 
     /// The loop of a prepared keyframe among the places held (it is not added): the best
-    /// candidate by learned distance that registers with enough inliers.
-    pub fn search(&self, id: KeyframeId, q: &PreparedKeyframe) -> Option<LoopReply> {
+    /// candidate by learned distance that registers with enough inliers. `fetch` reads a
+    /// held keyframe back from where it is stored (a candidate it cannot give is skipped).
+    pub fn search(
+        &self,
+        id: KeyframeId,
+        q: &PreparedKeyframe,
+        fetch: &dyn Fn(KeyframeId) -> Option<Keyframe>,
+    ) -> Option<LoopReply> {
         let c = &self.model.config;
         let key = ring_key(&q.latent, c.latent_channels, c.latent_side());
-        let eligible = |p: &Place| p.id.agent != id.agent || p.id.seq + self.cfg.own_recent <= id.seq;
+        let eligible = |p: &KeyframeId| p.agent != id.agent || p.seq + self.cfg.own_recent <= id.seq;
         // Ask for more neighbours than needed: an agent's own recent keyframes are dropped.
         let wanted = self.cfg.candidates + self.cfg.own_recent as usize;
-        let cands: Vec<usize> = self
+        let (cands, keyframes): (Vec<KeyframeId>, Vec<Keyframe>) = self
             .index
             .nearest(&key, self.index.len(), wanted)
             .into_iter()
-            .filter(|&j| eligible(&self.places[j]))
+            .map(|j| self.places[j])
+            .filter(eligible)
+            .filter_map(|p| fetch(p).map(|kf| (p, kf)))
             .take(self.cfg.candidates)
-            .collect();
+            .unzip();
         if cands.is_empty() {
             return None;
         }
-        let latents: Vec<Vec<f32>> = cands.iter().map(|&j| self.places[j].keyframe.latent.dequantise()).collect();
+        let latents: Vec<Vec<f32>> = keyframes.iter().map(|k| k.latent.dequantise()).collect();
         let qs = latent_tensor(c, &vec![q.latent.as_slice(); cands.len()], &self.device);
         let cs = latent_tensor(c, &latents.iter().map(Vec::as_slice).collect::<Vec<_>>(), &self.device);
         let d = self.model.pair(qs, cs).distance.into_data().try_into_vec::<f32>().expect("f32 distances");
         let mut ranked: Vec<(usize, f32)> =
-            cands.into_iter().zip(d).filter(|&(_, d)| d <= self.cfg.max_distance).collect();
+            d.into_iter().enumerate().filter(|&(_, d)| d <= self.cfg.max_distance).collect();
         ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
         ranked.truncate(self.cfg.verify);
         // The candidates' side of a registration needs only their decoded DEMs (the learned
         // features of a candidate come from its DEM turned by the yaw, per pair).
-        let kfs: Vec<&Keyframe> = ranked.iter().map(|&(j, _)| &self.places[j].keyframe).collect();
+        let kfs: Vec<&Keyframe> = ranked.iter().map(|&(k, _)| &keyframes[k]).collect();
         let prepared = prepare_candidates(&self.model, &self.keynet, &kfs, &self.cfg.register, &self.device).ok()?;
         let keypoints = Keypoints::Learned(&self.keynet);
-        ranked.iter().zip(&prepared).find_map(|(&(j, distance), p)| {
+        ranked.iter().zip(&prepared).find_map(|(&(k, distance), p)| {
             let r = register_prepared(&self.model, q, p, &self.cfg.register, keypoints, &self.device).ok()?;
             (r.planar.inliers >= self.cfg.min_inliers).then(|| LoopReply {
                 query: id,
-                matched: self.places[j].id,
+                matched: cands[k],
                 transform: r.transform,
                 distance,
                 inliers: r.planar.inliers as u32,
@@ -142,11 +147,11 @@ impl Places {
         })
     }
 
-    /// Add a keyframe (already checked to fit the model).
-    pub fn insert(&mut self, id: KeyframeId, keyframe: Keyframe) {
+    /// Add a keyframe (already checked to fit the model): its id and retrieval key.
+    pub fn insert(&mut self, id: KeyframeId, keyframe: &Keyframe) {
         let c = &self.model.config;
         self.index.add(ring_key(&keyframe.latent.dequantise(), c.latent_channels, c.latent_side()));
         self.by_id.insert(id, self.places.len());
-        self.places.push(Place { id, keyframe });
+        self.places.push(id);
     }
 }

@@ -1,17 +1,37 @@
 //! The broker's loop: receive keyframes, validate, store durably, search loops, reply to
 //! both agents of a loop, and keep counters.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
 use std::time::{Duration, Instant};
 
 use findernet::codec::reply::KeyframeId;
-use findernet::codec::{CodecError, Keyframe};
+use findernet::codec::{Ack, AckStatus, CodecError, Keyframe};
 use findernet::link::{BrokerLink, LinkError};
 use serde::Serialize;
 
 use crate::db::{DbError, PlaceDb};
 use crate::places::Places;
+
+/// What the broker found in its database when it started.
+#[derive(Clone, Copy, Debug, Default, Serialize, PartialEq, Eq)]
+pub struct DbCheck {
+    /// Keyframes stored (all of them re-indexed unless damaged).
+    pub keyframes: u64,
+    /// Loops stored.
+    pub loops: u64,
+    /// Stored keyframes that no longer decode or fit the model (not indexed).
+    pub damaged_keyframes: u64,
+    /// Stored loops that no longer decode.
+    pub damaged_loops: u64,
+}
+
+impl DbCheck {
+    /// Whether everything stored is intact.
+    pub fn consistent(&self) -> bool {
+        self.damaged_keyframes == 0 && self.damaged_loops == 0
+    }
+}
 
 /// Counters of a broker run (also its stats file).
 #[derive(Clone, Debug, Default, Serialize)]
@@ -24,21 +44,31 @@ pub struct BrokerStats {
     pub rejected: BTreeMap<String, u64>,
     /// Keyframes received again after they were stored (an agent's retry).
     pub duplicates: u64,
-    /// Loops found.
+    /// Loops found (this run).
     pub loops: u64,
     /// Loop replies delivered to an agent.
     pub replies_sent: u64,
     /// Loop replies that reached no agent.
     pub replies_undelivered: u64,
+    /// Acknowledgements delivered.
+    pub acks_sent: u64,
+    /// Acknowledgements that reached no agent (it resends and is acknowledged again).
+    pub acks_undelivered: u64,
     /// Keyframes in the database (including earlier runs).
     pub places: u64,
-    /// Time from receiving a keyframe to its replies sent (ms): median and 99th percentile.
+    /// The database as found at start.
+    pub db_check: DbCheck,
+    /// Time from receiving a keyframe to its replies sent (ms), over the most recent
+    /// keyframes: median and 99th percentile.
     pub handle_ms_p50: f64,
     /// See `handle_ms_p50`.
     pub handle_ms_p99: f64,
     /// This process's CPU time and peak memory.
     pub usage: Option<findernet::procstats::ProcessUsage>,
 }
+
+/// Handling times kept for the percentiles (the most recent ones).
+const HANDLE_WINDOW: usize = 4096;
 
 /// Why the broker stopped abnormally.
 #[derive(Debug, thiserror::Error)]
@@ -76,31 +106,61 @@ pub struct Broker<L: BrokerLink> {
     db: PlaceDb,
     places: Places,
     stats: BrokerStats,
-    handle_ms: Vec<f64>,
+    handle_ms: VecDeque<f64>,
+    next_loop: u64,
     loop_log: Option<std::fs::File>,
 }
 
+/// A keyframe that passed validation, waiting for its batch's commit.
+struct Accepted {
+    arrived: Instant,
+    id: KeyframeId,
+    keyframe: Keyframe,
+    prepared: findernet::register::PreparedKeyframe,
+    bytes: Vec<u8>,
+}
+
 impl<L: BrokerLink> Broker<L> {
-    /// A broker over `link` that rebuilds its index from everything already in `db`.
+    /// A broker over `link` that checks everything already in `db` and rebuilds its index
+    /// from it.
     pub fn new(link: L, db: PlaceDb, mut places: Places, loop_log: Option<std::fs::File>) -> Result<Self, BrokerError> {
         let stored = db.keyframes()?;
+        let mut check = DbCheck { keyframes: stored.len() as u64, ..DbCheck::default() };
         for (agent, seq, bytes) in &stored {
             // Stored bytes passed validation when they arrived; a failure here is damage.
             match Keyframe::decode(bytes) {
-                Ok(kf) if places.fits(&kf) => places.insert(KeyframeId { agent: *agent, seq: *seq }, kf),
-                Ok(_) => tracing::error!(agent, seq, "stored keyframe does not fit the model"),
-                Err(e) => tracing::error!(agent, seq, error = %e, "stored keyframe is damaged"),
+                Ok(kf) if places.fits(&kf) && (kf.agent, kf.seq) == (*agent, *seq) => {
+                    places.insert(KeyframeId { agent: *agent, seq: *seq }, &kf)
+                }
+                Ok(_) => {
+                    tracing::error!(agent, seq, "stored keyframe does not fit the model or its key");
+                    check.damaged_keyframes += 1;
+                }
+                Err(e) => {
+                    tracing::error!(agent, seq, error = %e, "stored keyframe is damaged");
+                    check.damaged_keyframes += 1;
+                }
             }
         }
-        let stats = BrokerStats { places: places.len() as u64, ..BrokerStats::default() };
-        tracing::info!(places = places.len(), "place index rebuilt from the database");
-        Ok(Self { link, db, places, stats, handle_ms: Vec::new(), loop_log })
+        let loops = db.loops()?;
+        check.loops = loops.len() as u64;
+        check.damaged_loops = loops.iter().filter(|b| findernet::codec::LoopReply::decode(b).is_err()).count() as u64;
+        let stats = BrokerStats { places: places.len() as u64, db_check: check, ..BrokerStats::default() };
+        tracing::info!(
+            keyframes = check.keyframes,
+            loops = check.loops,
+            damaged_keyframes = check.damaged_keyframes,
+            damaged_loops = check.damaged_loops,
+            "database checked; place index rebuilt"
+        );
+        let next_loop = db.next_loop_id()?;
+        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log })
     }
 
     /// The counters so far.
     pub fn stats(&self) -> BrokerStats {
         let mut s = self.stats.clone();
-        let mut v = self.handle_ms.clone();
+        let mut v: Vec<f64> = self.handle_ms.iter().copied().collect();
         v.sort_by(f64::total_cmp);
         let q = |p: f64| if v.is_empty() { 0.0 } else { v[((v.len() - 1) as f64 * p).round() as usize] };
         (s.handle_ms_p50, s.handle_ms_p99) = (q(0.5), q(0.99));
@@ -131,12 +191,13 @@ impl<L: BrokerLink> Broker<L> {
         Ok(())
     }
 
-    /// Validate, store (one durable commit for the batch), then search and reply.
+    /// Validate, store (one durable commit for the batch), then search, reply and
+    /// acknowledge each keyframe.
     fn handle_batch(&mut self, batch: Vec<(Instant, Vec<u8>)>) -> Result<(), BrokerError> {
-        let mut valid = Vec::new();
+        let mut valid: Vec<Accepted> = Vec::new();
         for (arrived, bytes) in batch {
             self.stats.received += 1;
-            let kf = match Keyframe::decode(&bytes) {
+            let keyframe = match Keyframe::decode(&bytes) {
                 Ok(kf) => kf,
                 Err(e) => {
                     tracing::warn!(reason = reason(&e), error = %e, bytes = bytes.len(), "keyframe rejected");
@@ -144,54 +205,89 @@ impl<L: BrokerLink> Broker<L> {
                     continue;
                 }
             };
-            let id = KeyframeId { agent: kf.agent, seq: kf.seq };
-            if self.places.contains(id) || valid.iter().any(|(_, i, _, _, _)| *i == id) {
+            let id = KeyframeId { agent: keyframe.agent, seq: keyframe.seq };
+            if self.places.contains(id) || valid.iter().any(|a| a.id == id) {
                 self.stats.duplicates += 1;
+                self.acknowledge(id, AckStatus::Duplicate);
                 continue;
             }
-            match self.places.prepare(&kf) {
-                Ok(p) => valid.push((arrived, id, kf, p, bytes)),
+            match self.places.prepare(&keyframe) {
+                Ok(prepared) => valid.push(Accepted { arrived, id, keyframe, prepared, bytes }),
                 Err(e) => {
                     tracing::warn!(agent = id.agent, seq = id.seq, error = %e, "keyframe rejected");
                     *self.stats.rejected.entry("does_not_fit_model".into()).or_default() += 1;
+                    self.acknowledge(id, AckStatus::Refused);
                 }
             }
         }
         if valid.is_empty() {
             return Ok(());
         }
-        let rows: Vec<(u32, u64, &[u8])> =
-            valid.iter().map(|(_, id, _, _, b)| (id.agent, id.seq, b.as_slice())).collect();
+        let rows: Vec<(u32, u64, &[u8])> = valid.iter().map(|a| (a.id.agent, a.id.seq, a.bytes.as_slice())).collect();
         self.db.insert_keyframes(&rows)?;
         self.stats.stored += valid.len() as u64;
-        for (arrived, id, kf, prepared, _) in valid {
-            if let Some(reply) = self.places.search(id, &prepared) {
-                self.stats.loops += 1;
-                let bytes = reply.encode();
-                self.db.insert_loop(self.stats.loops - 1, &bytes)?;
-                if let Some(log) = &mut self.loop_log {
-                    writeln!(log, "{}", loop_json(&reply))?;
-                }
-                tracing::info!(query = ?reply.query, matched = ?reply.matched, distance = reply.distance, inliers = reply.inliers, "loop found");
-                let agents = [reply.query.agent, reply.matched.agent];
-                for (k, &agent) in agents.iter().enumerate() {
-                    if k == 1 && agents[0] == agents[1] {
-                        break;
-                    }
-                    match self.link.send_reply(agent, &bytes) {
-                        Ok(()) => self.stats.replies_sent += 1,
-                        Err(e) => {
-                            self.stats.replies_undelivered += 1;
-                            tracing::warn!(agent, error = %e, "loop reply not delivered");
-                        }
-                    }
-                }
+        for a in valid {
+            self.search_and_reply(a.id, &a.prepared)?;
+            self.places.insert(a.id, &a.keyframe);
+            self.acknowledge(a.id, AckStatus::Stored);
+            if self.handle_ms.len() == HANDLE_WINDOW {
+                self.handle_ms.pop_front();
             }
-            self.places.insert(id, kf);
-            self.handle_ms.push(arrived.elapsed().as_secs_f64() * 1e3);
+            self.handle_ms.push_back(a.arrived.elapsed().as_secs_f64() * 1e3);
         }
         self.stats.places = self.places.len() as u64;
         Ok(())
+    }
+
+    /// Look for the loop of a stored keyframe; store it and send it to both agents.
+    fn search_and_reply(
+        &mut self,
+        id: KeyframeId,
+        prepared: &findernet::register::PreparedKeyframe,
+    ) -> Result<(), BrokerError> {
+        let db = &self.db;
+        let fetch = |k: KeyframeId| match db.keyframe(k.agent, k.seq) {
+            Ok(Some(bytes)) => Keyframe::decode(&bytes).ok(),
+            Ok(None) => None,
+            Err(e) => {
+                tracing::warn!(agent = k.agent, seq = k.seq, error = %e, "candidate not read back");
+                None
+            }
+        };
+        let Some(reply) = self.places.search(id, prepared, &fetch) else { return Ok(()) };
+        self.stats.loops += 1;
+        let bytes = reply.encode();
+        self.db.insert_loop(self.next_loop, &bytes)?;
+        self.next_loop += 1;
+        if let Some(log) = &mut self.loop_log {
+            writeln!(log, "{}", loop_json(&reply))?;
+        }
+        tracing::info!(query = ?reply.query, matched = ?reply.matched, distance = reply.distance, inliers = reply.inliers, "loop found");
+        let agents = [reply.query.agent, reply.matched.agent];
+        for (k, &agent) in agents.iter().enumerate() {
+            if k == 1 && agents[0] == agents[1] {
+                break;
+            }
+            match self.link.send_reply(agent, &bytes) {
+                Ok(()) => self.stats.replies_sent += 1,
+                Err(e) => {
+                    self.stats.replies_undelivered += 1;
+                    tracing::warn!(agent, error = %e, "loop reply not delivered");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Tell an agent what became of its keyframe (an agent that is gone resends it later).
+    fn acknowledge(&mut self, keyframe: KeyframeId, status: AckStatus) {
+        match self.link.send_reply(keyframe.agent, &Ack { keyframe, status }.encode()) {
+            Ok(()) => self.stats.acks_sent += 1,
+            Err(e) => {
+                self.stats.acks_undelivered += 1;
+                tracing::debug!(agent = keyframe.agent, error = %e, "acknowledgement not delivered");
+            }
+        }
     }
 }
 

@@ -8,11 +8,18 @@
 //! - [`sequence`]: the LUF-like sequence presets 1-4 and revisit statistics;
 //! - [`writer`]: KITTI-layout output with metadata;
 //! - [`render`]: a top-down PNG of a world and its trajectories;
-//! - [`swarm`]: a broker and agent processes on one world, and the swarm report.
+//! - [`swarm`]: a broker and agent processes on one world, and the swarm report;
+//! - [`soak`]: long runs of replayed sequences through real processes, with chaos (killed
+//!   and restarted processes) and a rogue publisher;
+//! - [`procs`]: child processes (start, ready line, stop, kill, memory);
+//! - [`accounting`]: every published keyframe against the database after a run.
 
+pub mod accounting;
 pub mod lidar;
+pub mod procs;
 pub mod render;
 pub mod sequence;
+pub mod soak;
 pub mod swarm;
 pub mod trajectory;
 pub mod world;

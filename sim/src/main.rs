@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use findernet::cloud::{PoseFile, read_kitti_calib_tr, read_kitti_poses, velo_poses_from_cam};
 use findernet_sim::render::render_world;
 use findernet_sim::sequence::{LUF_AGENTS, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf};
+use findernet_sim::soak::{self, Chaos, SoakConfig};
 use findernet_sim::swarm::{SwarmConfig, generate_datasets, report, run_processes};
 use findernet_sim::writer::write_kitti_layout;
 
@@ -107,6 +108,76 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Replay recorded sequences in a loop through real agent processes and one broker for a
+    /// long time; with --chaos, kill and restart them at random. Reports keyframes
+    /// published / stored / refused / lost, throughput, latency over time, memory of every
+    /// process over time, kills and reconnection times.
+    Soak {
+        /// Agent processes.
+        #[arg(long, default_value_t = 8)]
+        agents: usize,
+        /// Seconds of keyframes.
+        #[arg(long, default_value_t = 1800.0)]
+        duration: f64,
+        /// Sequence folders (KITTI layout) to replay; agent k replays folder k modulo their
+        /// number.
+        #[arg(long, num_args = 1.., required = true)]
+        replay: Vec<PathBuf>,
+        /// Keyframes per second per agent.
+        #[arg(long, default_value_t = 2.0)]
+        rate: f64,
+        /// A keyframe every n-th scan.
+        #[arg(long, default_value_t = 2)]
+        keyframe_every: usize,
+        /// Kill agents and the broker at random (SIGKILL) and restart them.
+        #[arg(long)]
+        chaos: bool,
+        /// With --chaos: mean seconds between agent kills.
+        #[arg(long, default_value_t = 60.0)]
+        agent_kill_every: f64,
+        /// With --chaos: mean seconds between broker kills.
+        #[arg(long, default_value_t = 300.0)]
+        broker_kill_every: f64,
+        /// With --chaos: no kill in the last seconds of the run.
+        #[arg(long, default_value_t = 10.0)]
+        quiet_end: f64,
+        /// Seed of the kill schedule.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Also run a rogue publisher of damaged messages.
+        #[arg(long)]
+        rogue: bool,
+        /// Seconds between memory samples.
+        #[arg(long, default_value_t = 1.0)]
+        sample_every: f64,
+        /// Output folder: database, journals, logs, report.json, report.svg.
+        #[arg(long, default_value = "runs/soak")]
+        out: PathBuf,
+        /// Folder of findernet-agent and findernet-broker (default: next to this program).
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+        /// Extra argument for the broker (repeatable).
+        #[arg(long = "broker-arg", allow_hyphen_values = true)]
+        broker_args: Vec<String>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Send damaged keyframe messages to a running broker (what `soak --rogue` starts).
+    Rogue {
+        /// Shared-memory prefix of the broker.
+        #[arg(long)]
+        prefix: String,
+        /// Messages per second.
+        #[arg(long, default_value_t = 2.0)]
+        rate: f64,
+        /// Stop at this Unix time (milliseconds).
+        #[arg(long)]
+        until_unix_ms: u64,
+        /// Write what was sent, by kind of damage, as JSON here.
+        #[arg(long)]
+        stats: Option<PathBuf>,
+    },
     /// Draw a LUF-like world from above with the routes of its quadrotors.
     World {
         /// LUF-like sequence number (1-4).
@@ -170,6 +241,51 @@ fn main() -> Result<()> {
             };
             let cfg = SwarmConfig { agents, seq, duration, rate, keyframe_every, sensor, out, bin_dir, broker_args };
             run_swarm(&cfg, true_radius, json)
+        }
+        Command::Soak {
+            agents,
+            duration,
+            replay,
+            rate,
+            keyframe_every,
+            chaos,
+            agent_kill_every,
+            broker_kill_every,
+            quiet_end,
+            seed,
+            rogue,
+            sample_every,
+            out,
+            bin_dir,
+            broker_args,
+            json,
+        } => {
+            let chaos = chaos.then_some(Chaos {
+                agent_every: agent_kill_every,
+                broker_every: broker_kill_every,
+                quiet_end,
+                seed,
+            });
+            let bin_dir = bin_dir.map_or_else(soak::default_bin_dir, Ok)?;
+            let cfg = SoakConfig {
+                agents,
+                duration,
+                replay,
+                rate,
+                keyframe_every,
+                chaos,
+                rogue,
+                sample_every,
+                out,
+                bin_dir,
+                broker_args,
+            };
+            run_soak(&cfg, json)
+        }
+        Command::Rogue { prefix, rate, until_unix_ms, stats } => {
+            let c: findernet::model::ModelConfig = serde_json::from_slice(findernet::model::weights::EMBEDDED_CONFIG)?;
+            let shape = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
+            soak::rogue::run(&prefix, rate, until_unix_ms, shape, stats.as_deref())
         }
         Command::World { seq, output, mpp } => {
             let spec = luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 4"))?;
@@ -275,6 +391,36 @@ fn run_swarm(cfg: &SwarmConfig, true_radius: f64, json: bool) -> Result<()> {
         println!("{json_text}");
     } else {
         print!("{}", report::text(&r));
+        println!("report: {} and {}", cfg.out.join("report.json").display(), cfg.out.join("report.svg").display());
+    }
+    Ok(())
+}
+
+fn run_soak(cfg: &SoakConfig, json: bool) -> Result<()> {
+    std::fs::create_dir_all(&cfg.out).with_context(|| cfg.out.display().to_string())?;
+    eprintln!(
+        "soak: broker and {} agents ({} keyframes/s each) for {} s{}{}",
+        cfg.agents,
+        cfg.rate,
+        cfg.duration,
+        if cfg.chaos.is_some() { ", with chaos" } else { "" },
+        if cfg.rogue { ", with a rogue publisher" } else { "" }
+    );
+    let bar = ProgressBar::new(cfg.duration.ceil() as u64).with_style(
+        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} s [{elapsed_precise}]").expect("valid template"),
+    );
+    bar.set_message("soak");
+    let (files, record) = soak::run(cfg, &|t| bar.set_position(t as u64))?;
+    bar.finish_and_clear();
+    let r = soak::report::build(&files, &record, cfg.duration)?;
+    let json_text = serde_json::to_string_pretty(&r)?;
+    std::fs::write(cfg.out.join("report.json"), &json_text)?;
+    std::fs::write(cfg.out.join("record.json"), serde_json::to_string(&record)?)?;
+    std::fs::write(cfg.out.join("report.svg"), soak::report::svg(&r, &record))?;
+    if json {
+        println!("{json_text}");
+    } else {
+        print!("{}", soak::report::text(&r));
         println!("report: {} and {}", cfg.out.join("report.json").display(), cfg.out.join("report.svg").display());
     }
     Ok(())

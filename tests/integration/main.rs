@@ -8,4 +8,5 @@ mod cli_scan;
 mod model_cli;
 mod service;
 mod sim_cli;
+mod soak;
 mod util;

@@ -220,3 +220,40 @@ fn short_swarm_reports_every_figure() {
     assert!(out.join("report.svg").is_file() && out.join("report.json").is_file());
     assert_eq!(r["processes"].as_object().unwrap().len(), 3, "two agents and the broker: {r}");
 }
+
+/// Write `points` (x, y, z) as a KITTI .bin scan.
+fn kitti_bin(path: &Path, points: impl Iterator<Item = [f32; 3]>) {
+    let bytes: Vec<u8> = points.flat_map(|p| [p[0], p[1], p[2], 0.5]).flat_map(f32::to_le_bytes).collect();
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// An agent fed damaged scans (all NaN, all infinite, empty, truncated, far too large, no
+/// ground below the sensor) skips each with a counted reason, keeps going, and publishes
+/// the one good scan, which the broker stores.
+#[test]
+fn agent_skips_bad_scans_with_reasons() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = format!("fnbad_{}_", std::process::id());
+    let velo = d.join("bad/velodyne");
+    std::fs::create_dir_all(&velo).unwrap();
+    let grid = |z: f32| (0..4000).map(move |k| [(k % 80) as f32 * 0.5 - 20.0, (k / 80) as f32 * 0.5 - 12.0, z]);
+    kitti_bin(&velo.join("000000.bin"), grid(f32::NAN));
+    kitti_bin(&velo.join("000001.bin"), grid(f32::INFINITY));
+    kitti_bin(&velo.join("000002.bin"), std::iter::empty());
+    std::fs::write(velo.join("000003.bin"), [0u8; 17]).unwrap();
+    std::fs::File::create(velo.join("000004.bin")).unwrap().set_len(findernet::cloud::MAX_SCAN_BYTES + 16).unwrap();
+    // A ceiling 4 m above the sensor and nothing below it.
+    kitti_bin(&velo.join("000005.bin"), grid(4.0));
+    std::fs::copy(real_data().join("kitti00_samples/000094.bin"), velo.join("000006.bin")).unwrap();
+    let broker = Broker::start(d, &prefix);
+    let s = agent(d, 0, &d.join("bad"), &prefix, "0.5", &[]);
+    let b = broker.stop(d);
+    let skipped = &s["skipped"];
+    assert_eq!(skipped["too_few_points"], 3, "{s}");
+    assert_eq!(skipped["truncated"], 1, "{s}");
+    assert_eq!(skipped["too_large"], 1, "{s}");
+    assert_eq!(skipped["no_ground_plane"], 1, "{s}");
+    assert_eq!(s["published"], 1, "{s}");
+    assert_eq!(b["stored"], 1, "{b}");
+}

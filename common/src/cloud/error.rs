@@ -17,6 +17,16 @@ pub enum CloudError {
         /// The underlying I/O error.
         source: std::io::Error,
     },
+    /// The file is larger than any scan ([`super::MAX_SCAN_BYTES`]).
+    #[error("{}: {len} bytes is larger than the {max}-byte limit of one scan", .path.display())]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Its length in bytes.
+        len: u64,
+        /// The limit.
+        max: u64,
+    },
     /// A fixed-record binary file (KITTI or NCLT `.bin`) whose size is not a whole number of records.
     #[error(
         "{}: {} .bin is {len} bytes, not a multiple of {record} ({})",

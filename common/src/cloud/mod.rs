@@ -190,6 +190,11 @@ pub fn read_cloud(path: &Path) -> Result<LoadedCloud, CloudError> {
 
 /// Reads a point cloud as `format`, whatever the file is called.
 pub fn read_cloud_as(path: &Path, format: CloudFormat) -> Result<LoadedCloud, CloudError> {
+    // Refuse a file too large to be one scan before reading it (a 128-beam scan is ~5 MB).
+    let len = std::fs::metadata(path).map_err(|source| io_error(path, source))?.len();
+    if len > MAX_SCAN_BYTES {
+        return Err(CloudError::TooLarge { path: path.to_path_buf(), len, max: MAX_SCAN_BYTES });
+    }
     let loaded = match format {
         CloudFormat::KittiBin => read_kitti_bin(path)?,
         CloudFormat::NcltBin => read_nclt_bin(path)?,
@@ -205,6 +210,9 @@ pub fn read_cloud_as(path: &Path, format: CloudFormat) -> Result<LoadedCloud, Cl
     }
     Ok(loaded)
 }
+
+/// Largest point-cloud file read (bytes): 256 MiB, 16.7 million KITTI points.
+pub const MAX_SCAN_BYTES: u64 = 256 << 20;
 
 /// Reads a whole file, mapping the error to [`CloudError::Io`].
 pub(crate) fn read_bytes(path: &Path) -> Result<Vec<u8>, CloudError> {

@@ -98,3 +98,18 @@ fn real_ply_and_pcd_copies_match() {
     }
     assert_ne!(plys[0].cloud.len(), plys[1].cloud.len(), "counts identify the pair");
 }
+
+/// A file larger than any scan is refused before it is read, with its size and the limit
+/// in the message, for every format.
+#[test]
+fn huge_file_is_refused_before_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["huge.bin", "huge.pcd", "huge.ply"] {
+        let path = dir.path().join(name);
+        // Sparse: no disk space is used.
+        std::fs::File::create(&path).unwrap().set_len(MAX_SCAN_BYTES + 16).unwrap();
+        let err = read_cloud(&path).unwrap_err();
+        assert!(matches!(err, CloudError::TooLarge { .. }), "{name}: {err:?}");
+        assert!(err.to_string().contains(name) && err.to_string().contains("limit"), "{err}");
+    }
+}

@@ -5,12 +5,16 @@
 //! - [`keyframe`]: the keyframe message an agent sends (header, canonical frame, quantised
 //!   latent compressed with zstd, CRC-32), and its strict decoder;
 //! - [`reply`]: the loop reply the broker sends (the two keyframes, relative SE(3) pose,
-//!   distance, inliers).
+//!   distance, inliers);
+//! - [`ack`]: the broker's acknowledgement of one keyframe, and [`BrokerMessage`], either
+//!   of the broker's two messages.
 
+pub mod ack;
 pub mod keyframe;
 pub mod quantise;
 pub mod reply;
 
+pub use ack::{Ack, AckStatus, BrokerMessage};
 pub use keyframe::{CodecError, EncodedKeyframe, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
 pub use quantise::QuantisedLatent;
 pub use reply::{KeyframeId, LoopReply, MAX_REPLY_BYTES};

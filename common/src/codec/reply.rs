@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::keyframe::{CodecError, frame, unframe};
 use crate::cloud::poses::isometry_from_row_major;
 
-const MAGIC: &[u8; 4] = b"FNLR";
+pub(crate) const MAGIC: &[u8; 4] = b"FNLR";
 /// Largest loop reply accepted (bytes).
 pub const MAX_REPLY_BYTES: usize = 512;
 

@@ -122,10 +122,24 @@ pub fn extract(dense: &DenseKeypoints, cfg: &LearnedConfig) -> LearnedFeatures {
     f
 }
 
+/// Dot product with eight independent partial sums, so the compiler can use SIMD lanes (a
+/// single running sum forces one add after another).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 8;
+    let mut acc = [0.0f32; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..LANES {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 fn distance(a: &[f32], b: &[f32]) -> f32 {
     // Unit vectors: |a - b|^2 = 2 - 2 a.b.
-    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-    (2.0 - 2.0 * dot).max(0.0).sqrt()
+    (2.0 - 2.0 * dot(a, b)).max(0.0).sqrt()
 }
 
 /// Mutual nearest neighbours that pass the distance and ratio tests: `(index in a, index in b)`.
@@ -169,6 +183,17 @@ mod tests {
         // Block (1, 2) has its centre at cell (5.5, 9.5); its descriptor is one-hot on 6.
         let v = descriptor_at(&d, 5.5, 9.5);
         assert!((v[6] - 1.0).abs() < 1e-6 && v.iter().map(|x| x.abs()).sum::<f32>() < 1.0 + 1e-5);
+    }
+
+    /// The lane-split dot product equals the plain one, with and without a tail.
+    #[test]
+    fn dot_matches_the_plain_sum() {
+        for len in [0, 3, 8, 32, 37] {
+            let a: Vec<f32> = (0..len).map(|i| (i as f32 * 0.7).sin()).collect();
+            let b: Vec<f32> = (0..len).map(|i| (i as f32 * 1.3).cos()).collect();
+            let plain: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            assert!((dot(&a, &b) - plain).abs() < 1e-5, "length {len}");
+        }
     }
 
     /// Matching pairs identical descriptors and drops an ambiguous one (ratio test).

@@ -34,7 +34,7 @@ pub struct KeyNetConfig {
 
 impl Default for KeyNetConfig {
     fn default() -> Self {
-        Self { channels: [16, 32, 64], descriptor_dim: 32, height_clip: 12.0, height_scale: 4.0 }
+        Self { channels: [8, 16, 32], descriptor_dim: 32, height_clip: 12.0, height_scale: 4.0 }
     }
 }
 

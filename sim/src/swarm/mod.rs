@@ -4,14 +4,13 @@
 
 pub mod report;
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::path::PathBuf;
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 
 use crate::lidar::LidarConfig;
+use crate::procs::Proc;
 use crate::sequence::{LUF_AGENTS, agent_poses, build_world, luf};
 use crate::writer::write_kitti_layout;
 
@@ -65,57 +64,13 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
     Ok(dirs)
 }
 
-/// A child process that is killed if still running when dropped.
-struct Proc {
-    name: String,
-    child: Child,
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-/// Start `program` with its stderr in `log` (and its stdout piped if asked).
-fn spawn(name: &str, program: &Path, args: &[String], log: &Path, stdout: bool) -> Result<Proc> {
-    let err = std::fs::File::create(log).with_context(|| log.display().to_string())?;
-    let child = Command::new(program)
-        .args(args)
-        .stdout(if stdout { Stdio::piped() } else { Stdio::null() })
-        .stderr(err)
-        .spawn()
-        .with_context(|| format!("starting {} (build it with cargo build --release --workspace)", program.display()))?;
-    Ok(Proc { name: name.into(), child })
-}
-
-/// Ask a process to stop (SIGTERM) and wait for it, killing it after `grace`.
-fn stop(p: &mut Proc, grace: Duration) -> Result<std::process::ExitStatus> {
-    let pid = p.child.id().to_string();
-    let _ = Command::new("kill").args(["-TERM", &pid]).status();
-    let start = Instant::now();
-    loop {
-        if let Some(s) = p.child.try_wait()? {
-            return Ok(s);
-        }
-        if start.elapsed() > grace {
-            p.child.kill()?;
-            return Ok(p.child.wait()?);
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 /// Start the broker and the agents, wait for the agents, let the broker drain, stop it.
 /// Returns the run's files for the report.
 pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::RunFiles> {
     let out = &cfg.out;
     let prefix = format!("fnsw_{}_", std::process::id());
     let files = report::RunFiles::new(out, datasets);
-    for f in [&files.db, &files.loops, &files.broker_stats] {
+    for f in [&files.db, &files.loops, &files.broker_stats].into_iter().chain(&files.journals) {
         let _ = std::fs::remove_file(f);
     }
     let mut broker_args: Vec<String> = vec![
@@ -132,13 +87,9 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
     ];
     broker_args.extend(cfg.broker_args.iter().cloned());
     let broker_log = out.join("broker.log");
-    let mut broker = spawn("broker", &cfg.bin_dir.join("findernet-broker"), &broker_args, &broker_log, true)?;
-    let stdout = broker.child.stdout.take().context("broker stdout")?;
-    let mut first = String::new();
-    BufReader::new(stdout).read_line(&mut first)?;
-    if !first.contains("ready") {
-        bail!("the broker did not start (see {})", out.join("broker.log").display());
-    }
+    let _ = std::fs::remove_file(&broker_log);
+    let mut broker = Proc::spawn("broker", &cfg.bin_dir.join("findernet-broker"), &broker_args, &broker_log, true)?;
+    broker.ready_line(&broker_log)?;
     let mut agents = Vec::new();
     for (a, dir) in datasets.iter().enumerate() {
         let args: Vec<String> = vec![
@@ -154,9 +105,12 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
             prefix.clone(),
             "--stats".into(),
             files.agent_stats[a].display().to_string(),
+            "--journal".into(),
+            files.journals[a].display().to_string(),
         ];
         let log = out.join(format!("agent_{a}.log"));
-        agents.push(spawn(&format!("agent {a}"), &cfg.bin_dir.join("findernet-agent"), &args, &log, false)?);
+        let _ = std::fs::remove_file(&log);
+        agents.push(Proc::spawn(&format!("agent {a}"), &cfg.bin_dir.join("findernet-agent"), &args, &log, false)?);
     }
     for p in &mut agents {
         let status = p.child.wait()?;
@@ -164,16 +118,7 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
             bail!("{} failed ({status}); see its log in {}", p.name, out.display());
         }
     }
-    // Every published keyframe must be handled before the broker stops.
-    let published: u64 = files.read_agents()?.iter().map(|s| s.published).sum();
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(60) {
-        match files.read_broker() {
-            Ok(b) if b.handled() >= published => break,
-            _ => std::thread::sleep(Duration::from_millis(200)),
-        }
-    }
-    let status = stop(&mut broker, Duration::from_secs(20))?;
+    let status = broker.stop(Duration::from_secs(20))?;
     if !status.success() {
         bail!("the broker failed ({status}); see {}", out.join("broker.log").display());
     }

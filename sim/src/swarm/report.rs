@@ -10,8 +10,11 @@ use findernet::cloud::read_kitti_poses;
 use findernet::eval::closure::{SUCCESS_RE_DEG, SUCCESS_TE_M};
 use findernet::procstats::ProcessUsage;
 use findernet::register::se3::errors;
+use findernet_agent::journal::JournalState;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
+
+use crate::accounting::{account, stored_ids};
 
 /// The files of one run.
 #[derive(Clone, Debug)]
@@ -24,6 +27,8 @@ pub struct RunFiles {
     pub broker_stats: PathBuf,
     /// Each agent's counters.
     pub agent_stats: Vec<PathBuf>,
+    /// Each agent's journal.
+    pub journals: Vec<PathBuf>,
     /// Each agent's dataset.
     pub datasets: Vec<PathBuf>,
 }
@@ -79,13 +84,6 @@ pub struct BrokerFile {
     pub usage: Option<ProcessUsage>,
 }
 
-impl BrokerFile {
-    /// Keyframe messages the broker has dealt with (stored, refused or duplicate).
-    pub fn handled(&self) -> u64 {
-        self.stored + self.rejected.values().sum::<u64>() + self.duplicates
-    }
-}
-
 impl RunFiles {
     /// The files of a run in `out` with these datasets.
     pub fn new(out: &Path, datasets: &[PathBuf]) -> Self {
@@ -94,6 +92,7 @@ impl RunFiles {
             loops: out.join("loops.jsonl"),
             broker_stats: out.join("broker_stats.json"),
             agent_stats: (0..datasets.len()).map(|a| out.join(format!("agent_{a}_stats.json"))).collect(),
+            journals: (0..datasets.len()).map(|a| out.join(format!("agent_{a}.journal"))).collect(),
             datasets: datasets.to_vec(),
         }
     }
@@ -153,8 +152,11 @@ pub struct SwarmReport {
     pub keyframes_stored: u64,
     /// Keyframes the broker refused (with a reason in its stats).
     pub keyframes_rejected: u64,
-    /// Keyframes neither stored nor refused, or never delivered.
+    /// Keyframes an agent delivered that are neither in the database nor refused (from the
+    /// agents' journals against the database).
     pub keyframes_lost: u64,
+    /// Keyframes delivered whose acknowledgement never reached the agent (stored or not).
+    pub keyframes_unacknowledged: u64,
     /// CPU seconds and peak memory of each process.
     pub processes: BTreeMap<String, ProcessUsage>,
 }
@@ -198,8 +200,15 @@ pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radiu
     r.ratio = r.raw_bytes_per_scan / r.bytes_per_keyframe.max(1.0);
     r.keyframes_stored = broker.stored;
     r.keyframes_rejected = broker.rejected.values().sum();
-    let unsent: u64 = agents.iter().map(|a| a.unsent).sum();
-    r.keyframes_lost = r.keyframes_published.saturating_sub(broker.handled()) + unsent;
+    // Every published keyframe must be in the database or refused by the broker.
+    let journals: Vec<(u32, JournalState)> = agents
+        .iter()
+        .zip(&files.journals)
+        .map(|(a, p)| Ok((a.agent, JournalState::read(p).with_context(|| p.display().to_string())?)))
+        .collect::<Result<_>>()?;
+    let accounting = account(&journals, &stored_ids(&files.db)?);
+    r.keyframes_lost = accounting.lost;
+    r.keyframes_unacknowledged = accounting.unacknowledged;
     // Loops, each once (both agents of a loop get the reply).
     let mut seen = HashSet::new();
     let replies: Vec<&ReplyFile> =

@@ -212,6 +212,9 @@ enum Command {
         /// Descriptor length.
         #[arg(long, default_value_t = KeyNetConfig::default().descriptor_dim)]
         descriptor_dim: usize,
+        /// Channels of the trunk at full, half and quarter resolution.
+        #[arg(long, num_args = 3, value_names = ["FULL", "HALF", "QUARTER"], default_values_t = KeyNetConfig::default().channels)]
+        channels: Vec<usize>,
         /// Benchmark every this many steps.
         #[arg(long, default_value_t = KeyTrainConfig::default().eval_every)]
         eval_every: usize,
@@ -417,12 +420,15 @@ fn main() -> Result<()> {
             lr,
             max_yaw_deg,
             descriptor_dim,
+            channels,
             eval_every,
             seed,
         } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
             let cfg = KeyTrainConfig { steps, batch, lr, max_yaw_deg, eval_every, seed, ..KeyTrainConfig::default() };
-            let net = KeyNetConfig { descriptor_dim, ..KeyNetConfig::default() };
+            let channels: [usize; 3] =
+                channels.try_into().map_err(|c| anyhow::anyhow!("--channels takes 3 values, got {c:?}"))?;
+            let net = KeyNetConfig { descriptor_dim, channels, ..KeyNetConfig::default() };
             let args = keynet_cmd::KeynetArgs { seqs, output, bits, frame_step, net };
             keynet_cmd::run_train_keypoints(&model, &args, &cfg)
         }

@@ -1,0 +1,189 @@
+//! The agent's journal: an append-only text file of what it published and what the broker
+//! acknowledged. A restarted agent reads it to resend exactly the keyframes that were
+//! published but never acknowledged; the soak orchestrator reads it to count keyframes
+//! published, stored and lost, and to time reconnections.
+//!
+//! One event per line, times in Unix milliseconds:
+//!
+//! ```text
+//! start <unix_ms>
+//! pub <seq> <unix_ms>
+//! ack <seq> <stored|duplicate|refused> <unix_ms> <scan-to-ack ms, or ->
+//! ```
+//!
+//! Each line is written with one `write` call, so a killed agent leaves at most one torn
+//! last line, which readers skip (and count).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::File;
+use std::io::Write;
+use std::path::Path;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use findernet::codec::AckStatus;
+
+/// Milliseconds since the Unix epoch.
+pub fn unix_ms() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
+/// One acknowledgement as journalled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AckEntry {
+    /// What became of the keyframe.
+    pub status: AckStatus,
+    /// When it arrived (Unix ms).
+    pub at_ms: u64,
+    /// Scan read to acknowledgement (ms), when this incarnation made the keyframe.
+    pub latency_ms: Option<f64>,
+}
+
+/// Everything a journal says.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct JournalState {
+    /// Start time of each incarnation of the agent (Unix ms).
+    pub starts: Vec<u64>,
+    /// Keyframes delivered to the broker at least once, with the first delivery time.
+    pub published: BTreeMap<u64, u64>,
+    /// The first acknowledgement of each keyframe.
+    pub acked: BTreeMap<u64, AckEntry>,
+    /// Every acknowledgement line, in order (resends included).
+    pub acks: Vec<AckEntry>,
+    /// Lines that did not parse (a torn last line after a kill).
+    pub bad_lines: usize,
+}
+
+impl JournalState {
+    /// Published keyframes without an acknowledgement: what a restarted agent resends.
+    pub fn unacknowledged(&self) -> BTreeSet<u64> {
+        self.published.keys().filter(|s| !self.acked.contains_key(s)).copied().collect()
+    }
+
+    /// The sequence number after every one published or acknowledged.
+    pub fn next_seq(&self) -> u64 {
+        let last = self.published.keys().chain(self.acked.keys()).max();
+        last.map_or(0, |s| s + 1)
+    }
+
+    /// Parse journal text.
+    pub fn parse(text: &str) -> Self {
+        let mut st = Self::default();
+        for line in text.lines().filter(|l| !l.trim().is_empty()) {
+            if st.apply(line).is_none() {
+                st.bad_lines += 1;
+            }
+        }
+        st
+    }
+
+    fn apply(&mut self, line: &str) -> Option<()> {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        match f.as_slice() {
+            ["start", t] => self.starts.push(t.parse().ok()?),
+            ["pub", seq, t] => {
+                let t = t.parse().ok()?;
+                self.published.entry(seq.parse().ok()?).or_insert(t);
+            }
+            ["ack", seq, status, t, latency] => {
+                let status = match *status {
+                    "stored" => AckStatus::Stored,
+                    "duplicate" => AckStatus::Duplicate,
+                    "refused" => AckStatus::Refused,
+                    _ => return None,
+                };
+                let latency_ms = if *latency == "-" { None } else { Some(latency.parse().ok()?) };
+                let entry = AckEntry { status, at_ms: t.parse().ok()?, latency_ms };
+                self.acked.entry(seq.parse().ok()?).or_insert(entry);
+                self.acks.push(entry);
+            }
+            _ => return None,
+        }
+        Some(())
+    }
+
+    /// Read a journal file; a missing file is an empty journal.
+    pub fn read(path: &Path) -> std::io::Result<Self> {
+        match std::fs::read_to_string(path) {
+            Ok(text) => Ok(Self::parse(&text)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Self::default()),
+            Err(e) => Err(e),
+        }
+    }
+}
+
+/// The journal being written (or none: then nothing is recorded).
+pub struct Journal {
+    file: Option<File>,
+}
+
+impl Journal {
+    /// Append to the journal at `path` (created if missing), recording a start.
+    pub fn open(path: Option<&Path>) -> std::io::Result<Self> {
+        let file = path.map(|p| std::fs::OpenOptions::new().create(true).append(true).open(p)).transpose()?;
+        // A torn last line of a killed incarnation is ended first, so it stays one bad line.
+        let torn = path.is_some_and(|p| std::fs::read(p).is_ok_and(|b| b.last().is_some_and(|&c| c != b'\n')));
+        let mut j = Self { file };
+        if torn {
+            j.line("")?;
+        }
+        j.line(&format!("start {}", unix_ms()))?;
+        Ok(j)
+    }
+
+    fn line(&mut self, text: &str) -> std::io::Result<()> {
+        match &mut self.file {
+            // One write per line: a kill tears at most the last one.
+            Some(f) => f.write_all(format!("{text}\n").as_bytes()),
+            None => Ok(()),
+        }
+    }
+
+    /// A keyframe was delivered for the first time.
+    pub fn published(&mut self, seq: u64) -> std::io::Result<()> {
+        self.line(&format!("pub {seq} {}", unix_ms()))
+    }
+
+    /// A keyframe was acknowledged.
+    pub fn acked(&mut self, seq: u64, status: AckStatus, latency_ms: Option<f64>) -> std::io::Result<()> {
+        let latency = latency_ms.map_or_else(|| "-".to_owned(), |l| format!("{l:.1}"));
+        self.line(&format!("ack {seq} {} {} {latency}", status.name(), unix_ms()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What is written reads back; a torn last line is skipped and counted; the keyframes
+    /// to resend are those published and not acknowledged; the first acknowledgement wins.
+    #[test]
+    fn journal_round_trip_with_a_torn_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("agent.journal");
+        {
+            let mut j = Journal::open(Some(&path)).unwrap();
+            for seq in 0..4 {
+                j.published(seq).unwrap();
+            }
+            j.acked(0, AckStatus::Stored, Some(120.5)).unwrap();
+            j.acked(2, AckStatus::Refused, None).unwrap();
+            j.acked(0, AckStatus::Duplicate, None).unwrap();
+        }
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        text.push_str("ack 3 sto");
+        std::fs::write(&path, text).unwrap();
+        // The next incarnation starts on a line of its own.
+        drop(Journal::open(Some(&path)).unwrap());
+        let st = JournalState::read(&path).unwrap();
+        assert_eq!(st.starts.len(), 2);
+        assert_eq!(st.published.len(), 4);
+        assert_eq!(st.acked[&0].status, AckStatus::Stored);
+        assert_eq!(st.acked[&0].latency_ms, Some(120.5));
+        assert_eq!(st.acked[&2].status, AckStatus::Refused);
+        assert_eq!(st.acks.len(), 3);
+        assert_eq!(st.unacknowledged().into_iter().collect::<Vec<_>>(), vec![1, 3]);
+        assert_eq!(st.next_seq(), 4);
+        assert_eq!(st.bad_lines, 1);
+        assert_eq!(JournalState::read(&dir.path().join("missing")).unwrap(), JournalState::default());
+    }
+}

@@ -1,0 +1,314 @@
+//! `findernet-sim soak`: recorded sequences replayed in a loop through real agent processes
+//! and one broker for a long time, with the memory of every process sampled as it runs.
+//! With chaos, agents and the broker are killed at random (SIGKILL) and restarted at once:
+//! the broker restores and checks its database, agents resend what was not acknowledged.
+//! A rogue publisher may send damaged messages all along. The report ([`report`]) counts
+//! every published keyframe against the database at the end.
+
+pub mod report;
+pub mod rogue;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use findernet_agent::journal::unix_ms;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::procs::Proc;
+
+/// Random kills during a soak.
+#[derive(Clone, Copy, Debug)]
+pub struct Chaos {
+    /// Mean seconds between agent kills (each 0.5 to 1.5 times this).
+    pub agent_every: f64,
+    /// Mean seconds between broker kills.
+    pub broker_every: f64,
+    /// No kill in the last seconds of the run, so every agent can drain.
+    pub quiet_end: f64,
+    /// Seed of the kill schedule.
+    pub seed: u64,
+}
+
+/// What a soak run does.
+#[derive(Clone, Debug)]
+pub struct SoakConfig {
+    /// Agent processes.
+    pub agents: usize,
+    /// Seconds of keyframes.
+    pub duration: f64,
+    /// Sequence folders (KITTI layout), agent k replays folder k modulo their number.
+    pub replay: Vec<PathBuf>,
+    /// Keyframes per second per agent.
+    pub rate: f64,
+    /// A keyframe every n-th scan.
+    pub keyframe_every: usize,
+    /// Kill and restart processes at random.
+    pub chaos: Option<Chaos>,
+    /// Run a rogue publisher of damaged messages.
+    pub rogue: bool,
+    /// Seconds between memory samples.
+    pub sample_every: f64,
+    /// Output folder (database, journals, logs, report).
+    pub out: PathBuf,
+    /// Folder of the `findernet-agent` and `findernet-broker` binaries.
+    pub bin_dir: PathBuf,
+    /// Extra arguments for the broker.
+    pub broker_args: Vec<String>,
+}
+
+/// One process killed and started again.
+#[derive(Clone, Debug, Serialize)]
+pub struct Kill {
+    /// Seconds into the run.
+    pub at_s: f64,
+    /// "broker" or "agent_<k>".
+    pub process: String,
+    /// When the new process was started (Unix ms).
+    pub restarted_ms: u64,
+}
+
+/// One broker process of the run.
+#[derive(Clone, Debug, Serialize)]
+pub struct BrokerLife {
+    /// Started (Unix ms).
+    pub started_ms: u64,
+    /// Ready to serve (Unix ms).
+    pub ready_ms: u64,
+    /// Its ready line (with the database check).
+    pub ready_line: String,
+}
+
+/// What the orchestrator saw during a run.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RunRecord {
+    /// Start (Unix ms).
+    pub start_ms: u64,
+    /// End of keyframe making (Unix ms).
+    pub end_ms: u64,
+    /// Kills, in order.
+    pub kills: Vec<Kill>,
+    /// Every broker process, in order.
+    pub brokers: Vec<BrokerLife>,
+    /// Start times (Unix ms) of each agent's processes.
+    pub agent_starts: BTreeMap<u32, Vec<u64>>,
+    /// Resident memory samples per process name: (seconds into the run, MiB).
+    pub memory: BTreeMap<String, Vec<(f64, f64)>>,
+}
+
+/// The files of a soak run.
+#[derive(Clone, Debug)]
+pub struct SoakFiles {
+    /// Place database.
+    pub db: PathBuf,
+    /// Loop log.
+    pub loops: PathBuf,
+    /// Counters of the running broker (each broker process overwrites it).
+    pub broker_stats: PathBuf,
+    /// Agent journals.
+    pub journals: Vec<PathBuf>,
+    /// Rogue publisher's counters.
+    pub rogue_stats: PathBuf,
+}
+
+impl SoakFiles {
+    /// The files of a run in `out` with `agents` agents.
+    pub fn new(out: &std::path::Path, agents: usize) -> Self {
+        Self {
+            db: out.join("places.redb"),
+            loops: out.join("loops.jsonl"),
+            broker_stats: out.join("broker_stats.json"),
+            journals: (0..agents).map(|a| out.join(format!("agent_{a}.journal"))).collect(),
+            rogue_stats: out.join("rogue_stats.json"),
+        }
+    }
+}
+
+struct Run<'a> {
+    cfg: &'a SoakConfig,
+    files: SoakFiles,
+    prefix: String,
+    record: RunRecord,
+    t0: Instant,
+}
+
+impl Run<'_> {
+    fn broker(&mut self) -> Result<Proc> {
+        let f = &self.files;
+        let mut args: Vec<String> = [
+            "--db",
+            &f.db.display().to_string(),
+            "--prefix",
+            &self.prefix,
+            "--stats",
+            &f.broker_stats.display().to_string(),
+            "--loops",
+            &f.loops.display().to_string(),
+            "--tick",
+            "1",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        args.extend(self.cfg.broker_args.iter().cloned());
+        let log = self.cfg.out.join("broker.log");
+        let started_ms = unix_ms();
+        let mut p = Proc::spawn("broker", &self.cfg.bin_dir.join("findernet-broker"), &args, &log, true)?;
+        let ready_line = p.ready_line(&log)?;
+        self.record.brokers.push(BrokerLife { started_ms, ready_ms: unix_ms(), ready_line });
+        Ok(p)
+    }
+
+    fn agent(&mut self, a: usize) -> Result<Proc> {
+        let cfg = self.cfg;
+        let dir = &cfg.replay[a % cfg.replay.len()];
+        let args: Vec<String> = vec![
+            "--agent".into(),
+            a.to_string(),
+            "--replay".into(),
+            dir.display().to_string(),
+            "--loop".into(),
+            "--rate".into(),
+            cfg.rate.to_string(),
+            "--keyframe-every".into(),
+            cfg.keyframe_every.to_string(),
+            "--until-unix-ms".into(),
+            self.record.end_ms.to_string(),
+            "--prefix".into(),
+            self.prefix.clone(),
+            "--journal".into(),
+            self.files.journals[a].display().to_string(),
+            "--linger".into(),
+            "0.5".into(),
+        ];
+        let log = cfg.out.join(format!("agent_{a}.log"));
+        self.record.agent_starts.entry(a as u32).or_default().push(unix_ms());
+        Proc::spawn(&format!("agent {a}"), &cfg.bin_dir.join("findernet-agent"), &args, &log, false)
+    }
+
+    fn rogue(&mut self) -> Result<Proc> {
+        let args: Vec<String> = vec![
+            "rogue".into(),
+            "--prefix".into(),
+            self.prefix.clone(),
+            "--until-unix-ms".into(),
+            self.record.end_ms.to_string(),
+            "--stats".into(),
+            self.files.rogue_stats.display().to_string(),
+        ];
+        let log = self.cfg.out.join("rogue.log");
+        Proc::spawn("rogue", &std::env::current_exe()?, &args, &log, false)
+    }
+
+    fn sample(&mut self, name: &str, p: &Proc) {
+        if let Some(rss) = p.rss_mib() {
+            let t = self.t0.elapsed().as_secs_f64();
+            self.record.memory.entry(name.to_owned()).or_default().push((t, rss));
+        }
+    }
+}
+
+/// A random wait of 0.5 to 1.5 times `mean` seconds.
+fn jitter(rng: &mut ChaCha8Rng, mean: f64) -> Duration {
+    Duration::from_secs_f64(mean * rng.random_range(0.5..1.5))
+}
+
+/// Run the soak: start the broker and the agents, sample memory, kill and restart
+/// processes if asked, wait for every agent to drain, stop the broker. `progress` gets the
+/// seconds elapsed.
+pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRecord)> {
+    if cfg.replay.is_empty() || cfg.agents == 0 {
+        bail!("a soak needs at least one agent and one --replay folder");
+    }
+    let files = SoakFiles::new(&cfg.out, cfg.agents);
+    for f in [&files.db, &files.loops, &files.broker_stats, &files.rogue_stats].into_iter().chain(&files.journals) {
+        let _ = std::fs::remove_file(f);
+    }
+    for k in 0..cfg.agents {
+        let _ = std::fs::remove_file(cfg.out.join(format!("agent_{k}.log")));
+    }
+    let _ = std::fs::remove_file(cfg.out.join("broker.log"));
+    let start_ms = unix_ms();
+    let mut run = Run {
+        cfg,
+        files,
+        prefix: format!("fnsk_{}_", std::process::id()),
+        record: RunRecord { start_ms, end_ms: start_ms + (cfg.duration * 1e3) as u64, ..RunRecord::default() },
+        t0: Instant::now(),
+    };
+    let mut broker = run.broker()?;
+    let mut agents: Vec<Proc> = (0..cfg.agents).map(|a| run.agent(a)).collect::<Result<_>>()?;
+    let mut rogue = if cfg.rogue { Some(run.rogue()?) } else { None };
+    let end = run.t0 + Duration::from_secs_f64(cfg.duration);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.chaos.map_or(0, |c| c.seed));
+    let mut next_agent_kill = cfg.chaos.map(|c| run.t0 + jitter(&mut rng, c.agent_every));
+    let mut next_broker_kill = cfg.chaos.map(|c| run.t0 + jitter(&mut rng, c.broker_every));
+    let mut next_sample = run.t0;
+    loop {
+        let now = Instant::now();
+        if now >= next_sample {
+            run.sample("broker", &broker);
+            for (a, p) in agents.iter().enumerate() {
+                run.sample(&format!("agent_{a}"), p);
+            }
+            progress(run.t0.elapsed().as_secs_f64());
+            next_sample += Duration::from_secs_f64(cfg.sample_every.max(0.1));
+        }
+        if let Some(c) = cfg.chaos.filter(|c| now + Duration::from_secs_f64(c.quiet_end) < end) {
+            if next_agent_kill.is_some_and(|t| now >= t) {
+                let a = rng.random_range(0..cfg.agents);
+                if agents[a].running() {
+                    agents[a].kill()?;
+                    tracing::info!(agent = a, "killed agent");
+                    agents[a] = run.agent(a)?;
+                    let at_s = run.t0.elapsed().as_secs_f64();
+                    run.record.kills.push(Kill { at_s, process: format!("agent_{a}"), restarted_ms: unix_ms() });
+                }
+                next_agent_kill = Some(now + jitter(&mut rng, c.agent_every));
+            }
+            if next_broker_kill.is_some_and(|t| now >= t) {
+                broker.kill()?;
+                tracing::info!("killed broker");
+                let at_s = run.t0.elapsed().as_secs_f64();
+                broker = run.broker()?;
+                run.record.kills.push(Kill { at_s, process: "broker".into(), restarted_ms: unix_ms() });
+                next_broker_kill = Some(Instant::now() + jitter(&mut rng, c.broker_every));
+            }
+        }
+        if !broker.running() {
+            bail!("the broker died on its own; see {}", cfg.out.join("broker.log").display());
+        }
+        let mut done = true;
+        for p in &mut agents {
+            match p.child.try_wait()? {
+                None => done = false,
+                Some(s) if !s.success() => bail!("{} failed ({s}); see its log in {}", p.name, cfg.out.display()),
+                Some(_) => {}
+            }
+        }
+        if done {
+            break;
+        }
+        if now > end + Duration::from_secs(180) {
+            bail!("agents still running 180 s after the end; see their logs in {}", cfg.out.display());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    if let Some(r) = &mut rogue {
+        r.stop(Duration::from_secs(5))?;
+    }
+    let status = broker.stop(Duration::from_secs(30))?;
+    if !status.success() {
+        bail!("the broker failed ({status}); see {}", cfg.out.join("broker.log").display());
+    }
+    let files = run.files.clone();
+    Ok((files, run.record))
+}
+
+/// The default binary folder: next to this program.
+pub fn default_bin_dir() -> Result<PathBuf> {
+    Ok(std::env::current_exe()?.parent().context("program folder")?.to_path_buf())
+}

@@ -1,0 +1,353 @@
+//! The soak report: keyframes published, stored, refused and lost (journals against the
+//! database), throughput, scan-to-acknowledgement latency per minute, memory of every
+//! process over time, kills and reconnection times, the broker's database checks, and what
+//! the rogue sent against what the broker refused.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use anyhow::{Context, Result};
+use findernet_agent::journal::JournalState;
+use serde::Serialize;
+
+use super::rogue::RogueStats;
+use super::{RunRecord, SoakFiles};
+use crate::accounting::{Accounting, account, stored_ids};
+
+/// Latency of the acknowledgements that arrived in one minute of the run.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct MinuteLatency {
+    /// Minute of the run (0-based).
+    pub minute: usize,
+    /// Acknowledgements with a latency.
+    pub count: usize,
+    /// Median (ms).
+    pub p50_ms: f64,
+    /// 99th percentile (ms).
+    pub p99_ms: f64,
+}
+
+/// The soak report (also its JSON).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SoakReport {
+    /// Agents.
+    pub agents: usize,
+    /// Seconds of keyframes.
+    pub duration_s: f64,
+    /// Keyframes published (each once).
+    pub keyframes_published: u64,
+    /// Of those, in the database at the end.
+    pub keyframes_stored: u64,
+    /// Of those, refused by the broker.
+    pub keyframes_refused: u64,
+    /// Of those, neither stored nor refused.
+    pub keyframes_lost: u64,
+    /// Messages the broker refused (last broker process: rogue and damaged ones).
+    pub keyframes_rejected: u64,
+    /// Where every keyframe went.
+    pub accounting: Accounting,
+    /// Keyframes stored per second.
+    pub throughput_kf_per_s: f64,
+    /// Scan-to-acknowledgement latency over the run (ms).
+    pub latency_p50_ms: f64,
+    /// See `latency_p50_ms`.
+    pub latency_p99_ms: f64,
+    /// p99 over the first window of the run (five minutes, or a third of a shorter run).
+    pub latency_p99_first_ms: f64,
+    /// p99 over the last window.
+    pub latency_p99_last_ms: f64,
+    /// Length of those windows (s).
+    pub latency_window_s: f64,
+    /// Per minute.
+    pub latency_by_minute: Vec<MinuteLatency>,
+    /// Broker resident memory after warm-up (the first window) and at the end of the
+    /// longest-lived broker process (MiB), and the growth between them.
+    pub broker_rss_warm_mib: f64,
+    /// See `broker_rss_warm_mib`.
+    pub broker_rss_end_mib: f64,
+    /// See `broker_rss_warm_mib` (percent).
+    pub rss_growth_pct: f64,
+    /// Peak resident memory per process name (MiB).
+    pub peak_rss_mib: BTreeMap<String, f64>,
+    /// Agent processes killed.
+    pub kills_agent: usize,
+    /// Broker processes killed.
+    pub kills_broker: usize,
+    /// Longest time from a restart (an agent's start, or the broker's ready line) to the
+    /// next acknowledgement an agent received (ms).
+    pub max_reconnect_ms: f64,
+    /// Each broker process's ready line, with its database check.
+    pub broker_starts: Vec<String>,
+    /// Whether every database check found nothing damaged.
+    pub db_consistent: bool,
+    /// Damaged messages the rogue delivered, by kind.
+    pub rogue_sent: BTreeMap<String, u64>,
+    /// Messages the last broker process refused, by reason.
+    pub rejected_by_reason: BTreeMap<String, u64>,
+    /// Loops found (all broker processes).
+    pub loops_found: usize,
+}
+
+#[derive(serde::Deserialize, Default)]
+struct BrokerFile {
+    rejected: BTreeMap<String, u64>,
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Whether a broker ready line reports an undamaged database (`damaged=0`).
+pub fn ready_line_consistent(line: &str) -> bool {
+    line.split_whitespace().any(|w| w == "damaged=0")
+}
+
+/// Build the report from the run's files and record.
+pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakReport> {
+    let journals: Vec<(u32, JournalState)> = files
+        .journals
+        .iter()
+        .enumerate()
+        .map(|(a, p)| Ok((a as u32, JournalState::read(p).with_context(|| p.display().to_string())?)))
+        .collect::<Result<_>>()?;
+    let accounting = account(&journals, &stored_ids(&files.db)?);
+    let mut r = SoakReport {
+        agents: journals.len(),
+        duration_s: duration,
+        keyframes_published: accounting.published,
+        keyframes_stored: accounting.stored,
+        keyframes_refused: accounting.refused,
+        keyframes_lost: accounting.lost,
+        throughput_kf_per_s: accounting.stored as f64 / duration.max(1e-9),
+        ..SoakReport::default()
+    };
+    r.accounting = accounting;
+    // Latency by arrival time of the acknowledgement.
+    let window = 300f64.min(duration / 3.0);
+    r.latency_window_s = window;
+    let at = |ms: u64| ms.saturating_sub(rec.start_ms) as f64 / 1e3;
+    let timed: Vec<(f64, f64)> = journals
+        .iter()
+        .flat_map(|(_, j)| j.acks.iter().filter_map(|e| e.latency_ms.map(|l| (at(e.at_ms), l))))
+        .collect();
+    let mut all: Vec<f64> = timed.iter().map(|t| t.1).collect();
+    r.latency_p50_ms = quantile(&mut all, 0.5);
+    r.latency_p99_ms = quantile(&mut all, 0.99);
+    let mut first: Vec<f64> = timed.iter().filter(|t| t.0 < window).map(|t| t.1).collect();
+    let mut last: Vec<f64> =
+        timed.iter().filter(|t| t.0 >= duration - window && t.0 <= duration).map(|t| t.1).collect();
+    r.latency_p99_first_ms = quantile(&mut first, 0.99);
+    r.latency_p99_last_ms = quantile(&mut last, 0.99);
+    let minutes = (duration / 60.0).ceil().max(1.0) as usize;
+    for m in 0..minutes {
+        let mut v: Vec<f64> = timed.iter().filter(|t| (t.0 / 60.0) as usize == m).map(|t| t.1).collect();
+        let count = v.len();
+        let (p50_ms, p99_ms) = (quantile(&mut v, 0.5), quantile(&mut v, 0.99));
+        r.latency_by_minute.push(MinuteLatency { minute: m, count, p50_ms, p99_ms });
+    }
+    memory(&mut r, rec, window);
+    r.kills_agent = rec.kills.iter().filter(|k| k.process != "broker").count();
+    r.kills_broker = rec.kills.iter().filter(|k| k.process == "broker").count();
+    r.max_reconnect_ms = max_reconnect_ms(&journals, rec);
+    r.broker_starts = rec.brokers.iter().map(|b| b.ready_line.clone()).collect();
+    r.db_consistent = rec.brokers.iter().all(|b| ready_line_consistent(&b.ready_line));
+    if let Ok(text) = std::fs::read_to_string(&files.rogue_stats) {
+        r.rogue_sent = serde_json::from_str::<RogueStats>(&text).map(|s| s.sent).unwrap_or_default();
+    }
+    if let Ok(text) = std::fs::read_to_string(&files.broker_stats) {
+        r.rejected_by_reason = serde_json::from_str::<BrokerFile>(&text).map(|b| b.rejected).unwrap_or_default();
+    }
+    r.keyframes_rejected = r.rejected_by_reason.values().sum();
+    r.loops_found = std::fs::read_to_string(&files.loops).map_or(0, |t| t.lines().count());
+    Ok(r)
+}
+
+/// Memory figures: the broker's growth within its longest-lived process, every peak.
+fn memory(r: &mut SoakReport, rec: &RunRecord, window: f64) {
+    for (name, series) in &rec.memory {
+        let peak = series.iter().map(|s| s.1).fold(0.0, f64::max);
+        r.peak_rss_mib.insert(name.clone(), peak);
+    }
+    // Broker processes split the broker's samples at each broker start.
+    let starts: Vec<f64> = rec.brokers.iter().map(|b| b.ready_ms.saturating_sub(rec.start_ms) as f64 / 1e3).collect();
+    let samples = rec.memory.get("broker").cloned().unwrap_or_default();
+    let mut best: Option<(f64, Vec<(f64, f64)>)> = None;
+    for (k, &s) in starts.iter().enumerate() {
+        let e = starts.get(k + 1).copied().unwrap_or(f64::INFINITY);
+        let life: Vec<(f64, f64)> = samples.iter().copied().filter(|t| t.0 >= s && t.0 < e).collect();
+        let span = life.last().map_or(0.0, |l| l.0) - life.first().map_or(0.0, |f| f.0);
+        if best.as_ref().is_none_or(|b| span > b.0) {
+            best = Some((span, life));
+        }
+    }
+    let Some((_, life)) = best else { return };
+    let (Some(f), Some(l)) = (life.first(), life.last()) else { return };
+    let warm_at = f.0 + window.min((l.0 - f.0) / 3.0);
+    let warm = life.iter().find(|t| t.0 >= warm_at).map_or(f.1, |t| t.1);
+    r.broker_rss_warm_mib = warm;
+    r.broker_rss_end_mib = l.1;
+    r.rss_growth_pct = 100.0 * (l.1 - warm) / warm.max(1e-9);
+}
+
+/// The longest wait from a restart to the next acknowledgement an agent received: from each
+/// agent process start (after the first) to that agent's next acknowledgement, and from
+/// each broker ready line (after the first) to every agent's next one.
+fn max_reconnect_ms(journals: &[(u32, JournalState)], rec: &RunRecord) -> f64 {
+    let next_ack = |j: &JournalState, from: u64| j.acks.iter().map(|e| e.at_ms).filter(|&t| t >= from).min();
+    let mut worst = 0u64;
+    for (a, j) in journals {
+        let starts = rec.agent_starts.get(a).map_or(&[][..], Vec::as_slice);
+        for &s in starts.iter().skip(1) {
+            if let Some(t) = next_ack(j, s) {
+                worst = worst.max(t - s);
+            }
+        }
+        for b in rec.brokers.iter().skip(1) {
+            if let Some(t) = next_ack(j, b.ready_ms) {
+                worst = worst.max(t - b.ready_ms);
+            }
+        }
+    }
+    worst as f64
+}
+
+/// The report as terminal text.
+pub fn text(r: &SoakReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "soak: {} agents, {:.0} s", r.agents, r.duration_s);
+    let _ = writeln!(
+        s,
+        "  keyframes: {} published, {} stored, {} refused, {} lost ({:.2} stored/s)",
+        r.keyframes_published, r.keyframes_stored, r.keyframes_refused, r.keyframes_lost, r.throughput_kf_per_s
+    );
+    let _ = writeln!(
+        s,
+        "  latency scan to acknowledgement: p50 {:.1} ms, p99 {:.1} ms; p99 first {:.0} s {:.1} ms, last {:.0} s {:.1} ms",
+        r.latency_p50_ms,
+        r.latency_p99_ms,
+        r.latency_window_s,
+        r.latency_p99_first_ms,
+        r.latency_window_s,
+        r.latency_p99_last_ms
+    );
+    let _ = writeln!(
+        s,
+        "  broker memory: {:.1} MiB after warm-up, {:.1} MiB at the end ({:+.1} %)",
+        r.broker_rss_warm_mib, r.broker_rss_end_mib, r.rss_growth_pct
+    );
+    let _ = writeln!(
+        s,
+        "  kills: {} agent, {} broker; longest reconnection {:.0} ms; database consistent: {}",
+        r.kills_agent, r.kills_broker, r.max_reconnect_ms, r.db_consistent
+    );
+    if !r.rogue_sent.is_empty() {
+        let _ = writeln!(s, "  rogue sent {:?}; broker refused {:?}", r.rogue_sent, r.rejected_by_reason);
+    }
+    let _ = writeln!(s, "  loops found: {}", r.loops_found);
+    s
+}
+
+/// Latency per minute and every process's memory over time, as an SVG page.
+pub fn svg(r: &SoakReport, rec: &RunRecord) -> String {
+    let (w, h, pad) = (900.0, 260.0, 50.0);
+    let t_max = r.duration_s.max(1.0) * 1.05;
+    let x = |t: f64| pad + (w - 2.0 * pad) * t / t_max;
+    let mut s = format!(
+        "<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{}' font-family='sans-serif' font-size='12'>\n",
+        2.0 * h + 20.0
+    );
+    // Latency panel.
+    let l_max = r.latency_by_minute.iter().map(|m| m.p99_ms).fold(1.0, f64::max) * 1.1;
+    let y = |v: f64| h - pad + -(h - 2.0 * pad) * v / l_max;
+    let _ = writeln!(
+        s,
+        "<text x='{pad}' y='20'>scan-to-acknowledgement latency per minute (ms): p50 blue, p99 red; kills as ticks</text>"
+    );
+    for (field, colour) in [(0, "steelblue"), (1, "crimson")] {
+        let pts: Vec<String> = r
+            .latency_by_minute
+            .iter()
+            .filter(|m| m.count > 0)
+            .map(|m| {
+                format!(
+                    "{:.1},{:.1}",
+                    x(m.minute as f64 * 60.0 + 30.0),
+                    y(if field == 0 { m.p50_ms } else { m.p99_ms })
+                )
+            })
+            .collect();
+        let _ = writeln!(s, "<polyline fill='none' stroke='{colour}' stroke-width='2' points='{}'/>", pts.join(" "));
+    }
+    let _ =
+        writeln!(s, "<text x='5' y='{:.0}'>{:.0}</text><text x='5' y='{:.0}'>0</text>", y(l_max) + 4.0, l_max, y(0.0));
+    for k in &rec.kills {
+        let c = if k.process == "broker" { "black" } else { "grey" };
+        let _ = writeln!(
+            s,
+            "<line x1='{0:.1}' x2='{0:.1}' y1='{1:.0}' y2='{2:.0}' stroke='{c}'/>",
+            x(k.at_s),
+            h - pad,
+            h - pad + 8.0
+        );
+    }
+    // Memory panel.
+    let m_max = rec.memory.values().flatten().map(|p| p.1).fold(1.0, f64::max) * 1.1;
+    let y2 = |v: f64| 2.0 * h - pad - (h - 2.0 * pad) * v / m_max;
+    let _ = writeln!(s, "<text x='{pad}' y='{}'>resident memory (MiB): broker black, agents grey</text>", h + 20.0);
+    for (name, series) in &rec.memory {
+        let colour = if name == "broker" { "black" } else { "#aaa" };
+        let step = (series.len() / 600).max(1);
+        let pts: Vec<String> = series.iter().step_by(step).map(|p| format!("{:.1},{:.1}", x(p.0), y2(p.1))).collect();
+        let _ = writeln!(s, "<polyline fill='none' stroke='{colour}' points='{}'/>", pts.join(" "));
+    }
+    let _ = writeln!(
+        s,
+        "<text x='5' y='{:.0}'>{:.0}</text><text x='5' y='{:.0}'>0</text>",
+        y2(m_max) + 4.0,
+        m_max,
+        y2(0.0)
+    );
+    let _ = writeln!(
+        s,
+        "<text x='{:.0}' y='{:.0}'>{:.0} s</text>",
+        x(r.duration_s) - 20.0,
+        2.0 * h - pad + 16.0,
+        r.duration_s
+    );
+    s.push_str("</svg>\n");
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::soak::BrokerLife;
+
+    /// Reconnection: from an agent's restart to its next acknowledgement, and from a
+    /// broker's ready line to each agent's next one; the first processes do not count.
+    #[test]
+    fn reconnection_times_from_restarts() {
+        let j0 = JournalState::parse("pub 0 1000\nack 0 stored 1100 5\nack 1 stored 5300 5\nack 2 stored 9900 5\n");
+        let j1 = JournalState::parse("pub 0 1000\nack 0 stored 1200 5\nack 1 stored 9500 5\n");
+        let life = |ready_ms| BrokerLife { started_ms: 0, ready_ms, ready_line: String::new() };
+        let rec = RunRecord {
+            agent_starts: [(0, vec![900, 5000])].into(),
+            brokers: vec![life(950), life(9000)],
+            ..RunRecord::default()
+        };
+        // Agent 0 restarted at 5000, acknowledged at 5300: 300 ms. Broker ready at 9000:
+        // agent 0 at 9900 (900 ms), agent 1 at 9500 (500 ms).
+        assert_eq!(max_reconnect_ms(&[(0, j0), (1, j1)], &rec), 900.0);
+    }
+
+    /// The database check of a ready line is read from its `damaged=` field.
+    #[test]
+    fn ready_line_check() {
+        assert!(ready_line_consistent("findernet-broker ready (prefix x) keyframes=10 loops=2 damaged=0"));
+        assert!(!ready_line_consistent("findernet-broker ready (prefix x) keyframes=10 loops=2 damaged=3"));
+    }
+}

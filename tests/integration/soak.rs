@@ -1,0 +1,72 @@
+//! `findernet-sim soak` with chaos, as CI runs it: three agents replay real KITTI scans in
+//! a loop for about a minute while the orchestrator kills agents and the broker (SIGKILL)
+//! and restarts them, and a rogue publisher sends damaged messages all along.
+
+use crate::util::{bin, real_data, run_ok};
+
+/// Nothing an agent published is lost across the kills (every keyframe is in the database
+/// or refused), every broker restart finds its database intact, agents reconnect, and the
+/// rogue's messages are refused with the expected reasons while the agents are served.
+#[test]
+fn short_soak_with_chaos_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let replay = dir.path().join("kitti");
+    let velo = replay.join("velodyne");
+    std::fs::create_dir_all(&velo).unwrap();
+    for (k, f) in [94, 198, 95, 199].iter().enumerate() {
+        std::fs::copy(real_data().join(format!("kitti00_samples/{f:06}.bin")), velo.join(format!("{k:06}.bin")))
+            .unwrap();
+    }
+    let out = dir.path().join("soak");
+    let bin_dir = bin("findernet-agent").parent().unwrap().to_path_buf();
+    let s = run_ok(
+        "findernet-sim",
+        &[
+            "soak",
+            "--agents",
+            "3",
+            "--duration",
+            "60",
+            "--replay",
+            replay.to_str().unwrap(),
+            "--keyframe-every",
+            "1",
+            "--chaos",
+            "--agent-kill-every",
+            "20",
+            // The first broker kill falls between 15 and 45 s, before the quiet end.
+            "--broker-kill-every",
+            "30",
+            "--quiet-end",
+            "15",
+            "--rogue",
+            "--out",
+            out.to_str().unwrap(),
+            "--bin-dir",
+            bin_dir.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    let r: serde_json::Value = serde_json::from_str(&s).unwrap();
+    for key in ["kills_agent", "kills_broker", "keyframes_lost", "max_reconnect_ms", "rss_growth_pct"] {
+        assert!(r.get(key).is_some(), "report without {key}: {r}");
+    }
+    assert!(r["kills_broker"].as_u64() >= Some(1), "{r}");
+    assert!(r["kills_agent"].as_u64() >= Some(1), "{r}");
+    assert!(r["keyframes_published"].as_u64() >= Some(100), "{r}");
+    assert_eq!(r["keyframes_lost"], 0, "{r}");
+    assert_eq!(r["db_consistent"], true, "{r}");
+    // One start plus one per broker kill, each checked.
+    assert_eq!(r["broker_starts"].as_array().unwrap().len() as u64, 1 + r["kills_broker"].as_u64().unwrap());
+    assert!(r["max_reconnect_ms"].as_f64().unwrap() < 5000.0, "{r}");
+    assert!(r["loops_found"].as_u64() >= Some(10), "{r}");
+    // The rogue was heard and every refusal has one of the damaged messages' reasons.
+    let sent: u64 = r["rogue_sent"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    assert!(sent >= 20, "{r}");
+    let reasons = r["rejected_by_reason"].as_object().unwrap();
+    assert!(!reasons.is_empty(), "{r}");
+    let known =
+        ["bad_magic", "too_short", "checksum", "wrong_version", "too_large", "non_finite", "does_not_fit_model"];
+    assert!(reasons.keys().all(|k| known.contains(&k.as_str())), "{r}");
+    assert!(out.join("report.svg").is_file());
+}
