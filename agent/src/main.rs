@@ -34,6 +34,10 @@ struct Args {
     /// Replay the sequence again and again (keyframe numbers keep growing).
     #[arg(long = "loop")]
     looped: bool,
+    /// With --loop: start this fraction of the way through the sequence (0 to 1), so that
+    /// agents replaying one sequence are at different places.
+    #[arg(long, default_value_t = 0.0)]
+    phase: f64,
     /// Keyframes per second (wall clock).
     #[arg(long, default_value_t = 2.0)]
     rate: f64,
@@ -87,6 +91,8 @@ struct Args {
 struct Schedule {
     frames: Vec<usize>,
     looped: bool,
+    /// With `looped`: keyframe 0 is made of scan `frames[offset]`.
+    offset: u64,
     limit: u64,
 }
 
@@ -96,7 +102,11 @@ impl Schedule {
             return None;
         }
         let n = self.frames.len() as u64;
-        if self.looped { Some(self.frames[(seq % n) as usize]) } else { self.frames.get(seq as usize).copied() }
+        if self.looped {
+            Some(self.frames[((seq + self.offset) % n) as usize])
+        } else {
+            self.frames.get(seq as usize).copied()
+        }
     }
 }
 
@@ -290,11 +300,9 @@ fn main() -> Result<()> {
         .with_context(|| args.journal.as_ref().map(|p| p.display().to_string()).unwrap_or_default())?;
     let settings = IpcSettings { prefix: args.prefix.clone(), ..IpcSettings::default() };
     let link = IpcAgent::connect(args.agent, &settings)?;
-    let schedule = Schedule {
-        frames: (0..seq.len()).step_by(args.keyframe_every.max(1)).collect(),
-        looped: args.looped,
-        limit: args.keyframes.unwrap_or(u64::MAX),
-    };
+    let frames: Vec<usize> = (0..seq.len()).step_by(args.keyframe_every.max(1)).collect();
+    let offset = (args.phase.clamp(0.0, 1.0) * frames.len() as f64) as u64;
+    let schedule = Schedule { frames, looped: args.looped, offset, limit: args.keyframes.unwrap_or(u64::MAX) };
     let mut injected = VecDeque::new();
     for path in &args.inject {
         injected.push_back(std::fs::read(path).with_context(|| path.display().to_string())?);

@@ -11,6 +11,8 @@ use redb::{Database, Durability, ReadableDatabase, ReadableTable, ReadableTableM
 const KEYFRAMES: TableDefinition<(u32, u64), &[u8]> = TableDefinition::new("keyframes");
 /// Loop number -> loop reply wire bytes.
 const LOOPS: TableDefinition<u64, &[u8]> = TableDefinition::new("loops");
+/// A stored keyframe at a place already indexed (not indexed itself) -> that place.
+const MERGED: TableDefinition<(u32, u64), (u32, u64)> = TableDefinition::new("merged");
 
 /// Why the database failed.
 #[derive(Debug, thiserror::Error)]
@@ -27,7 +29,7 @@ pub enum DbError {
 }
 
 /// redb's page cache (bytes).
-const CACHE_BYTES: usize = 8 << 20;
+const CACHE_BYTES: usize = 1 << 20;
 
 /// A stored keyframe: its sender, its number and its wire bytes.
 pub type StoredKeyframe = (u32, u64, Vec<u8>);
@@ -50,6 +52,7 @@ impl PlaceDb {
         me.write(|tx| {
             tx.open_table(KEYFRAMES)?;
             tx.open_table(LOOPS)?;
+            tx.open_table(MERGED)?;
             Ok(())
         })?;
         Ok(me)
@@ -81,12 +84,34 @@ impl PlaceDb {
         })
     }
 
-    /// Store a loop reply durably under number `id`.
-    pub fn insert_loop(&self, id: u64, reply: &[u8]) -> Result<(), DbError> {
+    /// Store a loop reply durably under number `id`, and with `merged = Some((k, place))`
+    /// that keyframe `k` is at the indexed place `place` (both in one transaction).
+    pub fn insert_loop(&self, id: u64, reply: &[u8], merged: Option<((u32, u64), (u32, u64))>) -> Result<(), DbError> {
         self.write(|tx| {
             tx.open_table(LOOPS)?.insert(id, reply)?;
+            if let Some((k, place)) = merged {
+                tx.open_table(MERGED)?.insert(k, place)?;
+            }
             Ok(())
         })
+    }
+
+    /// Every stored keyframe merged into an indexed place.
+    pub fn merged(&self) -> Result<std::collections::HashSet<(u32, u64)>, DbError> {
+        let tx = self.db.begin_read().map_err(|e| self.fail(e))?;
+        let t = tx.open_table(MERGED).map_err(|e| self.fail(e))?;
+        let mut out = std::collections::HashSet::new();
+        for row in t.iter().map_err(|e| self.fail(e))? {
+            out.insert(row.map_err(|e| self.fail(e))?.0.value());
+        }
+        Ok(out)
+    }
+
+    /// Whether keyframe `seq` of `agent` is stored.
+    pub fn contains(&self, agent: u32, seq: u64) -> Result<bool, DbError> {
+        let tx = self.db.begin_read().map_err(|e| self.fail(e))?;
+        let t = tx.open_table(KEYFRAMES).map_err(|e| self.fail(e))?;
+        Ok(t.get((agent, seq)).map_err(|e| self.fail(e))?.is_some())
     }
 
     /// Every stored keyframe, ordered by agent then sequence number.
@@ -148,7 +173,7 @@ mod tests {
             let db = PlaceDb::open(&path).unwrap();
             db.insert_keyframes(&[(2, 5, b"b5"), (1, 9, b"a9"), (1, 3, b"a3")]).unwrap();
             db.insert_keyframes(&[(1, 3, b"changed")]).unwrap();
-            db.insert_loop(0, b"loop0").unwrap();
+            db.insert_loop(0, b"loop0", Some(((2, 5), (1, 3)))).unwrap();
         }
         let db = PlaceDb::open(&path).unwrap();
         assert_eq!(db.keyframe_count().unwrap(), 3);
@@ -160,6 +185,8 @@ mod tests {
         assert_eq!(db.keyframe(2, 6).unwrap(), None);
         assert_eq!(db.loops().unwrap(), vec![b"loop0".to_vec()]);
         assert_eq!(db.next_loop_id().unwrap(), 1);
+        assert_eq!(db.merged().unwrap(), [(2, 5)].into());
+        assert!(db.contains(1, 9).unwrap() && !db.contains(1, 10).unwrap());
     }
 
     /// A file that is not a database is refused with an error naming the file.

@@ -52,6 +52,10 @@ struct Args {
     /// An agent's own most recent keyframes that are not loop candidates for it.
     #[arg(long, default_value_t = PlaceConfig::default().own_recent)]
     own_recent: u64,
+    /// A keyframe whose loop is at most this far from its matched place (m) is stored but
+    /// not indexed again (the index grows with the area seen); 0 indexes every keyframe.
+    #[arg(long, default_value_t = PlaceConfig::default().merge_radius)]
+    merge_radius: f64,
     /// Seconds between counter reports in the log.
     #[arg(long, default_value_t = 5.0)]
     tick: f64,
@@ -72,6 +76,7 @@ fn main() -> Result<()> {
         verify: args.verify,
         candidates: args.candidates,
         own_recent: args.own_recent,
+        merge_radius: args.merge_radius,
         ..PlaceConfig::default()
     };
     let db = PlaceDb::open(&args.db)?;

@@ -34,6 +34,10 @@ pub struct PlaceConfig {
     pub min_inliers: usize,
     /// Keyframes of an agent's own recent past that are not loop candidates for it.
     pub own_recent: u64,
+    /// A keyframe whose loop is at most this far from its matched place (metres) is at a
+    /// place already indexed: it is stored but not indexed again, so the index grows with
+    /// the area seen, not with time spent (0 indexes every keyframe).
+    pub merge_radius: f64,
     /// Registration settings.
     pub register: RegisterConfig,
 }
@@ -46,6 +50,7 @@ impl Default for PlaceConfig {
             verify: 3,
             min_inliers: 8,
             own_recent: 50,
+            merge_radius: 1.0,
             register: RegisterConfig::default(),
         }
     }
@@ -81,6 +86,11 @@ impl Places {
     /// Whether keyframe `id` is held.
     pub fn contains(&self, id: KeyframeId) -> bool {
         self.by_id.contains_key(&id)
+    }
+
+    /// The search and acceptance settings.
+    pub fn config(&self) -> &PlaceConfig {
+        &self.cfg
     }
 
     /// Whether a keyframe's latent has the model's shape.

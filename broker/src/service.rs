@@ -46,6 +46,8 @@ pub struct BrokerStats {
     pub duplicates: u64,
     /// Loops found (this run).
     pub loops: u64,
+    /// Keyframes stored at a place already indexed, so not indexed again (this run).
+    pub merged: u64,
     /// Loop replies delivered to an agent.
     pub replies_sent: u64,
     /// Loop replies that reached no agent.
@@ -54,7 +56,7 @@ pub struct BrokerStats {
     pub acks_sent: u64,
     /// Acknowledgements that reached no agent (it resends and is acknowledged again).
     pub acks_undelivered: u64,
-    /// Keyframes in the database (including earlier runs).
+    /// Places in the index (including earlier runs; merged keyframes are not places).
     pub places: u64,
     /// The database as found at start.
     pub db_check: DbCheck,
@@ -125,12 +127,15 @@ impl<L: BrokerLink> Broker<L> {
     /// from it.
     pub fn new(link: L, db: PlaceDb, mut places: Places, loop_log: Option<std::fs::File>) -> Result<Self, BrokerError> {
         let stored = db.keyframes()?;
+        let merged = db.merged()?;
         let mut check = DbCheck { keyframes: stored.len() as u64, ..DbCheck::default() };
         for (agent, seq, bytes) in &stored {
             // Stored bytes passed validation when they arrived; a failure here is damage.
             match Keyframe::decode(bytes) {
                 Ok(kf) if places.fits(&kf) && (kf.agent, kf.seq) == (*agent, *seq) => {
-                    places.insert(KeyframeId { agent: *agent, seq: *seq }, &kf)
+                    if !merged.contains(&(*agent, *seq)) {
+                        places.insert(KeyframeId { agent: *agent, seq: *seq }, &kf)
+                    }
                 }
                 Ok(_) => {
                     tracing::error!(agent, seq, "stored keyframe does not fit the model or its key");
@@ -206,7 +211,9 @@ impl<L: BrokerLink> Broker<L> {
                 }
             };
             let id = KeyframeId { agent: keyframe.agent, seq: keyframe.seq };
-            if self.places.contains(id) || valid.iter().any(|a| a.id == id) {
+            // Merged keyframes are not in the index: the database knows every stored one.
+            let stored = self.places.contains(id) || self.db.contains(id.agent, id.seq)?;
+            if stored || valid.iter().any(|a| a.id == id) {
                 self.stats.duplicates += 1;
                 self.acknowledge(id, AckStatus::Duplicate);
                 continue;
@@ -227,8 +234,9 @@ impl<L: BrokerLink> Broker<L> {
         self.db.insert_keyframes(&rows)?;
         self.stats.stored += valid.len() as u64;
         for a in valid {
-            self.search_and_reply(a.id, &a.prepared)?;
-            self.places.insert(a.id, &a.keyframe);
+            if !self.search_and_reply(a.id, &a.prepared)? {
+                self.places.insert(a.id, &a.keyframe);
+            }
             self.acknowledge(a.id, AckStatus::Stored);
             if self.handle_ms.len() == HANDLE_WINDOW {
                 self.handle_ms.pop_front();
@@ -239,12 +247,14 @@ impl<L: BrokerLink> Broker<L> {
         Ok(())
     }
 
-    /// Look for the loop of a stored keyframe; store it and send it to both agents.
+    /// Look for the loop of a stored keyframe; store it and send it to both agents. True when
+    /// the keyframe is at its matched place (within the merge radius): it is then recorded
+    /// as merged and must not be indexed.
     fn search_and_reply(
         &mut self,
         id: KeyframeId,
         prepared: &findernet::register::PreparedKeyframe,
-    ) -> Result<(), BrokerError> {
+    ) -> Result<bool, BrokerError> {
         let db = &self.db;
         let fetch = |k: KeyframeId| match db.keyframe(k.agent, k.seq) {
             Ok(Some(bytes)) => Keyframe::decode(&bytes).ok(),
@@ -254,10 +264,14 @@ impl<L: BrokerLink> Broker<L> {
                 None
             }
         };
-        let Some(reply) = self.places.search(id, prepared, &fetch) else { return Ok(()) };
+        let Some(reply) = self.places.search(id, prepared, &fetch) else { return Ok(false) };
         self.stats.loops += 1;
         let bytes = reply.encode();
-        self.db.insert_loop(self.next_loop, &bytes)?;
+        let at_place = reply.transform.translation.vector.norm() <= self.places.config().merge_radius;
+        let m = reply.matched;
+        let merged = at_place.then_some(((id.agent, id.seq), (m.agent, m.seq)));
+        self.db.insert_loop(self.next_loop, &bytes, merged)?;
+        self.stats.merged += u64::from(at_place);
         self.next_loop += 1;
         if let Some(log) = &mut self.loop_log {
             writeln!(log, "{}", loop_json(&reply))?;
@@ -276,7 +290,7 @@ impl<L: BrokerLink> Broker<L> {
                 }
             }
         }
-        Ok(())
+        Ok(at_place)
     }
 
     /// Tell an agent what became of its keyframe (an agent that is gone resends it later).

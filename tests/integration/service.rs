@@ -166,7 +166,11 @@ fn restarted_broker_reloads_its_places() {
     let broker = Broker::start(d, &prefix);
     let s1 = agent(d, 1, &a1, &prefix, "3", &[]);
     let b = broker.stop(d);
-    assert_eq!(b["places"], 2, "{b}");
+    // The restarted broker checked and re-indexed the keyframe stored before the restart,
+    // then indexed the new one or merged it into that place (they are a metre apart).
+    assert_eq!(b["db_check"]["keyframes"], 1, "{b}");
+    assert_eq!(b["db_check"]["damaged_keyframes"], 0, "{b}");
+    assert_eq!(b["places"].as_u64().unwrap() + b["merged"].as_u64().unwrap(), 2, "{b}");
     assert_eq!(s1["replies"].as_array().unwrap().len(), 1, "{s1}");
 }
 

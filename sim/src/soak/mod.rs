@@ -165,12 +165,17 @@ impl Run<'_> {
     fn agent(&mut self, a: usize) -> Result<Proc> {
         let cfg = self.cfg;
         let dir = &cfg.replay[a % cfg.replay.len()];
+        // Agents sharing a sequence start at evenly spaced places along it.
+        let sharing = cfg.agents.div_ceil(cfg.replay.len());
+        let phase = (a / cfg.replay.len()) as f64 / sharing as f64;
         let args: Vec<String> = vec![
             "--agent".into(),
             a.to_string(),
             "--replay".into(),
             dir.display().to_string(),
             "--loop".into(),
+            "--phase".into(),
+            phase.to_string(),
             "--rate".into(),
             cfg.rate.to_string(),
             "--keyframe-every".into(),
