@@ -200,6 +200,7 @@ impl<L: BrokerLink> Broker<L> {
     /// acknowledge each keyframe.
     fn handle_batch(&mut self, batch: Vec<(Instant, Vec<u8>)>) -> Result<(), BrokerError> {
         let mut valid: Vec<Accepted> = Vec::new();
+        let mut in_batch: Vec<KeyframeId> = Vec::new();
         for (arrived, bytes) in batch {
             self.stats.received += 1;
             let keyframe = match Keyframe::decode(&bytes) {
@@ -213,9 +214,16 @@ impl<L: BrokerLink> Broker<L> {
             let id = KeyframeId { agent: keyframe.agent, seq: keyframe.seq };
             // Merged keyframes are not in the index: the database knows every stored one.
             let stored = self.places.contains(id) || self.db.contains(id.agent, id.seq)?;
-            if stored || valid.iter().any(|a| a.id == id) {
+            if stored {
                 self.stats.duplicates += 1;
                 self.acknowledge(id, AckStatus::Duplicate);
+                continue;
+            }
+            if valid.iter().any(|a| a.id == id) {
+                // A resend in the same batch as its original: acknowledged after the commit,
+                // never before (a broker killed in between must not have said "have it").
+                self.stats.duplicates += 1;
+                in_batch.push(id);
                 continue;
             }
             match self.places.prepare(&keyframe) {
@@ -233,6 +241,9 @@ impl<L: BrokerLink> Broker<L> {
         let rows: Vec<(u32, u64, &[u8])> = valid.iter().map(|a| (a.id.agent, a.id.seq, a.bytes.as_slice())).collect();
         self.db.insert_keyframes(&rows)?;
         self.stats.stored += valid.len() as u64;
+        for id in in_batch {
+            self.acknowledge(id, AckStatus::Duplicate);
+        }
         for a in valid {
             if !self.search_and_reply(a.id, &a.prepared)? {
                 self.places.insert(a.id, &a.keyframe);
