@@ -1,11 +1,12 @@
-//! The broker's in-memory place index: per accepted keyframe only its id and its retrieval
-//! key (about 100 bytes), so memory stays flat as the database grows; the keyframes
-//! themselves stay in the database and are read back for the few candidates of a query. A
-//! query is prepared once (decoded, keypoints found); it runs the retrieval pre-filter,
+//! The broker's in-memory place index: per indexed place only its id and its retrieval key
+//! (about 100 bytes), so memory stays flat as the database grows; the keyframes themselves
+//! stay in the database and are read back for the few candidates of a query, and a keyframe
+//! found at a place already indexed is not indexed again (see `PlaceConfig::merge_radius`).
+//! A query is prepared once (decoded, keypoints found); it runs the retrieval pre-filter,
 //! re-ranks the candidates with the DYT and the learned distance, and verifies the best ones
-//! geometrically: they are decoded on demand and registered, and the first with enough
-//! inliers is the loop. Keeping decoded DEMs of every place instead would cost 130 KB each
-//! (13 GB at 100k keyframes), keeping the keyframes 4 KB each.
+//! geometrically: each is decoded when its turn comes and registered, and the first with
+//! enough inliers is the loop. Keeping decoded DEMs of every place instead would cost 130 KB
+//! each (13 GB at 100k keyframes), keeping the keyframes 4 KB each.
 
 use std::collections::HashMap;
 
@@ -141,12 +142,14 @@ impl Places {
         ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
         ranked.truncate(self.cfg.verify);
         // The candidates' side of a registration needs only their decoded DEMs (the learned
-        // features of a candidate come from its DEM turned by the yaw, per pair).
-        let kfs: Vec<&Keyframe> = ranked.iter().map(|&(k, _)| &keyframes[k]).collect();
-        let prepared = prepare_candidates(&self.model, &self.keynet, &kfs, &self.cfg.register, &self.device).ok()?;
+        // features of a candidate come from its DEM turned by the yaw, per pair). Each is
+        // decoded only when its turn comes: the first usually verifies.
         let keypoints = Keypoints::Learned(&self.keynet);
-        ranked.iter().zip(&prepared).find_map(|(&(k, distance), p)| {
-            let r = register_prepared(&self.model, q, p, &self.cfg.register, keypoints, &self.device).ok()?;
+        ranked.iter().find_map(|&(k, distance)| {
+            let p = prepare_candidates(&self.model, &self.keynet, &[&keyframes[k]], &self.cfg.register, &self.device)
+                .ok()?
+                .pop()?;
+            let r = register_prepared(&self.model, q, &p, &self.cfg.register, keypoints, &self.device).ok()?;
             (r.planar.inliers >= self.cfg.min_inliers).then(|| LoopReply {
                 query: id,
                 matched: cands[k],

@@ -300,7 +300,7 @@ pub fn svg(r: &SoakReport, rec: &RunRecord) -> String {
     let _ = writeln!(s, "<text x='{pad}' y='{}'>resident memory (MiB): broker black, agents grey</text>", h + 20.0);
     for (name, series) in &rec.memory {
         let colour = if name == "broker" { "black" } else { "#aaa" };
-        let step = (series.len() / 600).max(1);
+        let step = (series.len() / 300).max(1);
         let pts: Vec<String> = series.iter().step_by(step).map(|p| format!("{:.1},{:.1}", x(p.0), y2(p.1))).collect();
         let _ = writeln!(s, "<polyline fill='none' stroke='{colour}' points='{}'/>", pts.join(" "));
     }
