@@ -51,6 +51,8 @@ pub struct JournalState {
     pub acks: Vec<AckEntry>,
     /// Lines that did not parse (a torn last line after a kill).
     pub bad_lines: usize,
+    /// The text does not end with a line break (an incarnation was killed mid-line).
+    pub torn: bool,
 }
 
 impl JournalState {
@@ -67,7 +69,7 @@ impl JournalState {
 
     /// Parse journal text.
     pub fn parse(text: &str) -> Self {
-        let mut st = Self::default();
+        let mut st = Self { torn: !text.is_empty() && !text.ends_with('\n'), ..Self::default() };
         for line in text.lines().filter(|l| !l.trim().is_empty()) {
             if st.apply(line).is_none() {
                 st.bad_lines += 1;
@@ -117,11 +119,11 @@ pub struct Journal {
 }
 
 impl Journal {
-    /// Append to the journal at `path` (created if missing), recording a start.
-    pub fn open(path: Option<&Path>) -> std::io::Result<Self> {
+    /// Append to the journal at `path` (created if missing), recording a start. `torn`
+    /// (from [`JournalState::torn`]) ends a killed incarnation's last line first, so it
+    /// stays one bad line.
+    pub fn open(path: Option<&Path>, torn: bool) -> std::io::Result<Self> {
         let file = path.map(|p| std::fs::OpenOptions::new().create(true).append(true).open(p)).transpose()?;
-        // A torn last line of a killed incarnation is ended first, so it stays one bad line.
-        let torn = path.is_some_and(|p| std::fs::read(p).is_ok_and(|b| b.last().is_some_and(|&c| c != b'\n')));
         let mut j = Self { file };
         if torn {
             j.line("")?;
@@ -161,7 +163,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("agent.journal");
         {
-            let mut j = Journal::open(Some(&path)).unwrap();
+            let mut j = Journal::open(Some(&path), false).unwrap();
             for seq in 0..4 {
                 j.published(seq).unwrap();
             }
@@ -173,7 +175,8 @@ mod tests {
         text.push_str("ack 3 sto");
         std::fs::write(&path, text).unwrap();
         // The next incarnation starts on a line of its own.
-        drop(Journal::open(Some(&path)).unwrap());
+        assert!(JournalState::read(&path).unwrap().torn);
+        drop(Journal::open(Some(&path), true).unwrap());
         let st = JournalState::read(&path).unwrap();
         assert_eq!(st.starts.len(), 2);
         assert_eq!(st.published.len(), 4);

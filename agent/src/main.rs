@@ -296,7 +296,7 @@ fn main() -> Result<()> {
         Some(p) => JournalState::read(p).with_context(|| p.display().to_string())?,
         None => JournalState::default(),
     };
-    let journal = Journal::open(args.journal.as_deref())
+    let journal = Journal::open(args.journal.as_deref(), earlier.torn)
         .with_context(|| args.journal.as_ref().map(|p| p.display().to_string()).unwrap_or_default())?;
     let settings = IpcSettings { prefix: args.prefix.clone(), ..IpcSettings::default() };
     let link = IpcAgent::connect(args.agent, &settings)?;

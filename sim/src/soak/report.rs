@@ -13,6 +13,7 @@ use serde::Serialize;
 use super::rogue::RogueStats;
 use super::{RunRecord, SoakFiles};
 use crate::accounting::{Accounting, account, stored_ids};
+use crate::swarm::report::quantile;
 
 /// Latency of the acknowledgements that arrived in one minute of the run.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -91,14 +92,6 @@ pub struct SoakReport {
 #[derive(serde::Deserialize, Default)]
 struct BrokerFile {
     rejected: BTreeMap<String, u64>,
-}
-
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Whether a broker ready line reports an undamaged database (`damaged=0`).

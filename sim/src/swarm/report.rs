@@ -161,7 +161,8 @@ pub struct SwarmReport {
     pub processes: BTreeMap<String, ProcessUsage>,
 }
 
-fn quantile(v: &mut [f64], q: f64) -> f64 {
+/// Nearest-rank `q`-quantile (sorts `v`); NaN when empty.
+pub(crate) fn quantile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }
