@@ -11,9 +11,11 @@ use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
 use findernet::cloud::CloudError;
+use findernet::codec::seal::{AgentKey, SEAL_BYTES};
 use findernet::codec::{AckStatus, BrokerMessage};
 use findernet::dataset::Sequence;
 use findernet::link::ipc::{IpcAgent, IpcSettings};
+use findernet::link::zenoh::{ZenohAgent, ZenohSettings};
 use findernet::link::{AgentLink, LinkError};
 use findernet::model::FinderNet;
 use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
@@ -21,7 +23,8 @@ use findernet_agent::journal::{Journal, JournalState, unix_ms};
 use findernet_agent::outbox::Outbox;
 use findernet_agent::stats::{AgentStats, ReplyRecord};
 
-/// Publish one robot's keyframes to the broker over shared memory and receive its loops.
+/// Publish one robot's keyframes to the broker, over shared memory on the broker's machine
+/// or over zenoh from another, and receive its loops.
 #[derive(Parser)]
 #[command(version, about, long_about = None)]
 struct Args {
@@ -53,6 +56,22 @@ struct Args {
     /// Stop making keyframes at this Unix time (milliseconds): one end for every restart.
     #[arg(long)]
     until_unix_ms: Option<u64>,
+    /// How to reach the broker: shared memory on its machine, or zenoh over the network.
+    #[arg(long, value_enum, default_value_t = LinkKind::Ipc)]
+    link: LinkKind,
+    /// With `--link zenoh`: the broker's endpoint (for example `tcp/10.0.0.1:7447`).
+    #[arg(long, value_name = "ENDPOINT", default_value_t = ZenohSettings::default().endpoints[0].clone())]
+    connect: String,
+    /// With `--link zenoh`: first part of the key expressions (the broker's).
+    #[arg(long, default_value_t = ZenohSettings::default().prefix)]
+    zenoh_prefix: String,
+    /// With `--link zenoh`: seconds to keep trying to reach the broker at start.
+    #[arg(long, default_value_t = 30.0)]
+    connect_timeout: f64,
+    /// This agent's key file (`findernet keygen`): sign every keyframe, and accept only
+    /// replies the broker signed with it.
+    #[arg(long)]
+    key: Option<PathBuf>,
     /// Shared-memory prefix of the run (the broker's).
     #[arg(long, default_value_t = IpcSettings::default().prefix)]
     prefix: String,
@@ -85,6 +104,15 @@ struct Args {
     /// recorded messages, or to check how the broker treats damaged ones).
     #[arg(long)]
     inject: Vec<PathBuf>,
+}
+
+/// The transports an agent can use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum LinkKind {
+    /// iceoryx2 shared memory (the broker's machine).
+    Ipc,
+    /// zenoh over TCP (any machine that reaches the broker).
+    Zenoh,
 }
 
 /// The keyframe schedule: which scan keyframe `seq` is made of.
@@ -122,7 +150,8 @@ struct Agent {
     schedule: Schedule,
     bits: u8,
     max_outstanding: usize,
-    link: IpcAgent,
+    link: Box<dyn AgentLink>,
+    key: Option<AgentKey>,
     journal: Journal,
     outbox: Outbox,
     /// Every keyframe delivered at least once, by any incarnation.
@@ -185,6 +214,7 @@ impl Agent {
     /// in time, oldest first. A keyframe nobody receives stays for the next try.
     fn flush(&mut self) -> Result<(), Stopped> {
         while let Some(bytes) = self.injected.front() {
+            // Injected messages go as they are: unsigned, even with a key.
             match self.link.send_keyframe(bytes.len(), &mut |out| out.copy_from_slice(bytes)) {
                 Ok(()) => {
                     self.injected.pop_front();
@@ -200,8 +230,17 @@ impl Agent {
         let now = Instant::now();
         for seq in self.outbox.due(now) {
             let message = &self.outbox.get(seq).expect("due keyframes wait").message;
-            let len = message.len();
-            match self.link.send_keyframe(len, &mut |out| message.write_to(out)) {
+            let key = self.key.as_ref();
+            let len = message.len() + key.map_or(0, |_| SEAL_BYTES);
+            // Written in place, then sealed in place: the envelope goes in front.
+            let mut write = |out: &mut [u8]| match key {
+                Some(k) => {
+                    message.write_to(&mut out[SEAL_BYTES..]);
+                    k.seal_in_place(out);
+                }
+                None => message.write_to(out),
+            };
+            match self.link.send_keyframe(len, &mut write) {
                 Ok(()) => {
                     self.outbox.sent(seq, now);
                     if self.published.insert(seq) {
@@ -248,6 +287,17 @@ impl Agent {
     }
 
     fn on_message(&mut self, bytes: &[u8]) {
+        let bytes = match &self.key {
+            None => bytes,
+            Some(key) => match key.open(bytes) {
+                Ok(inner) => inner,
+                Err(e) => {
+                    tracing::warn!(reason = e.reason(), error = %e, "reply not signed by the broker");
+                    self.stats.bad_replies += 1;
+                    return;
+                }
+            },
+        };
         match BrokerMessage::decode(bytes) {
             Ok(BrokerMessage::Ack(a)) if a.keyframe.agent == self.id => {
                 let seq = a.keyframe.seq;
@@ -298,8 +348,27 @@ fn main() -> Result<()> {
     };
     let journal = Journal::open(args.journal.as_deref(), earlier.torn)
         .with_context(|| args.journal.as_ref().map(|p| p.display().to_string()).unwrap_or_default())?;
-    let settings = IpcSettings { prefix: args.prefix.clone(), ..IpcSettings::default() };
-    let link = IpcAgent::connect(args.agent, &settings)?;
+    let key = args.key.as_deref().map(AgentKey::load).transpose()?;
+    if let Some(k) = &key
+        && k.agent() != args.agent
+    {
+        anyhow::bail!("the key file holds agent {}'s key, and this is agent {}", k.agent(), args.agent);
+    }
+    let link: Box<dyn AgentLink> = match args.link {
+        LinkKind::Ipc => Box::new(IpcAgent::connect(
+            args.agent,
+            &IpcSettings { prefix: args.prefix.clone(), ..IpcSettings::default() },
+        )?),
+        LinkKind::Zenoh => Box::new(ZenohAgent::connect(
+            args.agent,
+            &ZenohSettings {
+                endpoints: vec![args.connect.clone()],
+                prefix: args.zenoh_prefix.clone(),
+                connect_timeout: Duration::from_secs_f64(args.connect_timeout.max(0.0)),
+                ..ZenohSettings::default()
+            },
+        )?),
+    };
     let frames: Vec<usize> = (0..seq.len()).step_by(args.keyframe_every.max(1)).collect();
     let offset = (args.phase.clamp(0.0, 1.0) * frames.len() as f64) as u64;
     let schedule = Schedule { frames, looped: args.looped, offset, limit: args.keyframes.unwrap_or(u64::MAX) };
@@ -316,6 +385,7 @@ fn main() -> Result<()> {
         bits: args.bits,
         max_outstanding: args.max_outstanding.max(1),
         link,
+        key,
         journal,
         outbox: Outbox::new(Duration::from_secs_f64(args.ack_timeout.max(0.05))),
         published: earlier.published.keys().copied().collect(),
@@ -364,6 +434,11 @@ fn main() -> Result<()> {
         tracing::info!("stop requested");
     }
     let mut st = agent.stats;
+    st.link = match args.link {
+        LinkKind::Ipc => "iceoryx2".into(),
+        LinkKind::Zenoh => "zenoh".into(),
+    };
+    st.traffic = agent.link.traffic();
     st.unsent = agent.outbox.len() as u64;
     st.keyframe_frames = (0..next).map_while(|s| agent.schedule.frame(s)).collect();
     st.usage = findernet::procstats::self_usage();

@@ -63,8 +63,12 @@ pub struct AgentStats {
     pub keyframe_frames: Vec<usize>,
     /// Loop replies received.
     pub replies: Vec<ReplyRecord>,
-    /// Replies that did not decode.
+    /// Replies that did not decode (or, with a key, were not signed by the broker).
     pub bad_replies: u64,
+    /// The link used (`iceoryx2` or `zenoh`).
+    pub link: String,
+    /// What the link carried: payload bytes, every resend and reply included.
+    pub traffic: findernet::link::Traffic,
     /// Scan read to acknowledgement (ms) of each keyframe this incarnation made.
     pub ack_latency_ms: Vec<f64>,
     /// CPU time and peak memory.

@@ -6,13 +6,18 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
+use findernet::codec::seal::Keyring;
+use findernet::link::BrokerLink;
+use findernet::link::dual::DualBroker;
 use findernet::link::ipc::{IpcBroker, IpcSettings};
+use findernet::link::zenoh::{ZenohBroker, ZenohSettings};
 use findernet_broker::db::PlaceDb;
 use findernet_broker::places::{PlaceConfig, Places};
 use findernet_broker::service::Broker;
 
-/// Receive keyframes from all agents over shared memory, store them durably, find loops
-/// within and between agents, and send each loop's 6-DOF pose to both agents.
+/// Receive keyframes from all agents over shared memory (and over zenoh from other
+/// machines), store them durably, find loops within and between agents, and send each
+/// loop's 6-DOF pose to both agents.
 #[derive(Parser)]
 #[command(version, about, long_about = None)]
 struct Args {
@@ -22,6 +27,18 @@ struct Args {
     /// Shared-memory prefix of this run (agents must use the same).
     #[arg(long, default_value_t = IpcSettings::default().prefix)]
     prefix: String,
+    /// Also listen on zenoh at this endpoint (for example `tcp/0.0.0.0:7447`), for agents on
+    /// other machines; repeat for several. Needs `--keys`.
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    zenoh_listen: Vec<String>,
+    /// First part of the zenoh key expressions of this run (agents must use the same).
+    #[arg(long, default_value_t = ZenohSettings::default().prefix)]
+    zenoh_prefix: String,
+    /// Keyring file (`findernet keygen`): accept only messages signed by these agents, on
+    /// every link, and sign the replies. Without it, messages are not authenticated (and
+    /// zenoh cannot be used).
+    #[arg(long)]
+    keys: Option<PathBuf>,
     /// Most agents publishing at once.
     #[arg(long, default_value_t = IpcSettings::default().max_agents)]
     max_agents: usize,
@@ -80,14 +97,38 @@ fn main() -> Result<()> {
         ..PlaceConfig::default()
     };
     let db = PlaceDb::open(&args.db)?;
+    let keyring = args.keys.as_deref().map(Keyring::load).transpose()?;
+    if !args.zenoh_listen.is_empty() && keyring.is_none() {
+        anyhow::bail!("--zenoh-listen needs --keys: only agents of the swarm may talk to the broker over a network");
+    }
     let settings = IpcSettings { prefix: args.prefix.clone(), max_agents: args.max_agents, ..IpcSettings::default() };
-    let link = IpcBroker::connect(&settings)?;
+    let ipc = IpcBroker::connect(&settings)?;
     let loop_log = args
         .loops
         .as_ref()
         .map(|p| std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| p.display().to_string()))
         .transpose()?;
-    let mut broker = Broker::new(link, db, Places::new(model, keynet, cfg, device), loop_log)?;
+    let places = Places::new(model, keynet, cfg, device);
+    if args.zenoh_listen.is_empty() {
+        serve(Broker::new(ipc, db, places, loop_log)?, keyring, &args)
+    } else {
+        let zs = ZenohSettings {
+            endpoints: args.zenoh_listen.clone(),
+            prefix: args.zenoh_prefix.clone(),
+            ..ZenohSettings::default()
+        };
+        let zenoh = ZenohBroker::listen(&zs)?;
+        tracing::info!(endpoints = ?args.zenoh_listen, prefix = %args.zenoh_prefix, "listening on zenoh");
+        serve(Broker::new(DualBroker::new(ipc, zenoh), db, places, loop_log)?, keyring, &args)
+    }
+}
+
+/// Announce readiness, then serve until a stop is requested.
+fn serve<L: BrokerLink>(broker: Broker<L>, keyring: Option<Keyring>, args: &Args) -> Result<()> {
+    let mut broker = match keyring {
+        Some(k) => broker.with_keyring(k),
+        None => broker,
+    };
     // The orchestrator waits for this line before it starts agents (and reads the check).
     let check = broker.stats().db_check;
     println!(

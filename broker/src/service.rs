@@ -6,8 +6,9 @@ use std::io::Write;
 use std::time::{Duration, Instant};
 
 use findernet::codec::reply::KeyframeId;
+use findernet::codec::seal::{Keyring, is_sealed};
 use findernet::codec::{Ack, AckStatus, CodecError, Keyframe};
-use findernet::link::{BrokerLink, LinkError};
+use findernet::link::{BrokerLink, LinkError, Traffic};
 use serde::Serialize;
 
 use crate::db::{DbError, PlaceDb};
@@ -40,8 +41,13 @@ pub struct BrokerStats {
     pub received: u64,
     /// Keyframes stored durably (accepted).
     pub stored: u64,
-    /// Messages refused, by reason.
+    /// Messages refused, by reason (a message that fails authentication is refused before
+    /// it is decoded: `unsigned`, `unknown_agent`, `bad_signature`, `agent_mismatch`, ...).
     pub rejected: BTreeMap<String, u64>,
+    /// Whether messages must be signed by an agent of the keyring.
+    pub authenticated: bool,
+    /// What each transport carried (payload bytes).
+    pub traffic: BTreeMap<String, Traffic>,
     /// Keyframes received again after they were stored (an agent's retry).
     pub duplicates: u64,
     /// Loops found (this run).
@@ -111,6 +117,7 @@ pub struct Broker<L: BrokerLink> {
     handle_ms: VecDeque<f64>,
     next_loop: u64,
     loop_log: Option<std::fs::File>,
+    keyring: Option<Keyring>,
 }
 
 /// A keyframe that passed validation, waiting for its batch's commit.
@@ -159,7 +166,16 @@ impl<L: BrokerLink> Broker<L> {
             "database checked; place index rebuilt"
         );
         let next_loop = db.next_loop_id()?;
-        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log })
+        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log, keyring: None })
+    }
+
+    /// Accept only messages signed by an agent of `keyring`, and sign every reply with
+    /// its agent's key.
+    pub fn with_keyring(mut self, keyring: Keyring) -> Self {
+        tracing::info!(agents = keyring.len(), "only agents of the keyring are accepted");
+        self.stats.authenticated = true;
+        self.keyring = Some(keyring);
+        self
     }
 
     /// The counters so far.
@@ -169,6 +185,7 @@ impl<L: BrokerLink> Broker<L> {
         v.sort_by(f64::total_cmp);
         let q = |p: f64| if v.is_empty() { 0.0 } else { v[((v.len() - 1) as f64 * p).round() as usize] };
         (s.handle_ms_p50, s.handle_ms_p99) = (q(0.5), q(0.99));
+        s.traffic = self.link.traffic().into_iter().map(|(name, t)| (name.to_owned(), t)).collect();
         s.usage = findernet::procstats::self_usage();
         s
     }
@@ -203,14 +220,27 @@ impl<L: BrokerLink> Broker<L> {
         let mut in_batch: Vec<KeyframeId> = Vec::new();
         for (arrived, bytes) in batch {
             self.stats.received += 1;
-            let keyframe = match Keyframe::decode(&bytes) {
-                Ok(kf) => kf,
-                Err(e) => {
-                    tracing::warn!(reason = reason(&e), error = %e, bytes = bytes.len(), "keyframe rejected");
-                    *self.stats.rejected.entry(reason(&e).into()).or_default() += 1;
+            let (sender, start) = match self.authenticate(&bytes) {
+                Ok(opened) => opened,
+                Err((why, detail)) => {
+                    self.reject(why, &detail, bytes.len());
                     continue;
                 }
             };
+            let keyframe = match Keyframe::decode(&bytes[start..]) {
+                Ok(kf) => kf,
+                Err(e) => {
+                    self.reject(reason(&e), &e.to_string(), bytes.len());
+                    continue;
+                }
+            };
+            if sender.is_some_and(|a| a != keyframe.agent) {
+                let detail = format!("signed by agent {} but names agent {}", sender.unwrap_or(0), keyframe.agent);
+                self.reject("agent_mismatch", &detail, bytes.len());
+                continue;
+            }
+            // What is stored is the keyframe itself, without its envelope.
+            let bytes = if start == 0 { bytes } else { bytes[start..].to_vec() };
             let id = KeyframeId { agent: keyframe.agent, seq: keyframe.seq };
             // Merged keyframes are not in the index: the database knows every stored one.
             let stored = self.places.contains(id) || self.db.contains(id.agent, id.seq)?;
@@ -229,8 +259,11 @@ impl<L: BrokerLink> Broker<L> {
             match self.places.prepare(&keyframe) {
                 Ok(prepared) => valid.push(Accepted { arrived, id, keyframe, prepared, bytes }),
                 Err(e) => {
-                    tracing::warn!(agent = id.agent, seq = id.seq, error = %e, "keyframe rejected");
-                    *self.stats.rejected.entry("does_not_fit_model".into()).or_default() += 1;
+                    self.reject(
+                        "does_not_fit_model",
+                        &format!("agent {} keyframe {}: {e}", id.agent, id.seq),
+                        bytes.len(),
+                    );
                     self.acknowledge(id, AckStatus::Refused);
                 }
             }
@@ -256,6 +289,42 @@ impl<L: BrokerLink> Broker<L> {
         }
         self.stats.places = self.places.len() as u64;
         Ok(())
+    }
+
+    /// The signing agent (with a keyring) and where the message inside `bytes` starts, or
+    /// why they are refused.
+    fn authenticate(&self, bytes: &[u8]) -> Result<(Option<u32>, usize), (&'static str, String)> {
+        match &self.keyring {
+            Some(ring) => ring
+                .open(bytes)
+                .map(|(agent, m)| (Some(agent), bytes.len() - m.len()))
+                .map_err(|e| (e.reason(), e.to_string())),
+            None if is_sealed(bytes) => {
+                Err(("signed_without_keyring", "a signed message, and this broker holds no keyring".into()))
+            }
+            None => Ok((None, 0)),
+        }
+    }
+
+    /// Count a refused message; log the first few of each reason, then every thousandth (a
+    /// flood of bad messages must not flood the log).
+    fn reject(&mut self, why: &'static str, detail: &str, len: usize) {
+        let n = self.stats.rejected.entry(why.into()).or_default();
+        *n += 1;
+        if *n <= 10 || n.is_multiple_of(1000) {
+            tracing::warn!(reason = why, count = *n, bytes = len, "message rejected: {detail}");
+        }
+    }
+
+    /// Send `bytes` to `agent`, sealed with its key when the broker has a keyring.
+    fn send_to(&mut self, agent: u32, bytes: &[u8]) -> Result<(), LinkError> {
+        match &self.keyring {
+            None => self.link.send_reply(agent, bytes),
+            Some(ring) => match ring.get(agent) {
+                Some(key) => self.link.send_reply(agent, &key.seal(bytes)),
+                None => Err(LinkError::NoReceiver(format!("agent {agent} (no key in the keyring)"))),
+            },
+        }
     }
 
     /// Look for the loop of a stored keyframe; store it and send it to both agents. True when
@@ -293,7 +362,7 @@ impl<L: BrokerLink> Broker<L> {
             if k == 1 && agents[0] == agents[1] {
                 break;
             }
-            match self.link.send_reply(agent, &bytes) {
+            match self.send_to(agent, &bytes) {
                 Ok(()) => self.stats.replies_sent += 1,
                 Err(e) => {
                     self.stats.replies_undelivered += 1;
@@ -306,7 +375,7 @@ impl<L: BrokerLink> Broker<L> {
 
     /// Tell an agent what became of its keyframe (an agent that is gone resends it later).
     fn acknowledge(&mut self, keyframe: KeyframeId, status: AckStatus) {
-        match self.link.send_reply(keyframe.agent, &Ack { keyframe, status }.encode()) {
+        match self.send_to(keyframe.agent, &Ack { keyframe, status }.encode()) {
             Ok(()) => self.stats.acks_sent += 1,
             Err(e) => {
                 self.stats.acks_undelivered += 1;

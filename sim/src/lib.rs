@@ -11,10 +11,13 @@
 //! - [`swarm`]: a broker and agent processes on one world, and the swarm report;
 //! - [`soak`]: long runs of replayed sequences through real processes, with chaos (killed
 //!   and restarted processes) and a rogue publisher;
-//! - [`procs`]: child processes (start, ready line, stop, kill, memory);
+//! - [`procs`]: child processes (start, ready line, stop, kill, memory), optionally in a
+//!   network namespace;
+//! - [`hosts`]: test hosts in network namespaces and their interfaces' byte counters;
 //! - [`accounting`]: every published keyframe against the database after a run.
 
 pub mod accounting;
+pub mod hosts;
 pub mod lidar;
 pub mod procs;
 pub mod render;

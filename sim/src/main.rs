@@ -7,10 +7,11 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use findernet::cloud::{PoseFile, read_kitti_calib_tr, read_kitti_poses, velo_poses_from_cam};
+use findernet_sim::hosts::Hosts;
 use findernet_sim::render::render_world;
 use findernet_sim::sequence::{LUF_AGENTS, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf};
 use findernet_sim::soak::{self, Chaos, SoakConfig};
-use findernet_sim::swarm::{SwarmConfig, generate_datasets, report, run_processes};
+use findernet_sim::swarm::{SwarmConfig, SwarmLink, generate_datasets, report, run_processes};
 use findernet_sim::writer::write_kitti_layout;
 
 /// Synthetic worlds and 6-DOF LiDAR sequences for findernet.
@@ -71,8 +72,9 @@ enum Command {
         json: bool,
     },
     /// Run a swarm: generate one world with N quadrotors, start the broker and one agent
-    /// process per quadrotor on this machine (iceoryx2 shared memory), and report bytes on
-    /// the wire, loops found against ground truth, pose errors, latency, CPU and memory.
+    /// process per quadrotor, over iceoryx2 shared memory on this machine or over zenoh
+    /// (signed messages) between network namespaces, and report bytes on the wire, loops
+    /// found against ground truth, pose errors, latency, CPU and memory.
     Swarm {
         /// Quadrotors (agent processes), 1-4.
         #[arg(long, default_value_t = 4)]
@@ -101,6 +103,15 @@ enum Command {
         /// Extra argument for the broker (repeatable), e.g. --broker-arg=--min-inliers=15.
         #[arg(long = "broker-arg", allow_hyphen_values = true)]
         broker_args: Vec<String>,
+        /// How agents reach the broker: `ipc` (shared memory) or `zenoh` (TCP, every message
+        /// signed with the agent's key, fresh keys per run).
+        #[arg(long, default_value = "ipc", value_parser = ["ipc", "zenoh"])]
+        link: String,
+        /// With `--link zenoh`: run the broker and the agents on these hosts (the file
+        /// `scripts/netns.sh up` writes: network namespaces joined by veth); without it,
+        /// zenoh runs on loopback.
+        #[arg(long)]
+        hosts: Option<PathBuf>,
         /// A found loop is correct when its keyframes are at most this far apart (m).
         #[arg(long, default_value_t = 10.0)]
         true_radius: f64,
@@ -232,6 +243,8 @@ fn main() -> Result<()> {
             out,
             bin_dir,
             broker_args,
+            link,
+            hosts,
             true_radius,
             json,
         } => {
@@ -239,7 +252,13 @@ fn main() -> Result<()> {
                 Some(d) => d,
                 None => std::env::current_exe()?.parent().context("program folder")?.to_path_buf(),
             };
-            let cfg = SwarmConfig { agents, seq, duration, rate, keyframe_every, sensor, out, bin_dir, broker_args };
+            let link = match (link.as_str(), hosts) {
+                ("ipc", None) => SwarmLink::Ipc,
+                ("ipc", Some(_)) => anyhow::bail!("--hosts needs --link zenoh (shared memory does not cross hosts)"),
+                (_, hosts) => SwarmLink::Zenoh(hosts.as_deref().map(Hosts::load).transpose()?),
+            };
+            let cfg =
+                SwarmConfig { agents, seq, duration, rate, keyframe_every, sensor, out, bin_dir, broker_args, link };
             run_swarm(&cfg, true_radius, json)
         }
         Command::Soak {

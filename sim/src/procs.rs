@@ -28,12 +28,33 @@ impl Drop for Proc {
 impl Proc {
     /// Start `program` with its stderr appended to `log` (and its stdout piped if asked).
     pub fn spawn(name: &str, program: &Path, args: &[String], log: &Path, stdout: bool) -> Result<Self> {
+        Self::spawn_in(None, name, program, args, log, stdout)
+    }
+
+    /// [`Proc::spawn`] in network namespace `netns` (`ip netns exec`, which becomes the
+    /// program: the process is the program itself).
+    pub fn spawn_in(
+        netns: Option<&str>,
+        name: &str,
+        program: &Path,
+        args: &[String],
+        log: &Path,
+        stdout: bool,
+    ) -> Result<Self> {
         let err = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(log)
             .with_context(|| log.display().to_string())?;
-        let child = Command::new(program)
+        let mut command = match netns {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns]).arg(program);
+                c
+            }
+            None => Command::new(program),
+        };
+        let child = command
             .args(args)
             .stdout(if stdout { Stdio::piped() } else { Stdio::null() })
             .stderr(err)

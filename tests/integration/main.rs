@@ -10,3 +10,4 @@ mod service;
 mod sim_cli;
 mod soak;
 mod util;
+mod zenoh;

@@ -12,7 +12,7 @@ use findernet::register::se3::errors;
 use crate::util::{bin, real_data};
 
 /// A KITTI-layout folder holding the given KITTI 00 sample scans, in order.
-fn dataset(dir: &Path, frames: &[usize]) -> PathBuf {
+pub(crate) fn dataset(dir: &Path, frames: &[usize]) -> PathBuf {
     let velo = dir.join("velodyne");
     std::fs::create_dir_all(&velo).unwrap();
     for (k, f) in frames.iter().enumerate() {
@@ -75,7 +75,7 @@ fn start_agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, ext
 }
 
 /// Wait for an agent to end and return its stats.
-fn finish_agent(dir: &Path, id: u32, mut child: Child) -> serde_json::Value {
+pub(crate) fn finish_agent(dir: &Path, id: u32, mut child: Child) -> serde_json::Value {
     let status = child.wait().unwrap();
     let log = std::fs::read_to_string(dir.join(format!("agent{id}.log"))).unwrap_or_default();
     assert!(status.success(), "agent {id}: {log}");
@@ -88,7 +88,7 @@ fn agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, extra: &[
 }
 
 /// Wait until the broker's stats file reports `n` stored keyframes.
-fn wait_stored(dir: &Path, n: u64) {
+pub(crate) fn wait_stored(dir: &Path, n: u64) {
     let start = Instant::now();
     loop {
         let stored = std::fs::read_to_string(dir.join("broker.json"))
@@ -103,7 +103,7 @@ fn wait_stored(dir: &Path, n: u64) {
     }
 }
 
-fn truth(i: usize, j: usize) -> nalgebra::Isometry3<f64> {
+pub(crate) fn truth(i: usize, j: usize) -> nalgebra::Isometry3<f64> {
     let root = real_data();
     let poses = read_kitti_poses(&root.join("kitti_poses/00.txt")).unwrap().poses;
     let tr = read_kitti_calib_tr(&root.join("kitti_calib/Tr_velo_to_cam.txt"), Some(0)).unwrap();

@@ -215,6 +215,15 @@ pub(crate) fn unframe<T: serde::de::DeserializeOwned>(
     Ok(body)
 }
 
+/// The agent a keyframe message names, read from its header alone (nothing verified:
+/// for routing replies, never for trust).
+pub fn peek_agent(bytes: &[u8]) -> Option<u32> {
+    if !bytes.starts_with(MAGIC) || bytes.len() <= 5 {
+        return None;
+    }
+    postcard::take_from_bytes::<u32>(&bytes[5..]).ok().map(|(agent, _)| agent)
+}
+
 impl Keyframe {
     /// Encode to wire bytes (the smaller of the unfiltered and row-delta payloads).
     pub fn encode(&self) -> Vec<u8> {
@@ -320,6 +329,20 @@ mod tests {
         let mut four = sample();
         four.latent = QuantisedLatent::quantise_bits(&four.latent.dequantise(), [4, 8, 8], 4);
         assert_eq!(Keyframe::decode(&four.encode()).unwrap(), four);
+    }
+
+    #[test]
+    fn the_agent_is_read_from_the_header_and_from_a_seal() {
+        for agent in [0, 5, 300, u32::MAX] {
+            let mut k = sample();
+            k.agent = agent;
+            let bytes = k.encode();
+            assert_eq!(peek_agent(&bytes), Some(agent));
+            let sealed = crate::codec::seal::AgentKey::generate(agent).seal(&bytes);
+            assert_eq!(crate::codec::message_agent(&sealed), Some(agent));
+            assert_eq!(crate::codec::message_agent(&bytes), Some(agent));
+        }
+        assert_eq!(peek_agent(b"FNLR\x01\x05"), None, "a reply is not a keyframe");
     }
 
     /// The size announced before writing is the size written, and writing in place into a

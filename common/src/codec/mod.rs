@@ -7,14 +7,23 @@
 //! - [`reply`]: the loop reply the broker sends (the two keyframes, relative SE(3) pose,
 //!   distance, inliers);
 //! - [`ack`]: the broker's acknowledgement of one keyframe, and [`BrokerMessage`], either
-//!   of the broker's two messages.
+//!   of the broker's two messages;
+//! - [`seal`]: the signature envelope that authenticates an agent's messages (and the
+//!   broker's replies to it), and the key files.
 
 pub mod ack;
 pub mod keyframe;
 pub mod quantise;
 pub mod reply;
+pub mod seal;
 
 pub use ack::{Ack, AckStatus, BrokerMessage};
 pub use keyframe::{CodecError, EncodedKeyframe, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
 pub use quantise::QuantisedLatent;
 pub use reply::{KeyframeId, LoopReply, MAX_REPLY_BYTES};
+
+/// The agent a message names: a sealed message's envelope, or a keyframe's header. Nothing
+/// is verified (for routing replies, never for trust).
+pub fn message_agent(bytes: &[u8]) -> Option<u32> {
+    seal::envelope_agent(bytes).or_else(|| keyframe::peek_agent(bytes))
+}

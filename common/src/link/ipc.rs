@@ -11,7 +11,7 @@
 //! earlier runs under the same prefix are cleaned up when a node starts.
 
 use std::collections::HashMap;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -19,7 +19,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use super::{AgentLink, BrokerLink, LinkError};
+use super::stop::StopFlag;
+use super::{AgentLink, BrokerLink, LinkError, Traffic};
 use crate::codec::MAX_MESSAGE_BYTES;
 
 /// Sizes and names of the shared-memory link.
@@ -163,19 +164,30 @@ fn publish(
 /// Hand every waiting sample to `on_message`; if none waits, block on the ready event up to
 /// `timeout`, then drain again.
 fn drain(
-    stop: &mut StopCheck,
+    stop: &mut StopFlag,
     sub: &BytesSubscriber,
     listener: &Listener<ipc::Service>,
     timeout: Duration,
+    traffic: &mut Traffic,
     on_message: &mut dyn FnMut(&[u8]),
 ) -> Result<usize, LinkError> {
     if stop.requested() {
         return Err(LinkError::Stopped);
     }
-    let mut n = take_all(sub, on_message)?;
-    if n == 0 {
-        listener.timed_wait(|_| {}, timeout).map_err(wait_error)?;
-        n = take_all(sub, on_message)?;
+    let mut n = take_all(sub, traffic, on_message)?;
+    if n == 0 && timeout.is_zero() {
+        // No wait at all (a timed wait of zero would block without end).
+        listener.try_wait(|_| {}).map_err(wait_error)?;
+    } else if n == 0 {
+        // A wait shorter than a millisecond would be rounded down to zero.
+        let timeout = timeout.max(Duration::from_millis(1));
+        if let Err(e) = listener.timed_wait(|_| {}, timeout).map_err(wait_error) {
+            if matches!(e, LinkError::Stopped) {
+                stop.set();
+            }
+            return Err(e);
+        }
+        n = take_all(sub, traffic, on_message)?;
     } else {
         // Consume the events of the samples just taken, or the next wait returns at once.
         listener.try_wait(|_| {}).map_err(wait_error)?;
@@ -191,30 +203,14 @@ fn wait_error(e: iceoryx2::port::listener::ListenerWaitError) -> LinkError {
     }
 }
 
-/// Looks for a stop request (SIGINT, SIGTERM) at most every 50 ms: asking is a system call,
-/// too dear for every receive of a busy link. (A signal during a wait is seen at once.)
-struct StopCheck {
-    node: Node<ipc::Service>,
-    last: Option<Instant>,
-}
-
-impl StopCheck {
-    fn new(node: Node<ipc::Service>) -> Self {
-        Self { node, last: None }
-    }
-
-    fn requested(&mut self) -> bool {
-        if self.last.is_some_and(|t| t.elapsed() < Duration::from_millis(50)) {
-            return false;
-        }
-        self.last = Some(Instant::now());
-        self.node.wait(Duration::ZERO).is_err()
-    }
-}
-
-fn take_all(sub: &BytesSubscriber, on_message: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
+fn take_all(
+    sub: &BytesSubscriber,
+    traffic: &mut Traffic,
+    on_message: &mut dyn FnMut(&[u8]),
+) -> Result<usize, LinkError> {
     let mut n = 0;
     while let Some(sample) = sub.receive().map_err(|e| LinkError::Receive(e.to_string()))? {
+        traffic.received(sample.payload().len());
         on_message(sample.payload());
         n += 1;
     }
@@ -223,7 +219,9 @@ fn take_all(sub: &BytesSubscriber, on_message: &mut dyn FnMut(&[u8])) -> Result<
 
 /// An agent's end of the shared-memory link.
 pub struct IpcAgent {
-    stop: StopCheck,
+    stop: StopFlag,
+    traffic: Traffic,
+    _node: Node<ipc::Service>,
     settings: IpcSettings,
     keyframes: BytesPublisher,
     keyframes_ready: Notifier<ipc::Service>,
@@ -240,7 +238,9 @@ impl IpcAgent {
         let rp = Channel::open(&node, &replies(agent), &replies_ready(agent), 2, settings)?;
         let (replies, replies_ready) = rp.subscriber(settings)?;
         Ok(Self {
-            stop: StopCheck::new(node),
+            stop: StopFlag::new(),
+            traffic: Traffic::default(),
+            _node: node,
             settings: settings.clone(),
             keyframes,
             keyframes_ready,
@@ -254,18 +254,27 @@ impl AgentLink for IpcAgent {
     fn send_keyframe(&mut self, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<(), LinkError> {
         match publish(&self.keyframes, &self.keyframes_ready, self.settings.max_message, len, write)? {
             0 => Err(LinkError::NoReceiver(KEYFRAMES.into())),
-            _ => Ok(()),
+            _ => {
+                self.traffic.sent(len);
+                Ok(())
+            }
         }
     }
 
     fn receive_replies(&mut self, timeout: Duration, on_reply: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
-        drain(&mut self.stop, &self.replies, &self.replies_ready, timeout, on_reply)
+        drain(&mut self.stop, &self.replies, &self.replies_ready, timeout, &mut self.traffic, on_reply)
+    }
+
+    fn traffic(&self) -> Traffic {
+        self.traffic
     }
 }
 
 /// The broker's end of the shared-memory link.
 pub struct IpcBroker {
-    stop: StopCheck,
+    stop: StopFlag,
+    traffic: Traffic,
+    node: Node<ipc::Service>,
     settings: IpcSettings,
     keyframes: BytesSubscriber,
     keyframes_ready: Listener<ipc::Service>,
@@ -279,7 +288,9 @@ impl IpcBroker {
         let kf = Channel::open(&node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
         let (keyframes, keyframes_ready) = kf.subscriber(settings)?;
         Ok(Self {
-            stop: StopCheck::new(node),
+            stop: StopFlag::new(),
+            traffic: Traffic::default(),
+            node,
             settings: settings.clone(),
             keyframes,
             keyframes_ready,
@@ -290,12 +301,12 @@ impl IpcBroker {
 
 impl BrokerLink for IpcBroker {
     fn receive_keyframes(&mut self, timeout: Duration, on_keyframe: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
-        drain(&mut self.stop, &self.keyframes, &self.keyframes_ready, timeout, on_keyframe)
+        drain(&mut self.stop, &self.keyframes, &self.keyframes_ready, timeout, &mut self.traffic, on_keyframe)
     }
 
     fn send_reply(&mut self, agent: u32, bytes: &[u8]) -> Result<(), LinkError> {
         if !self.replies.contains_key(&agent) {
-            let ch = Channel::open(&self.stop.node, &replies(agent), &replies_ready(agent), 2, &self.settings)?;
+            let ch = Channel::open(&self.node, &replies(agent), &replies_ready(agent), 2, &self.settings)?;
             // A reply never blocks the broker: an agent that stopped reading loses its own.
             self.replies.insert(agent, ch.publisher(&self.settings, false)?);
         }
@@ -304,8 +315,15 @@ impl BrokerLink for IpcBroker {
             out.copy_from_slice(bytes)
         })? {
             0 => Err(LinkError::NoReceiver(replies(agent))),
-            _ => Ok(()),
+            _ => {
+                self.traffic.sent(bytes.len());
+                Ok(())
+            }
         }
+    }
+
+    fn traffic(&self) -> Vec<(&'static str, Traffic)> {
+        vec![("iceoryx2", self.traffic)]
     }
 }
 

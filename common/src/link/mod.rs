@@ -1,12 +1,17 @@
 //! Transport of keyframes (agents to broker) and loop replies (broker to agents).
 //!
 //! The two ends are traits, so the agent and the broker do not care how bytes travel:
-//! [`ipc`] implements them over iceoryx2 shared memory on one machine. Messages are opaque
+//! [`ipc`] implements them over iceoryx2 shared memory on one machine, [`zenoh`] over TCP
+//! between machines, and [`dual`] joins two broker ends (the broker listens on both at
+//! once). Messages are opaque
 //! byte strings here; [`crate::codec`] gives them meaning. Nothing may be lost silently:
 //! a send that reaches no receiver is an error the caller can retry, and queues are sized
 //! so a fast sender waits instead of overwriting.
 
+pub mod dual;
 pub mod ipc;
+mod stop;
+pub mod zenoh;
 
 use std::time::Duration;
 
@@ -38,6 +43,34 @@ pub enum LinkError {
     Stopped,
 }
 
+/// Messages and payload bytes one end of a link sent and received (the transport's own
+/// framing not included).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Traffic {
+    /// Messages sent.
+    pub messages_sent: u64,
+    /// Payload bytes sent.
+    pub bytes_sent: u64,
+    /// Messages received.
+    pub messages_received: u64,
+    /// Payload bytes received.
+    pub bytes_received: u64,
+}
+
+impl Traffic {
+    /// Count one message of `len` bytes sent.
+    pub fn sent(&mut self, len: usize) {
+        self.messages_sent += 1;
+        self.bytes_sent += len as u64;
+    }
+
+    /// Count one message of `len` bytes received.
+    pub fn received(&mut self, len: usize) {
+        self.messages_received += 1;
+        self.bytes_received += len as u64;
+    }
+}
+
 /// The agent's end of a link.
 pub trait AgentLink {
     /// Publish one keyframe message of `len` bytes, which `write` fills in place.
@@ -46,6 +79,9 @@ pub trait AgentLink {
     /// Hand every loop reply that has arrived to `on_reply`, waiting up to `timeout` for the
     /// first one; returns how many were handed over.
     fn receive_replies(&mut self, timeout: Duration, on_reply: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError>;
+
+    /// What this end carried so far.
+    fn traffic(&self) -> Traffic;
 }
 
 /// The broker's end of a link.
@@ -57,4 +93,7 @@ pub trait BrokerLink {
 
     /// Send a loop reply to one agent.
     fn send_reply(&mut self, agent: u32, bytes: &[u8]) -> Result<(), LinkError>;
+
+    /// What this end carried so far, by transport (`iceoryx2`, `zenoh`).
+    fn traffic(&self) -> Vec<(&'static str, Traffic)>;
 }

@@ -1,6 +1,8 @@
 //! `findernet-sim swarm`: one generated world, N quadrotors, and real processes: a broker and
-//! one agent per quadrotor on this machine, talking over iceoryx2. When the agents are done,
-//! the broker is stopped and the report compares what the swarm found with the ground truth.
+//! one agent per quadrotor, talking over iceoryx2 on this machine or over zenoh, with the
+//! broker and the agents on separate hosts (network namespaces) when a hosts file is given.
+//! When the agents are done, the broker is stopped and the report compares what the swarm
+//! found with the ground truth.
 
 pub mod report;
 
@@ -9,6 +11,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 
+use findernet::codec::seal::Keyring;
+
+use crate::hosts::{Counters, Hosts};
 use crate::lidar::LidarConfig;
 use crate::procs::Proc;
 use crate::sequence::{LUF_AGENTS, agent_poses, build_world, luf};
@@ -35,6 +40,35 @@ pub struct SwarmConfig {
     pub bin_dir: PathBuf,
     /// Extra arguments for the broker.
     pub broker_args: Vec<String>,
+    /// How the agents reach the broker.
+    pub link: SwarmLink,
+}
+
+/// How a swarm's agents reach the broker.
+#[derive(Clone, Debug, Default)]
+pub enum SwarmLink {
+    /// iceoryx2 shared memory, everything on this machine.
+    #[default]
+    Ipc,
+    /// zenoh over TCP, every message signed with the agent's key: between network
+    /// namespaces when hosts are given, else on loopback.
+    Zenoh(Option<Hosts>),
+}
+
+/// What crossed the network in a zenoh run (the agent hosts' interface counters).
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct WireRecord {
+    /// Where the processes ran: `namespaces` or `loopback`.
+    pub hosts: String,
+    /// Bytes the agent hosts' interfaces sent during the run (None on loopback).
+    pub tx_bytes: Option<u64>,
+    /// Bytes they received.
+    pub rx_bytes: Option<u64>,
+}
+
+/// Zenoh port of this run: different runs on one broker host keep apart.
+fn zenoh_port() -> u16 {
+    20_000 + (std::process::id() % 20_000) as u16
 }
 
 /// Write each agent's scans (KITTI layout) under `out/agent_<k>`; skips a dataset that is
@@ -86,13 +120,41 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
         "1".into(),
     ];
     broker_args.extend(cfg.broker_args.iter().cloned());
+    let zenoh = match &cfg.link {
+        SwarmLink::Ipc => None,
+        SwarmLink::Zenoh(hosts) => Some(hosts.as_ref()),
+    };
+    let port = zenoh_port();
+    let zprefix = format!("fnsw/{}", std::process::id());
+    if let Some(hosts) = zenoh {
+        // Only agents of the swarm may talk to the broker: fresh credentials for every run.
+        let keys = out.join("keys");
+        std::fs::create_dir_all(&keys)?;
+        let ring = Keyring::generate(0..datasets.len() as u32);
+        ring.save(&keys.join("swarm.keys"))?;
+        for k in ring.keys() {
+            Keyring::new([k.clone()]).save(&keys.join(format!("agent-{}.key", k.agent())))?;
+        }
+        let listen = if hosts.is_some() { "0.0.0.0" } else { "127.0.0.1" };
+        broker_args.extend([
+            "--zenoh-listen".into(),
+            format!("tcp/{listen}:{port}"),
+            "--zenoh-prefix".into(),
+            zprefix.clone(),
+            "--keys".into(),
+            keys.join("swarm.keys").display().to_string(),
+        ]);
+    }
     let broker_log = out.join("broker.log");
     let _ = std::fs::remove_file(&broker_log);
-    let mut broker = Proc::spawn("broker", &cfg.bin_dir.join("findernet-broker"), &broker_args, &broker_log, true)?;
+    let broker_ns = zenoh.flatten().map(|h| h.broker.ns.as_str());
+    let mut broker =
+        Proc::spawn_in(broker_ns, "broker", &cfg.bin_dir.join("findernet-broker"), &broker_args, &broker_log, true)?;
     broker.ready_line(&broker_log)?;
+    let before = wire_counters(zenoh.flatten())?;
     let mut agents = Vec::new();
     for (a, dir) in datasets.iter().enumerate() {
-        let args: Vec<String> = vec![
+        let mut args: Vec<String> = vec![
             "--agent".into(),
             a.to_string(),
             "--replay".into(),
@@ -108,9 +170,25 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
             "--journal".into(),
             files.journals[a].display().to_string(),
         ];
+        let mut ns = None;
+        if let Some(hosts) = zenoh {
+            let addr = hosts.map_or("127.0.0.1", |h| h.broker.addr.as_str());
+            ns = hosts.map(|h| h.agent(a).ns.as_str());
+            args.extend([
+                "--link".into(),
+                "zenoh".into(),
+                "--connect".into(),
+                format!("tcp/{addr}:{port}"),
+                "--zenoh-prefix".into(),
+                zprefix.clone(),
+                "--key".into(),
+                out.join(format!("keys/agent-{a}.key")).display().to_string(),
+            ]);
+        }
         let log = out.join(format!("agent_{a}.log"));
         let _ = std::fs::remove_file(&log);
-        agents.push(Proc::spawn(&format!("agent {a}"), &cfg.bin_dir.join("findernet-agent"), &args, &log, false)?);
+        let program = cfg.bin_dir.join("findernet-agent");
+        agents.push(Proc::spawn_in(ns, &format!("agent {a}"), &program, &args, &log, false)?);
     }
     for p in &mut agents {
         let status = p.child.wait()?;
@@ -118,9 +196,27 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
             bail!("{} failed ({status}); see its log in {}", p.name, out.display());
         }
     }
+    let after = wire_counters(zenoh.flatten())?;
     let status = broker.stop(Duration::from_secs(20))?;
     if !status.success() {
         bail!("the broker failed ({status}); see {}", out.join("broker.log").display());
     }
+    let _ = std::fs::remove_file(&files.wire);
+    if let Some(hosts) = zenoh {
+        let sum = |f: fn(&Counters) -> u64| -> Option<u64> {
+            Some(after.iter().zip(&before).map(|(a, b)| f(a).saturating_sub(f(b))).sum())
+        };
+        let wire = WireRecord {
+            hosts: if hosts.is_some() { "namespaces" } else { "loopback" }.into(),
+            tx_bytes: hosts.and(sum(|c| c.tx_bytes)),
+            rx_bytes: hosts.and(sum(|c| c.rx_bytes)),
+        };
+        std::fs::write(&files.wire, serde_json::to_string_pretty(&wire)?)?;
+    }
     Ok(files)
+}
+
+/// The agent hosts' interface counters (none without hosts).
+fn wire_counters(hosts: Option<&Hosts>) -> Result<Vec<Counters>> {
+    hosts.map_or(Ok(Vec::new()), Hosts::agent_counters)
 }

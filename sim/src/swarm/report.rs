@@ -15,6 +15,8 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use crate::accounting::{account, stored_ids};
+use crate::swarm::WireRecord;
+use findernet::link::Traffic;
 
 /// The files of one run.
 #[derive(Clone, Debug)]
@@ -31,6 +33,8 @@ pub struct RunFiles {
     pub journals: Vec<PathBuf>,
     /// Each agent's dataset.
     pub datasets: Vec<PathBuf>,
+    /// What crossed the network (zenoh runs).
+    pub wire: PathBuf,
 }
 
 /// The part of an agent's stats file the report reads.
@@ -50,6 +54,12 @@ pub struct AgentFile {
     pub keyframe_frames: Vec<usize>,
     /// Replies received.
     pub replies: Vec<ReplyFile>,
+    /// The link the agent used.
+    #[serde(default)]
+    pub link: String,
+    /// What its link carried.
+    #[serde(default)]
+    pub traffic: Traffic,
     /// CPU and memory.
     pub usage: Option<ProcessUsage>,
 }
@@ -80,6 +90,12 @@ pub struct BrokerFile {
     pub duplicates: u64,
     /// Loops found.
     pub loops: u64,
+    /// Whether messages had to be signed.
+    #[serde(default)]
+    pub authenticated: bool,
+    /// What each transport carried.
+    #[serde(default)]
+    pub traffic: BTreeMap<String, Traffic>,
     /// CPU and memory.
     pub usage: Option<ProcessUsage>,
 }
@@ -94,6 +110,7 @@ impl RunFiles {
             agent_stats: (0..datasets.len()).map(|a| out.join(format!("agent_{a}_stats.json"))).collect(),
             journals: (0..datasets.len()).map(|a| out.join(format!("agent_{a}.journal"))).collect(),
             datasets: datasets.to_vec(),
+            wire: out.join("wire.json"),
         }
     }
 
@@ -124,8 +141,27 @@ pub struct SwarmReport {
     pub raw_bytes_per_scan: f64,
     /// Raw over wire.
     pub ratio: f64,
+    /// The agents' link (`iceoryx2` or `zenoh`).
+    pub link: String,
+    /// Where the processes ran: `one machine` (shared memory), `namespaces` (separate
+    /// network hosts) or `loopback` (zenoh on this machine's loopback).
+    pub hosts: String,
+    /// Whether every message was signed and checked.
+    pub authenticated: bool,
+    /// Payload bytes each transport carried, both directions (resends, replies and
+    /// signature envelopes included).
+    pub link_payload_bytes: BTreeMap<String, u64>,
+    /// Bytes the agent hosts' network interfaces sent (zenoh between namespaces: every
+    /// header, handshake, keep-alive and resend included).
+    pub wire_bytes_sent: Option<u64>,
+    /// Bytes they received (acknowledgements and loop replies).
+    pub wire_bytes_received: Option<u64>,
+    /// Raw scan bytes of the keyframes over `wire_bytes_sent`.
+    pub wire_ratio: Option<f64>,
     /// Loops the broker found.
     pub loops_found: usize,
+    /// Found loops whose two keyframes come from different agents.
+    pub loops_between_agents: usize,
     /// Found loops whose keyframes are within `true_radius_m` of each other.
     pub loop_precision: f64,
     /// Query keyframes with a stored keyframe within `positive_radius_m` that got a loop.
@@ -199,6 +235,17 @@ pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radiu
         agents.iter().map(|a| a.bytes_total).sum::<u64>() as f64 / r.keyframes_published.max(1) as f64;
     r.raw_bytes_per_scan = agents.iter().map(|a| a.raw_bytes_total).sum::<u64>() as f64 / keyframes.max(1) as f64;
     r.ratio = r.raw_bytes_per_scan / r.bytes_per_keyframe.max(1.0);
+    r.link = agents.first().map(|a| a.link.clone()).unwrap_or_default();
+    r.authenticated = broker.authenticated;
+    r.link_payload_bytes = broker.traffic.iter().map(|(k, t)| (k.clone(), t.bytes_sent + t.bytes_received)).collect();
+    let wire: Option<WireRecord> = files.wire.is_file().then(|| read_json(&files.wire)).transpose()?;
+    r.hosts = wire.as_ref().map_or_else(|| "one machine".into(), |w| w.hosts.clone());
+    if let Some(w) = &wire {
+        r.wire_bytes_sent = w.tx_bytes;
+        r.wire_bytes_received = w.rx_bytes;
+        let raw: u64 = agents.iter().map(|a| a.raw_bytes_total).sum();
+        r.wire_ratio = w.tx_bytes.map(|tx| raw as f64 / tx.max(1) as f64);
+    }
     r.keyframes_stored = broker.stored;
     r.keyframes_rejected = broker.rejected.values().sum();
     // Every published keyframe must be in the database or refused by the broker.
@@ -215,6 +262,7 @@ pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radiu
     let replies: Vec<&ReplyFile> =
         agents.iter().flat_map(|a| &a.replies).filter(|x| seen.insert((x.query, x.matched))).collect();
     r.loops_found = replies.len();
+    r.loops_between_agents = replies.iter().filter(|x| x.query.0 != x.matched.0).count();
     let (mut te, mut re, mut correct, mut ok) = (Vec::new(), Vec::new(), 0usize, 0usize);
     for x in &replies {
         let (Some(pq), Some(pm), Some(est)) =
@@ -274,12 +322,26 @@ pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radiu
 /// The report as terminal text.
 pub fn text(r: &SwarmReport) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "swarm of {} agents", r.agents);
+    let _ = writeln!(
+        s,
+        "swarm of {} agents over {} ({}{})",
+        r.agents,
+        r.link,
+        r.hosts,
+        if r.authenticated { ", signed messages" } else { "" }
+    );
     let _ = writeln!(
         s,
         "  wire: {:.0} bytes per keyframe, raw scan {:.0} bytes, ratio {:.0}x",
         r.bytes_per_keyframe, r.raw_bytes_per_scan, r.ratio
     );
+    for (link, bytes) in &r.link_payload_bytes {
+        let _ = writeln!(s, "  {link} carried {bytes} payload bytes (both directions)");
+    }
+    if let (Some(tx), Some(rx), Some(ratio)) = (r.wire_bytes_sent, r.wire_bytes_received, r.wire_ratio) {
+        let _ =
+            writeln!(s, "  network: agent hosts sent {tx} bytes and received {rx}; raw scans over sent {ratio:.0}x");
+    }
     let _ = writeln!(
         s,
         "  keyframes: {} published, {} stored, {} rejected, {} lost",
@@ -287,8 +349,14 @@ pub fn text(r: &SwarmReport) -> String {
     );
     let _ = writeln!(
         s,
-        "  loops: {} found, precision {:.3} (within {} m), recall {:.3} of {} opportunities (within {} m)",
-        r.loops_found, r.loop_precision, r.true_radius_m, r.loop_recall, r.loop_opportunities, r.positive_radius_m
+        "  loops: {} found ({} between agents), precision {:.3} (within {} m), recall {:.3} of {} opportunities (within {} m)",
+        r.loops_found,
+        r.loops_between_agents,
+        r.loop_precision,
+        r.true_radius_m,
+        r.loop_recall,
+        r.loop_opportunities,
+        r.positive_radius_m
     );
     let _ = writeln!(
         s,

@@ -3,6 +3,7 @@
 mod closure_cmd;
 mod encode_cmd;
 mod eval_cmd;
+mod keygen_cmd;
 mod keynet_cmd;
 mod model_cmds;
 mod register_cmd;
@@ -59,6 +60,18 @@ struct ScanArg {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Make credentials for a swarm: one key file per agent and the broker's keyring.
+    Keygen {
+        /// Agent numbers, e.g. `1 2 3`, or a range `1-8`.
+        #[arg(required = true, num_args = 1..)]
+        agents: Vec<String>,
+        /// Folder for the files (`agent-<N>.key` and `swarm.keys`, readable by the owner only).
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Add to an existing keyring in the folder instead of refusing to overwrite it.
+        #[arg(long)]
+        add: bool,
+    },
     /// Find the ground plane and print the scan's roll, pitch and height above the ground.
     Canon {
         #[command(flatten)]
@@ -440,5 +453,6 @@ fn main() -> Result<()> {
             register_cmd::run_register(&model, keynet.as_ref(), &args, &findernet::register::RegisterConfig::default())
         }
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
+        Command::Keygen { agents, out, add } => keygen_cmd::run(&agents, &out, add),
     }
 }

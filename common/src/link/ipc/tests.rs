@@ -81,3 +81,19 @@ fn prefixes_isolate_runs_and_size_is_limited() {
     let too_big = a.max_message + 1;
     assert!(matches!(near.send_keyframe(too_big, &mut |_| {}), Err(LinkError::TooLarge { .. })));
 }
+
+/// A receive that must not wait returns at once when nothing is there (a timed wait of
+/// zero would block without end), and one of half a millisecond returns too.
+#[test]
+fn zero_and_tiny_timeouts_return() {
+    let s = isolated("zero");
+    let (tx, rx) = std::sync::mpsc::channel();
+    // On its own thread (the ports are made there), so a receive that blocks fails the test.
+    std::thread::spawn(move || {
+        let mut broker = IpcBroker::connect(&s).unwrap();
+        let zero = broker.receive_keyframes(Duration::ZERO, &mut |_| {}).unwrap();
+        let tiny = broker.receive_keyframes(Duration::from_micros(500), &mut |_| {}).unwrap();
+        tx.send((zero, tiny)).unwrap();
+    });
+    assert_eq!(rx.recv_timeout(Duration::from_secs(10)), Ok((0, 0)), "a short receive blocked");
+}
