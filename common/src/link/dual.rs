@@ -4,6 +4,8 @@
 //! from (the agent named in a message's envelope or header); to an agent not heard from
 //! yet, it is tried on both. A message can only add an end to its agent's, never remove
 //! one, so a message naming another agent cannot take that agent's replies away from it.
+//! At most [`MAX_ROUTED`] agents are remembered (messages naming ever new agent numbers must
+//! not grow the broker's memory); agents beyond get their replies on both ends.
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -25,6 +27,22 @@ pub struct DualBroker<A, B> {
     seen: HashMap<u32, Seen>,
 }
 
+/// Most agents whose ends are remembered.
+pub const MAX_ROUTED: usize = 4096;
+
+/// Remember that `agent`'s messages came from an end (`first` or not).
+fn note(seen: &mut HashMap<u32, Seen>, agent: u32, first: bool) {
+    if seen.len() >= MAX_ROUTED && !seen.contains_key(&agent) {
+        return;
+    }
+    let s = seen.entry(agent).or_default();
+    if first {
+        s.first = true;
+    } else {
+        s.second = true;
+    }
+}
+
 /// How long both ends are waited on, one after the other, before either is looked at again.
 const SLICE: Duration = Duration::from_millis(2);
 
@@ -44,17 +62,22 @@ impl<A: BrokerLink, B: BrokerLink> DualBroker<A, B> {
         &self.second
     }
 
+    /// Agents whose ends are remembered.
+    pub fn routed_agents(&self) -> usize {
+        self.seen.len()
+    }
+
     fn take(&mut self, wait: Duration, on_keyframe: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
         let seen = &mut self.seen;
         let n = self.first.receive_keyframes(wait, &mut |m| {
             if let Some(agent) = message_agent(m) {
-                seen.entry(agent).or_default().first = true;
+                note(seen, agent, true);
             }
             on_keyframe(m)
         })?;
         let m = self.second.receive_keyframes(wait, &mut |m| {
             if let Some(agent) = message_agent(m) {
-                seen.entry(agent).or_default().second = true;
+                note(seen, agent, false);
             }
             on_keyframe(m)
         })?;
@@ -103,5 +126,42 @@ impl<A: BrokerLink, B: BrokerLink> BrokerLink for DualBroker<A, B> {
         let mut ends = self.first.traffic();
         ends.extend(self.second.traffic());
         ends
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::AgentLink;
+    use crate::link::ipc::{IpcAgent, IpcBroker, IpcSettings};
+
+    /// Messages naming ever new agents do not grow the routing table beyond its limit, and
+    /// an agent beyond it still gets its replies (on both ends).
+    #[test]
+    fn routing_table_is_bounded() {
+        let settings = |tag: &str| IpcSettings {
+            prefix: format!("fnt_{}_route_{tag}_", std::process::id()),
+            ..IpcSettings::default()
+        };
+        let (a, b) = (settings("a"), settings("b"));
+        let mut broker = DualBroker::new(IpcBroker::connect(&a).unwrap(), IpcBroker::connect(&b).unwrap());
+        let mut rogue = IpcAgent::connect(0, &a).unwrap();
+        let mut got = 0;
+        for agent in 0..(MAX_ROUTED as u32 + 500) {
+            // A keyframe header naming `agent` (FNKF, version, agent as a varint).
+            let mut header = vec![b'F', b'N', b'K', b'F', crate::codec::WIRE_VERSION];
+            header.extend(postcard::to_allocvec(&agent).unwrap());
+            rogue.send_keyframe(header.len(), &mut |out| out.copy_from_slice(&header)).unwrap();
+            got += broker.receive_keyframes(Duration::from_millis(100), &mut |_| {}).unwrap();
+        }
+        assert_eq!(got, MAX_ROUTED + 500, "every message handed over");
+        assert_eq!(broker.routed_agents(), MAX_ROUTED);
+        // An agent the table has no room for, listening on the second end, is still reached.
+        let late = MAX_ROUTED as u32 + 10;
+        let mut far = IpcAgent::connect(late, &b).unwrap();
+        broker.send_reply(late, b"still reached").unwrap();
+        let mut replies = Vec::new();
+        far.receive_replies(Duration::from_secs(1), &mut |m| replies.push(m.to_vec())).unwrap();
+        assert_eq!(replies, vec![b"still reached".to_vec()]);
     }
 }
