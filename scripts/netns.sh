@@ -14,7 +14,8 @@ broker="${pfx}-broker"
 
 down() {
     local ns
-    for ns in $(ip netns list 2>/dev/null | awk '{print $1}' | grep "^${pfx}-" || true); do
+    # Only the names `up` makes: another prefix's hosts (another run's) are left alone.
+    for ns in $(ip netns list 2>/dev/null | awk '{print $1}' | grep -E "^${pfx}-(broker|agent[0-9]+)\$" || true); do
         ip netns del "$ns"
     done
 }

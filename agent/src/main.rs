@@ -3,7 +3,7 @@
 //! broker, resends it until the broker acknowledges it, and collects the loop replies that
 //! concern it.
 
-use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashSet, VecDeque};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -11,7 +11,8 @@ use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
 use findernet::cloud::CloudError;
-use findernet::codec::seal::{AgentKey, SEAL_BYTES};
+use findernet::codec::reply::KeyframeId;
+use findernet::codec::seal::{AgentKey, Direction, SEAL_BYTES};
 use findernet::codec::{AckStatus, BrokerMessage};
 use findernet::dataset::Sequence;
 use findernet::link::ipc::{IpcAgent, IpcSettings};
@@ -160,6 +161,8 @@ struct Agent {
     inherited: BTreeSet<u64>,
     /// Scan read times of this incarnation's recent keyframes (for reply latency).
     made: BTreeMap<u64, Instant>,
+    /// Loops already received, by query and match (a replayed reply adds nothing).
+    loops_seen: HashSet<(KeyframeId, KeyframeId)>,
     injected: VecDeque<Vec<u8>>,
     stats: AgentStats,
 }
@@ -236,7 +239,7 @@ impl Agent {
             let mut write = |out: &mut [u8]| match key {
                 Some(k) => {
                     message.write_to(&mut out[SEAL_BYTES..]);
-                    k.seal_in_place(out);
+                    k.seal_in_place(Direction::ToBroker, out);
                 }
                 None => message.write_to(out),
             };
@@ -289,11 +292,10 @@ impl Agent {
     fn on_message(&mut self, bytes: &[u8]) {
         let bytes = match &self.key {
             None => bytes,
-            Some(key) => match key.open(bytes) {
+            Some(key) => match key.open(Direction::ToAgent, bytes) {
                 Ok(inner) => inner,
                 Err(e) => {
-                    tracing::warn!(reason = e.reason(), error = %e, "reply not signed by the broker");
-                    self.stats.bad_replies += 1;
+                    self.bad_reply(&format!("not signed by the broker ({}): {e}", e.reason()));
                     return;
                 }
             },
@@ -315,6 +317,10 @@ impl Agent {
                 }
             }
             Ok(BrokerMessage::Ack(a)) => tracing::warn!(agent = a.keyframe.agent, "acknowledgement for another agent"),
+            Ok(BrokerMessage::Loop(r)) if !self.loops_seen.insert((r.query, r.matched)) => {
+                self.stats.duplicate_replies += 1;
+                tracing::debug!(query = ?r.query, matched = ?r.matched, "loop reply already received");
+            }
             Ok(BrokerMessage::Loop(r)) => {
                 let latency = (r.query.agent == self.id)
                     .then(|| self.made.get(&r.query.seq))
@@ -324,10 +330,17 @@ impl Agent {
                 tracing::info!(query = ?r.query, matched = ?r.matched, latency_ms = ?latency, "loop reply");
                 self.stats.replies.push(ReplyRecord::of(&r, latency));
             }
-            Err(e) => {
-                tracing::warn!(error = %e, "bad message from the broker");
-                self.stats.bad_replies += 1;
-            }
+            Err(e) => self.bad_reply(&format!("does not decode: {e}")),
+        }
+    }
+
+    /// Count a reply that is refused; log the first few, then every thousandth (anyone who
+    /// reaches the agent's link can send them, and must not flood its log).
+    fn bad_reply(&mut self, why: &str) {
+        self.stats.bad_replies += 1;
+        let n = self.stats.bad_replies;
+        if n <= 10 || n.is_multiple_of(1000) {
+            tracing::warn!(count = n, "reply refused: {why}");
         }
     }
 }
@@ -359,15 +372,22 @@ fn main() -> Result<()> {
             args.agent,
             &IpcSettings { prefix: args.prefix.clone(), ..IpcSettings::default() },
         )?),
-        LinkKind::Zenoh => Box::new(ZenohAgent::connect(
-            args.agent,
-            &ZenohSettings {
-                endpoints: vec![args.connect.clone()],
-                prefix: args.zenoh_prefix.clone(),
-                connect_timeout: Duration::from_secs_f64(args.connect_timeout.max(0.0)),
-                ..ZenohSettings::default()
-            },
-        )?),
+        LinkKind::Zenoh => {
+            if key.is_none() {
+                tracing::warn!(
+                    "zenoh without --key: keyframes go unsigned (a broker with a keyring refuses them) and replies are not checked"
+                );
+            }
+            Box::new(ZenohAgent::connect(
+                args.agent,
+                &ZenohSettings {
+                    endpoints: vec![args.connect.clone()],
+                    prefix: args.zenoh_prefix.clone(),
+                    connect_timeout: Duration::from_secs_f64(args.connect_timeout.max(0.0)),
+                    ..ZenohSettings::default()
+                },
+            )?)
+        }
     };
     let frames: Vec<usize> = (0..seq.len()).step_by(args.keyframe_every.max(1)).collect();
     let offset = (args.phase.clamp(0.0, 1.0) * frames.len() as f64) as u64;
@@ -391,6 +411,7 @@ fn main() -> Result<()> {
         published: earlier.published.keys().copied().collect(),
         inherited: earlier.unacknowledged(),
         made: BTreeMap::new(),
+        loops_seen: HashSet::new(),
         stats: AgentStats { agent: args.agent, injected: args.inject.len() as u64, ..AgentStats::default() },
         injected,
     };

@@ -65,6 +65,9 @@ pub struct AgentStats {
     pub replies: Vec<ReplyRecord>,
     /// Replies that did not decode (or, with a key, were not signed by the broker).
     pub bad_replies: u64,
+    /// Loop replies received again (a replay, or a resend): counted, not recorded twice.
+    #[serde(default)]
+    pub duplicate_replies: u64,
     /// The link used (`iceoryx2` or `zenoh`).
     pub link: String,
     /// What the link carried: payload bytes, every resend and reply included.

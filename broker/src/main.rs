@@ -119,7 +119,9 @@ fn main() -> Result<()> {
         };
         let zenoh = ZenohBroker::listen(&zs)?;
         tracing::info!(endpoints = ?args.zenoh_listen, prefix = %args.zenoh_prefix, "listening on zenoh");
-        serve(Broker::new(DualBroker::new(ipc, zenoh), db, places, loop_log)?, keyring, &args)
+        let ring = keyring.clone().context("--zenoh-listen needs --keys")?;
+        let link = DualBroker::new(ipc, zenoh).routing_by(ring);
+        serve(Broker::new(link, db, places, loop_log)?, keyring, &args)
     }
 }
 

@@ -6,7 +6,7 @@ use std::io::Write;
 use std::time::{Duration, Instant};
 
 use findernet::codec::reply::KeyframeId;
-use findernet::codec::seal::{Keyring, is_sealed};
+use findernet::codec::seal::{Direction, Keyring, is_sealed};
 use findernet::codec::{Ack, AckStatus, CodecError, Keyframe};
 use findernet::link::{BrokerLink, LinkError, Traffic};
 use serde::Serialize;
@@ -195,15 +195,19 @@ impl<L: BrokerLink> Broker<L> {
         let mut last = Instant::now();
         loop {
             let mut batch: Vec<(Instant, Vec<u8>)> = Vec::new();
-            match self
+            let stopping = match self
                 .link
                 .receive_keyframes(Duration::from_millis(100), &mut |m| batch.push((Instant::now(), m.to_vec())))
             {
-                Ok(_) => {}
-                Err(LinkError::Stopped) => break,
+                Ok(_) => false,
+                Err(LinkError::Stopped) => true,
                 Err(e) => return Err(e.into()),
-            }
+            };
+            // What was taken before a stop request is handled (and acknowledged) first.
             self.handle_batch(batch)?;
+            if stopping {
+                break;
+            }
             if last.elapsed() >= tick {
                 on_tick(&self.stats());
                 last = Instant::now();
@@ -321,7 +325,7 @@ impl<L: BrokerLink> Broker<L> {
         match &self.keyring {
             None => self.link.send_reply(agent, bytes),
             Some(ring) => match ring.get(agent) {
-                Some(key) => self.link.send_reply(agent, &key.seal(bytes)),
+                Some(key) => self.link.send_reply(agent, &key.seal(Direction::ToAgent, bytes)),
                 None => Err(LinkError::NoReceiver(format!("agent {agent} (no key in the keyring)"))),
             },
         }

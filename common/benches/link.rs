@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use burn::prelude::*;
 use findernet::cloud::read_cloud;
 use findernet::codec::reply::KeyframeId;
-use findernet::codec::seal::AgentKey;
+use findernet::codec::seal::{AgentKey, Direction};
 use findernet::codec::{Ack, AckStatus};
 use findernet::link::ipc::{IpcAgent, IpcBroker, IpcSettings};
 use findernet::link::zenoh::{ZenohAgent, ZenohBroker, ZenohSettings};
@@ -154,7 +154,7 @@ fn main() {
     let model = findernet::model::weights::embedded(&device).expect("shipped model");
     let cloud = read_cloud(&support::kitti_sample("000094.bin")).expect("real scan").cloud;
     let encoded = keyframe_of(&model, &cloud, DEFAULT_BITS, &device).expect("ground plane").0.encoded();
-    let signed = AgentKey::generate(0).seal(&encoded.to_vec());
+    let signed = AgentKey::generate(0).seal(Direction::ToBroker, &encoded.to_vec());
     let len = encoded.len();
 
     // 1. Delivery, one thread.

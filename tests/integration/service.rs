@@ -174,6 +174,29 @@ fn restarted_broker_reloads_its_places() {
     assert_eq!(s1["replies"].as_array().unwrap().len(), 1, "{s1}");
 }
 
+/// Signals that ask for no stop (SIGCONT, SIGTSTP, SIGUSR1: a shell's job control, a
+/// profiler, a user) end the broker's waits early but do not stop it: it keeps serving, and
+/// SIGTERM still stops it cleanly.
+#[test]
+fn harmless_signals_do_not_stop_the_broker() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = format!("fnsg_{}_", std::process::id());
+    let data = dataset(&d.join("a0"), &[94]);
+    let mut broker = Broker::start(d, &prefix);
+    let pid = broker.child.id().to_string();
+    for _ in 0..3 {
+        for signal in ["-CONT", "-TSTP", "-USR1"] {
+            Command::new("kill").args([signal, &pid]).status().unwrap();
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    assert!(broker.child.try_wait().unwrap().is_none(), "a harmless signal stopped the broker");
+    let s = agent(d, 0, &data, &prefix, "0.5", &[]);
+    assert_eq!(s["acknowledged"]["stored"], 1, "{s}");
+    assert_eq!(broker.stop(d)["stored"], 1);
+}
+
 /// `findernet-sim swarm` end to end on a short flight of two quadrotors: every keyframe is
 /// stored, none is lost, and the report has every key the issue asks for.
 #[test]

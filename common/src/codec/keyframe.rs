@@ -338,7 +338,8 @@ mod tests {
             k.agent = agent;
             let bytes = k.encode();
             assert_eq!(peek_agent(&bytes), Some(agent));
-            let sealed = crate::codec::seal::AgentKey::generate(agent).seal(&bytes);
+            let sealed =
+                crate::codec::seal::AgentKey::generate(agent).seal(crate::codec::seal::Direction::ToBroker, &bytes);
             assert_eq!(crate::codec::message_agent(&sealed), Some(agent));
             assert_eq!(crate::codec::message_agent(&bytes), Some(agent));
         }

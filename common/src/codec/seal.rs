@@ -5,13 +5,16 @@
 //! envelope in front of the message, carrying the agent's number and a tag, HMAC-SHA256
 //! over the envelope's head and the message, truncated to 128 bits (RFC 2104 section 5).
 //! The broker seals its replies to an agent with that agent's key, so an agent knows they
-//! come from the broker. Tags are compared in constant time.
+//! come from the broker. The tag also covers the message's [`Direction`] (not sent: both
+//! ends know it), so an agent's own keyframe sent back to it is no reply, and a reply is no
+//! keyframe. Tags are compared in constant time.
 //!
 //! Envelope (25 bytes, then the message): `FNSG`, version [`SEAL_VERSION`], agent (u32
 //! little-endian), tag (16 bytes). The tag covers magic, version, agent and the whole
 //! message, so neither the sender's number nor a byte of the message can change unnoticed.
-//! A replayed message verifies, and is a duplicate to the broker (keyframes are unique by
-//! agent and number).
+//! A replayed message verifies: to the broker it is a duplicate (keyframes are unique by
+//! agent and number), to an agent a reply it already has (replies are unique by query and
+//! match).
 //!
 //! Key files are text, one credential per line: the agent's number and its key as 64 hex
 //! digits; `#` starts a comment. An agent's file has its one line, the broker's has one per
@@ -26,8 +29,8 @@ use sha2::Sha256;
 
 /// First bytes of a sealed message.
 pub const MAGIC: &[u8; 4] = b"FNSG";
-/// Version of the envelope this build writes and reads.
-pub const SEAL_VERSION: u8 = 1;
+/// Version of the envelope this build writes and reads (2: the tag covers the direction).
+pub const SEAL_VERSION: u8 = 2;
 /// Bytes of the (truncated) tag.
 pub const TAG_BYTES: usize = 16;
 /// Bytes of the envelope in front of the message.
@@ -39,6 +42,25 @@ pub const KEY_BYTES: usize = 32;
 const HEAD: usize = 4 + 1 + 4;
 
 type HmacSha256 = Hmac<Sha256>;
+
+/// Which way a sealed message travels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Direction {
+    /// A keyframe, agent to broker.
+    ToBroker,
+    /// A reply, broker to agent.
+    ToAgent,
+}
+
+impl Direction {
+    /// The byte the tag covers first.
+    fn label(self) -> u8 {
+        match self {
+            Direction::ToBroker => b'B',
+            Direction::ToAgent => b'A',
+        }
+    }
+}
 
 /// Why a sealed message was not accepted.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -142,40 +164,41 @@ impl AgentKey {
         self.agent
     }
 
-    fn mac(&self, head: &[u8], message: &[u8]) -> HmacSha256 {
+    fn mac(&self, direction: Direction, head: &[u8], message: &[u8]) -> HmacSha256 {
         let mut mac = HmacSha256::new_from_slice(&self.key).expect("HMAC takes keys of any length");
+        mac.update(&[direction.label()]);
         mac.update(head);
         mac.update(message);
         mac
     }
 
-    /// Seal in place: `out` is the envelope's [`SEAL_BYTES`] followed by the message, which
-    /// is already written; the envelope is filled in.
-    pub fn seal_in_place(&self, out: &mut [u8]) {
+    /// Seal in place for `direction`: `out` is the envelope's [`SEAL_BYTES`] followed by the
+    /// message, which is already written; the envelope is filled in.
+    pub fn seal_in_place(&self, direction: Direction, out: &mut [u8]) {
         assert!(out.len() >= SEAL_BYTES, "room for the envelope");
         let (envelope, message) = out.split_at_mut(SEAL_BYTES);
         envelope[..4].copy_from_slice(MAGIC);
         envelope[4] = SEAL_VERSION;
         envelope[5..HEAD].copy_from_slice(&self.agent.to_le_bytes());
-        let tag = self.mac(&envelope[..HEAD], message).finalize().into_bytes();
+        let tag = self.mac(direction, &envelope[..HEAD], message).finalize().into_bytes();
         envelope[HEAD..].copy_from_slice(&tag[..TAG_BYTES]);
     }
 
-    /// `message` sealed, as a new vector.
-    pub fn seal(&self, message: &[u8]) -> Vec<u8> {
+    /// `message` sealed for `direction`, as a new vector.
+    pub fn seal(&self, direction: Direction, message: &[u8]) -> Vec<u8> {
         let mut out = vec![0; SEAL_BYTES + message.len()];
         out[SEAL_BYTES..].copy_from_slice(message);
-        self.seal_in_place(&mut out);
+        self.seal_in_place(direction, &mut out);
         out
     }
 
-    /// The message inside `bytes`, if they are sealed by this key.
-    pub fn open<'a>(&self, bytes: &'a [u8]) -> Result<&'a [u8], SealError> {
+    /// The message inside `bytes`, if they are sealed by this key for `direction`.
+    pub fn open<'a>(&self, direction: Direction, bytes: &'a [u8]) -> Result<&'a [u8], SealError> {
         let agent = check_envelope(bytes)?;
         if agent != self.agent {
             return Err(SealError::UnknownAgent(agent));
         }
-        self.mac(&bytes[..HEAD], &bytes[SEAL_BYTES..])
+        self.mac(direction, &bytes[..HEAD], &bytes[SEAL_BYTES..])
             .verify_truncated_left(&bytes[HEAD..SEAL_BYTES])
             .map_err(|_| SealError::BadSignature(agent))?;
         Ok(&bytes[SEAL_BYTES..])
@@ -250,11 +273,12 @@ impl Keyring {
         self.keys.values()
     }
 
-    /// The sending agent and the message inside `bytes`, if an agent of the ring sealed it.
+    /// The sending agent and the keyframe message inside `bytes`, if an agent of the ring
+    /// sealed it for the broker.
     pub fn open<'a>(&self, bytes: &'a [u8]) -> Result<(u32, &'a [u8]), SealError> {
         let agent = check_envelope(bytes)?;
         let key = self.keys.get(&agent).ok_or(SealError::UnknownAgent(agent))?;
-        Ok((agent, key.open(bytes)?))
+        Ok((agent, key.open(Direction::ToBroker, bytes)?))
     }
 
     /// Parse key file text.
@@ -300,15 +324,28 @@ impl Keyring {
         s
     }
 
-    /// Write a key file readable by its owner only.
+    /// Write a key file readable by its owner only: written to a new file beside it, then
+    /// renamed over it, so a failure midway leaves the old file whole, and an old file's
+    /// looser permissions are not kept.
     pub fn save(&self, path: &Path) -> Result<(), KeyFileError> {
         use std::io::Write;
         use std::os::unix::fs::OpenOptionsExt;
         let io = |source| KeyFileError::Io { path: path.to_owned(), source };
-        let mut f =
-            std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(path).map_err(io)?;
-        f.write_all(self.to_text().as_bytes()).map_err(io)?;
-        f.sync_all().map_err(io)
+        let name = path.file_name().ok_or_else(|| io(std::io::Error::other("not a file name")))?;
+        let mut temp_name = std::ffi::OsString::from(".");
+        temp_name.push(name);
+        temp_name.push(format!(".{}.tmp", std::process::id()));
+        let temp = path.with_file_name(temp_name);
+        let written = (|| {
+            let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&temp)?;
+            f.write_all(self.to_text().as_bytes())?;
+            f.sync_all()?;
+            std::fs::rename(&temp, path)
+        })();
+        if written.is_err() {
+            let _ = std::fs::remove_file(&temp);
+        }
+        written.map_err(io)
     }
 }
 
@@ -320,22 +357,36 @@ mod tests {
     fn sealed_message_opens_with_the_agents_key_only() {
         let ring = Keyring::generate([1, 2]);
         let msg = b"a keyframe".to_vec();
-        let sealed = ring.get(1).unwrap().seal(&msg);
+        let sealed = ring.get(1).unwrap().seal(Direction::ToBroker, &msg);
         assert_eq!(sealed.len(), msg.len() + SEAL_BYTES);
         assert_eq!(ring.open(&sealed), Ok((1, &msg[..])));
         // Another agent's key does not open it, nor does a stranger's.
-        assert_eq!(ring.get(2).unwrap().open(&sealed), Err(SealError::UnknownAgent(1)));
+        assert_eq!(ring.get(2).unwrap().open(Direction::ToBroker, &sealed), Err(SealError::UnknownAgent(1)));
         let stranger = AgentKey::generate(1);
-        assert_eq!(stranger.open(&sealed), Err(SealError::BadSignature(1)));
+        assert_eq!(stranger.open(Direction::ToBroker, &sealed), Err(SealError::BadSignature(1)));
         assert_eq!(Keyring::new([stranger]).open(&sealed), Err(SealError::BadSignature(1)));
         assert_eq!(Keyring::generate([3]).open(&sealed), Err(SealError::UnknownAgent(1)));
+    }
+
+    /// A keyframe does not open as a reply, nor a reply as a keyframe: an agent's own
+    /// message echoed back to it, or a reply sent to the broker, is refused.
+    #[test]
+    fn the_direction_is_part_of_the_seal() {
+        let key = AgentKey::generate(4);
+        let ring = Keyring::new([key.clone()]);
+        let keyframe = key.seal(Direction::ToBroker, b"keyframe");
+        let reply = key.seal(Direction::ToAgent, b"reply");
+        assert_eq!(key.open(Direction::ToAgent, &keyframe), Err(SealError::BadSignature(4)));
+        assert_eq!(ring.open(&reply), Err(SealError::BadSignature(4)));
+        assert_eq!(key.open(Direction::ToAgent, &reply), Ok(&b"reply"[..]));
+        assert_eq!(ring.open(&keyframe), Ok((4, &b"keyframe"[..])));
     }
 
     #[test]
     fn every_changed_byte_breaks_the_seal() {
         let key = AgentKey::generate(7);
         let ring = Keyring::new([key.clone(), AgentKey::generate(8)]);
-        let sealed = key.seal(b"0123456789");
+        let sealed = key.seal(Direction::ToBroker, b"0123456789");
         for i in 0..sealed.len() {
             let mut bad = sealed.clone();
             bad[i] ^= 0x01;
@@ -352,7 +403,7 @@ mod tests {
         let ring = Keyring::generate([1]);
         assert_eq!(ring.open(b"FNKF...."), Err(SealError::Unsigned));
         assert_eq!(ring.open(b"FNSG\x01\x01\x00"), Err(SealError::TooShort(7)));
-        let mut sealed = ring.get(1).unwrap().seal(b"x");
+        let mut sealed = ring.get(1).unwrap().seal(Direction::ToBroker, b"x");
         sealed[4] = 9;
         assert_eq!(ring.open(&sealed), Err(SealError::Version { found: 9 }));
         assert_eq!(SealError::Unsigned.reason(), "unsigned");
@@ -367,6 +418,14 @@ mod tests {
         assert_eq!(Keyring::load(&path).unwrap(), ring);
         use std::os::unix::fs::PermissionsExt;
         assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
+        // Saved over a world-readable file: the new one is the owner's only, and no
+        // temporary file is left beside it.
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let again = Keyring::generate([5, 6]);
+        again.save(&path).unwrap();
+        assert_eq!(Keyring::load(&path).unwrap(), again);
+        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
         let one = dir.path().join("agent1.key");
         Keyring::new([ring.get(1).unwrap().clone()]).save(&one).unwrap();
         assert_eq!(&AgentKey::load(&one).unwrap(), ring.get(1).unwrap());

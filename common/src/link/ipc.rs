@@ -20,8 +20,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use super::stop::StopFlag;
-use super::{AgentLink, BrokerLink, LinkError, Traffic};
+use super::{AgentLink, BrokerLink, LinkError, MAX_BATCH, Traffic};
 use crate::codec::MAX_MESSAGE_BYTES;
+use crate::codec::seal::SEAL_BYTES;
 
 /// Sizes and names of the shared-memory link.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,13 +33,13 @@ pub struct IpcSettings {
     pub max_agents: usize,
     /// Messages a subscriber queue holds before its publisher waits.
     pub queue: usize,
-    /// Largest message (bytes).
+    /// Largest message (bytes); by default the largest keyframe with its signature envelope.
     pub max_message: usize,
 }
 
 impl Default for IpcSettings {
     fn default() -> Self {
-        Self { prefix: "findernet_".into(), max_agents: 64, queue: 64, max_message: MAX_MESSAGE_BYTES }
+        Self { prefix: "findernet_".into(), max_agents: 64, queue: 64, max_message: MAX_MESSAGE_BYTES + SEAL_BYTES }
     }
 }
 
@@ -177,29 +178,31 @@ fn drain(
     let mut n = take_all(sub, traffic, on_message)?;
     if n == 0 && timeout.is_zero() {
         // No wait at all (a timed wait of zero would block without end).
-        listener.try_wait(|_| {}).map_err(wait_error)?;
+        waited(stop, listener.try_wait(|_| {}))?;
     } else if n == 0 {
         // A wait shorter than a millisecond would be rounded down to zero.
         let timeout = timeout.max(Duration::from_millis(1));
-        if let Err(e) = listener.timed_wait(|_| {}, timeout).map_err(wait_error) {
-            if matches!(e, LinkError::Stopped) {
-                stop.set();
-            }
-            return Err(e);
-        }
+        waited(stop, listener.timed_wait(|_| {}, timeout))?;
         n = take_all(sub, traffic, on_message)?;
     } else {
         // Consume the events of the samples just taken, or the next wait returns at once.
-        listener.try_wait(|_| {}).map_err(wait_error)?;
+        waited(stop, listener.try_wait(|_| {}))?;
     }
     Ok(n)
 }
 
-/// A signal during a wait is a stop request; anything else a receive failure.
-fn wait_error(e: iceoryx2::port::listener::ListenerWaitError) -> LinkError {
-    match e {
-        iceoryx2::port::listener::ListenerWaitError::InterruptSignal => LinkError::Stopped,
-        e => LinkError::Receive(format!("wait: {e}")),
+/// The end of a wait: a signal that ended it is a stop when a stop was requested, and
+/// nothing otherwise (SIGCONT, SIGTSTP, ... also end waits); anything else failed.
+fn waited(
+    stop: &mut StopFlag,
+    result: Result<u64, iceoryx2::port::listener::ListenerWaitError>,
+) -> Result<(), LinkError> {
+    use iceoryx2::port::listener::ListenerWaitError;
+    match result {
+        Ok(_) => Ok(()),
+        Err(ListenerWaitError::InterruptSignal) if stop.interrupted() => Err(LinkError::Stopped),
+        Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(LinkError::Receive(format!("wait: {e}"))),
     }
 }
 
@@ -209,7 +212,9 @@ fn take_all(
     on_message: &mut dyn FnMut(&[u8]),
 ) -> Result<usize, LinkError> {
     let mut n = 0;
-    while let Some(sample) = sub.receive().map_err(|e| LinkError::Receive(e.to_string()))? {
+    while n < MAX_BATCH
+        && let Some(sample) = sub.receive().map_err(|e| LinkError::Receive(e.to_string()))?
+    {
         traffic.received(sample.payload().len());
         on_message(sample.payload());
         n += 1;

@@ -15,6 +15,10 @@ pub mod zenoh;
 
 use std::time::Duration;
 
+/// Most messages one receive call hands over: a sender as fast as its receiver cannot keep
+/// the receiver in one call (the rest wait for the next).
+pub const MAX_BATCH: usize = 4096;
+
 /// Why a message could not be sent or received.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {

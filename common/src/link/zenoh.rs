@@ -12,7 +12,7 @@
 //! agent (which resends what is not acknowledged). zenoh authenticates nobody here: the
 //! messages carry their own signatures ([`crate::codec::seal`]), checked by the broker.
 //! Received messages are bounded by the settings' largest message at zenoh's own receiver
-//! (a larger one closes the sender's connection).
+//! (zenoh drops a larger one).
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -24,8 +24,9 @@ use zenoh::sample::Sample;
 use zenoh::{Config, Session, Wait};
 
 use super::stop::StopFlag;
-use super::{AgentLink, BrokerLink, LinkError, Traffic};
+use super::{AgentLink, BrokerLink, LinkError, MAX_BATCH, Traffic};
 use crate::codec::MAX_MESSAGE_BYTES;
+use crate::codec::seal::SEAL_BYTES;
 
 /// Where the zenoh link listens or connects, and its limits.
 #[derive(Clone, Debug, PartialEq)]
@@ -36,7 +37,7 @@ pub struct ZenohSettings {
     pub prefix: String,
     /// Messages received and not yet handed over before zenoh's receiver waits.
     pub queue: usize,
-    /// Largest message (bytes).
+    /// Largest message (bytes); by default the largest keyframe with its signature envelope.
     pub max_message: usize,
     /// How long an agent tries to reach the broker at start (then the link fails).
     pub connect_timeout: Duration,
@@ -48,7 +49,7 @@ impl Default for ZenohSettings {
             endpoints: vec!["tcp/127.0.0.1:7447".into()],
             prefix: "findernet".into(),
             queue: 1024,
-            max_message: MAX_MESSAGE_BYTES,
+            max_message: MAX_MESSAGE_BYTES + SEAL_BYTES,
             connect_timeout: Duration::from_secs(30),
         }
     }
@@ -123,6 +124,9 @@ fn drain(
             }
             None if n > 0 || Instant::now() >= deadline => return Ok(n),
             None => {}
+        }
+        if n >= MAX_BATCH {
+            return Ok(n);
         }
     }
 }

@@ -5,6 +5,9 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use findernet::codec::seal::{AgentKey, Keyring};
 
+/// Most agents one call makes keys for.
+const MAX_AGENTS: u64 = 65_536;
+
 /// Agent numbers from `1 2 3` or `1-8` (or both).
 pub fn parse_agents(specs: &[String]) -> Result<Vec<u32>> {
     let mut agents = Vec::new();
@@ -13,9 +16,13 @@ pub fn parse_agents(specs: &[String]) -> Result<Vec<u32>> {
         let range = spec.split_once('-');
         match range {
             Some((a, b)) => {
-                let (a, b): (u32, u32) = (a.parse()?, b.parse()?);
+                let number = |n: &str| n.trim().parse::<u32>().with_context(|| format!("agent range {spec:?}: {n:?}"));
+                let (a, b) = (number(a)?, number(b)?);
                 if a > b {
                     bail!("agent range {spec} is empty");
+                }
+                if u64::from(b - a) + 1 + agents.len() as u64 > MAX_AGENTS {
+                    bail!("agent range {spec} holds {} agents; at most {MAX_AGENTS} at once", u64::from(b - a) + 1);
                 }
                 agents.extend(a..=b);
             }
@@ -53,4 +60,25 @@ pub fn run(specs: &[String], out: &Path, add: bool) -> Result<()> {
     ring.save(&ring_path)?;
     println!("{} agent key files and the keyring {} ({} agents)", agents.len(), ring_path.display(), ring.len());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn specs(s: &[&str]) -> Vec<String> {
+        s.iter().map(|x| x.to_string()).collect()
+    }
+
+    #[test]
+    fn agents_come_from_lists_and_ranges() {
+        assert_eq!(parse_agents(&specs(&["3", "1-2", "2"])).unwrap(), vec![1, 2, 3]);
+        assert!(parse_agents(&specs(&["4-2"])).unwrap_err().to_string().contains("empty"));
+        let err = parse_agents(&specs(&["1-x"])).unwrap_err().to_string();
+        assert!(err.contains("1-x"), "{err}");
+        // A range of four billion agents is refused, not allocated.
+        let err = parse_agents(&specs(&["0-4294967295"])).unwrap_err().to_string();
+        assert!(err.contains("at most"), "{err}");
+        assert_eq!(parse_agents(&specs(&["1-65536"])).unwrap().len(), 65_536);
+    }
 }
