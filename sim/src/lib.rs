@@ -19,9 +19,11 @@
 pub mod accounting;
 pub mod hosts;
 pub mod lidar;
+pub mod odometry;
 pub mod procs;
 pub mod render;
 pub mod sequence;
+pub mod sim2real;
 pub mod soak;
 pub mod swarm;
 pub mod trajectory;

@@ -9,7 +9,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use findernet::cloud::{PoseFile, read_kitti_calib_tr, read_kitti_poses, velo_poses_from_cam};
 use findernet_sim::hosts::Hosts;
 use findernet_sim::render::render_world;
-use findernet_sim::sequence::{LUF_AGENTS, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf};
+use findernet_sim::sequence::{
+    FACTORS, LUF_AGENTS, Realism, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf, luf_with,
+    with_sensor,
+};
 use findernet_sim::soak::{self, Chaos, SoakConfig};
 use findernet_sim::swarm::{SwarmConfig, SwarmLink, generate_datasets, report, run_processes};
 use findernet_sim::writer::write_kitti_layout;
@@ -32,45 +35,28 @@ enum Preset {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Write a sequence in KITTI layout (velodyne/NNNNNN.bin, poses.txt, times.txt, meta.json).
-    Generate {
-        /// Kind of sequence.
-        #[arg(long, value_enum, default_value = "luf")]
-        preset: Preset,
-        /// LUF-like sequence number: 1-3 are for training, 4 is the test sequence.
-        #[arg(long, default_value_t = 4)]
-        seq: u32,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Write only the first K frames.
-        #[arg(long)]
-        frames: Option<usize>,
-        /// Which quadrotor of the world (0-3; their routes cross).
-        #[arg(long, default_value_t = 0)]
-        agent: usize,
-        /// Sensor preset to use instead of the preset's own (os0-64, os1-64, hdl64).
-        #[arg(long)]
-        sensor: Option<String>,
-        /// kitti: the poses file to follow (12 or 13 columns).
-        #[arg(long)]
-        poses: Option<PathBuf>,
-        /// kitti: calibration with Tr (velodyne to camera); given, --poses are camera poses.
-        #[arg(long)]
-        calib: Option<PathBuf>,
-        /// kitti: the KITTI sequence number, to pick Tr from a multi-sequence calibration file.
-        #[arg(long)]
-        kitti_seq: Option<u32>,
-        /// kitti: follow every N-th recorded pose.
-        #[arg(long, default_value_t = 1)]
-        stride: usize,
-        /// kitti: world seed.
-        #[arg(long, default_value_t = 0x5EED_00C0)]
-        seed: u64,
-        /// Print the summary as JSON.
+    /// The sim-to-real check: statistics of simulated scans (a KITTI-layout folder) next to
+    /// those of real scans of the same sensor (returns per ring, DEM occupancy and heights,
+    /// ranges, ground-plane residual), as a markdown table or JSON.
+    Sim2real {
+        /// Real scans (any readable format), in groups: `--real NAME=FILE,FILE,...` (repeatable).
+        #[arg(long = "real", required = true)]
+        real: Vec<String>,
+        /// Simulated sequence folders, `--sim NAME=DIR` (repeatable).
+        #[arg(long = "sim", required = true)]
+        sim: Vec<String>,
+        /// Frames of the simulated sequences to use (comma separated; all by default).
+        #[arg(long, value_delimiter = ',')]
+        frames: Vec<usize>,
+        /// The sensor's beam elevations come from this preset (os0-64, os1-64, hdl64).
+        #[arg(long, default_value = "hdl64")]
+        sensor: String,
+        /// Print JSON.
         #[arg(long)]
         json: bool,
     },
+    /// Write a sequence in KITTI layout (velodyne/NNNNNN.bin, poses.txt, times.txt, meta.json).
+    Generate(GenerateArgs),
     /// Run a swarm: generate one world with N quadrotors, start the broker and one agent
     /// process per quadrotor, over iceoryx2 shared memory on this machine or over zenoh
     /// (signed messages) between network namespaces, and report bytes on the wire, loops
@@ -79,7 +65,7 @@ enum Command {
         /// Quadrotors (agent processes), 1-4.
         #[arg(long, default_value_t = 4)]
         agents: usize,
-        /// LUF-like world (sequence number 1-4; 4 is the test world).
+        /// LUF-like world (sequence number 1-5; 4 is the test world, 5 the development world).
         #[arg(long, default_value_t = 4)]
         seq: u32,
         /// Seconds of keyframes each agent publishes.
@@ -203,36 +189,143 @@ enum Command {
     },
 }
 
+/// `findernet-sim generate`.
+#[derive(clap::Args)]
+struct GenerateArgs {
+    /// Kind of sequence.
+    #[arg(long, value_enum, default_value = "luf")]
+    preset: Preset,
+    /// LUF-like sequence number: 1-3 are for training, 5 is the development world (every
+    /// default is chosen there), 4 is the test world.
+    #[arg(long, default_value_t = 4)]
+    seq: u32,
+    /// Turn a realism factor off (repeatable): geometry, dynamics, aliasing, sensor,
+    /// motion; `--without all` gives the first round's worlds.
+    #[arg(long = "without")]
+    without: Vec<String>,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Write only the first K frames.
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Which quadrotor of the world (0-3; their routes cross).
+    #[arg(long, default_value_t = 0)]
+    agent: usize,
+    /// Sensor preset to use instead of the preset's own (os0-64, os1-64, hdl64).
+    #[arg(long)]
+    sensor: Option<String>,
+    /// kitti: the poses file to follow (12 or 13 columns).
+    #[arg(long)]
+    poses: Option<PathBuf>,
+    /// kitti: calibration with Tr (velodyne to camera); given, --poses are camera poses.
+    #[arg(long)]
+    calib: Option<PathBuf>,
+    /// kitti: the KITTI sequence number, to pick Tr from a multi-sequence calibration file.
+    #[arg(long)]
+    kitti_seq: Option<u32>,
+    /// kitti: follow every N-th recorded pose.
+    #[arg(long, default_value_t = 1)]
+    stride: usize,
+    /// kitti: world seed.
+    #[arg(long, default_value_t = 0x5EED_00C0)]
+    seed: u64,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Run `findernet-sim generate`.
+fn generate_cmd(args: GenerateArgs) -> Result<()> {
+    let GenerateArgs { preset, seq, without, out, frames, agent, sensor, poses, calib, kitti_seq, stride, seed, json } =
+        args;
+    let realism = realism_without(&without)?;
+    let (mut spec, recorded) = match preset {
+        Preset::Luf => {
+            if agent >= LUF_AGENTS {
+                bail!("--agent {agent}: a LUF-like world has quadrotors 0..{}", LUF_AGENTS - 1);
+            }
+            (luf_with(seq, realism).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 5"))?, None)
+        }
+        Preset::Kitti => {
+            let path = poses.context("--preset kitti needs --poses FILE")?;
+            let mut file = read_kitti_poses(&path)?;
+            if let Some(calib) = &calib {
+                file.poses = velo_poses_from_cam(&file.poses, &read_kitti_calib_tr(calib, kitti_seq)?);
+            }
+            let spec = ground_vehicle(&file.poses, &path.display().to_string(), stride, seed, realism);
+            (spec, Some(file))
+        }
+    };
+    if let Some(name) = sensor {
+        spec = with_sensor(spec, &name)
+            .with_context(|| format!("--sensor {name}: presets are {:?}", findernet_sim::lidar::PRESETS))?;
+    }
+    generate(&spec, agent, &out, frames, recorded, json)
+}
+
+/// Every realism factor on except those named (`all` turns every one off).
+fn realism_without(names: &[String]) -> Result<Realism> {
+    let mut r = Realism::all();
+    for n in names {
+        r = if n == "all" {
+            Realism::none()
+        } else {
+            r.without(n).with_context(|| format!("--without {n}: the factors are {FACTORS:?} (or all)"))?
+        };
+    }
+    Ok(r)
+}
+
+/// `NAME=VALUE` of a command-line group.
+fn named(arg: &str) -> Result<(&str, &str)> {
+    arg.split_once('=').with_context(|| format!("'{arg}': expected NAME=VALUE"))
+}
+
+/// Run `findernet-sim sim2real`.
+fn sim2real(real: &[String], sim: &[String], frames: &[usize], sensor: &str, json: bool) -> Result<()> {
+    use findernet_sim::sim2real::{mean, scan_stats};
+    let lidar = findernet_sim::lidar::LidarConfig::preset(sensor)
+        .with_context(|| format!("--sensor {sensor}: presets are {:?}", findernet_sim::lidar::PRESETS))?;
+    let mut sets = Vec::new();
+    for group in real {
+        let (name, files) = named(group)?;
+        let stats = files
+            .split(',')
+            .map(|f| {
+                Ok(scan_stats(&findernet::cloud::read_cloud(std::path::Path::new(f))?.cloud, &lidar.elevations_deg))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        sets.push((name.to_owned(), mean(&stats)));
+    }
+    for group in sim {
+        let (name, dir) = named(group)?;
+        let seq = findernet::dataset::Sequence::open(std::path::Path::new(dir))?;
+        let ids: Vec<usize> = if frames.is_empty() { (0..seq.len()).collect() } else { frames.to_vec() };
+        let stats = ids
+            .iter()
+            .map(|&i| Ok(scan_stats(&seq.read_scan(i)?.cloud, &lidar.elevations_deg)))
+            .collect::<Result<Vec<_>>>()?;
+        sets.push((name.to_owned(), mean(&stats)));
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&sets)?);
+    } else {
+        let refs: Vec<(&str, &findernet_sim::sim2real::MeanStats)> =
+            sets.iter().map(|(n, s)| (n.as_str(), s)).collect();
+        print!("{}", findernet_sim::sim2real::markdown(&refs));
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Generate { preset, seq, out, frames, agent, sensor, poses, calib, kitti_seq, stride, seed, json } => {
-            let (mut spec, recorded) = match preset {
-                Preset::Luf => {
-                    if agent >= LUF_AGENTS {
-                        bail!("--agent {agent}: a LUF-like world has quadrotors 0..{}", LUF_AGENTS - 1);
-                    }
-                    (luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 4"))?, None)
-                }
-                Preset::Kitti => {
-                    let path = poses.context("--preset kitti needs --poses FILE")?;
-                    let mut file = read_kitti_poses(&path)?;
-                    if let Some(calib) = &calib {
-                        file.poses = velo_poses_from_cam(&file.poses, &read_kitti_calib_tr(calib, kitti_seq)?);
-                    }
-                    let spec = ground_vehicle(&file.poses, &path.display().to_string(), stride, seed);
-                    (spec, Some(file))
-                }
-            };
-            if let Some(name) = sensor {
-                spec.lidar = findernet_sim::lidar::LidarConfig::preset(&name)
-                    .with_context(|| format!("--sensor {name}: presets are {:?}", findernet_sim::lidar::PRESETS))?;
-            }
-            generate(&spec, agent, &out, frames, recorded, json)
-        }
+        Command::Sim2real { real, sim, frames, sensor, json } => sim2real(&real, &sim, &frames, &sensor, json),
+        Command::Generate(args) => generate_cmd(args),
         Command::Swarm {
             agents,
             seq,
@@ -307,7 +400,7 @@ fn main() -> Result<()> {
             soak::rogue::run(&prefix, rate, until_unix_ms, shape, stats.as_deref())
         }
         Command::World { seq, output, mpp } => {
-            let spec = luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 4"))?;
+            let spec = luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 5"))?;
             let world = build_world(&spec)?;
             let routes: Vec<Vec<[f32; 2]>> = (0..LUF_AGENTS)
                 .map(|a| {
@@ -365,6 +458,9 @@ fn generate(
         "revisit_frames": stats.revisit_frames,
         "revisit_opposite_heading": stats.opposite_heading,
         "revisit_opposite_fraction": stats.opposite_heading as f64 / stats.revisit_frames.max(1) as f64,
+        "revisit_offset_over_2m": stats.offset_over_2m,
+        "revisit_altitude_over_5m": stats.altitude_over_5m,
+        "pairs_4_to_10m": stats.pairs_4_to_10m,
     });
     if json {
         println!("{summary}");

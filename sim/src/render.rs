@@ -43,8 +43,8 @@ pub fn render_world(
                 let t = ((o.top() - o.base) / 35.0).clamp(0.0, 1.0);
                 Rgb([(230.0 - 90.0 * t) as u8, (200.0 - 150.0 * t) as u8, (170.0 - 130.0 * t) as u8])
             }
-            ObjectKind::Tree => Rgb([30, 120, 40]),
-            ObjectKind::Pole => Rgb([0, 0, 0]),
+            ObjectKind::Tree | ObjectKind::Bush | ObjectKind::Hedge => Rgb([30, 120, 40]),
+            ObjectKind::Pole | ObjectKind::Pedestrian => Rgb([0, 0, 0]),
             ObjectKind::Wall => Rgb([120, 80, 40]),
             ObjectKind::Car => Rgb([40, 110, 200]),
         };

@@ -19,21 +19,54 @@ pub struct FlightConfig {
     pub yaw_swing_deg: f32,
     /// Largest sideways offset from the road centreline (metres).
     pub lateral_swing: f32,
+    /// Wavelengths of the sideways offset along the path (metres, shortest and longest): a
+    /// long wavelength holds a lane for a street, so a later pass flies another lane.
+    #[serde(default = "lateral_wavelengths")]
+    pub lateral_wavelength: (f32, f32),
+    /// Wavelengths of the altitude along the path (metres).
+    #[serde(default = "altitude_wavelengths")]
+    pub altitude_wavelength: (f32, f32),
     /// Ground speed (m/s); sets the timestamps.
     pub speed: f32,
     /// Distance flown between scans (metres).
     pub frame_spacing: f32,
 }
 
+fn lateral_wavelengths() -> (f32, f32) {
+    (40.0, 90.0)
+}
+
+fn altitude_wavelengths() -> (f32, f32) {
+    (60.0, 140.0)
+}
+
 impl Default for FlightConfig {
+    /// The first round's flight: low (2.5-6.5 m) and near the centreline (0.8 m).
     fn default() -> Self {
         Self {
             altitude: (2.5, 6.5),
             max_tilt_deg: 32.0,
             yaw_swing_deg: 120.0,
             lateral_swing: 0.8,
+            lateral_wavelength: lateral_wavelengths(),
+            altitude_wavelength: altitude_wavelengths(),
             speed: 5.0,
             frame_spacing: 1.0,
+        }
+    }
+}
+
+impl FlightConfig {
+    /// Revisits as real flights have them: from 3 to 40 m above the ground, the altitude
+    /// changing over a few hundred metres (a later pass flies higher or lower), and anywhere
+    /// across the street (+-6 m from the centreline, a lane held for a street or two).
+    pub fn realistic() -> Self {
+        Self {
+            altitude: (3.0, 40.0),
+            lateral_swing: 6.0,
+            lateral_wavelength: (150.0, 300.0),
+            altitude_wavelength: (150.0, 400.0),
+            ..Self::default()
         }
     }
 }
@@ -170,8 +203,8 @@ impl Swing {
 /// all swing smoothly and independently, within the flight configuration's limits.
 pub fn fly(route: &[[f32; 2]], terrain: &Terrain, cfg: &FlightConfig, rng: &mut impl Rng) -> Vec<TimedPose> {
     let (alt, lat, yaw, roll, pitch) = (
-        Swing::new(rng, (60.0, 140.0)),
-        Swing::new(rng, (40.0, 90.0)),
+        Swing::new(rng, cfg.altitude_wavelength),
+        Swing::new(rng, cfg.lateral_wavelength),
         Swing::new(rng, (120.0, 260.0)),
         Swing::new(rng, (18.0, 40.0)),
         Swing::new(rng, (18.0, 40.0)),
@@ -198,6 +231,26 @@ pub fn fly(route: &[[f32; 2]], terrain: &Terrain, cfg: &FlightConfig, rng: &mut 
             }
         })
         .collect()
+}
+
+/// The pose `dt` seconds after `poses[k]`, interpolated between its neighbours (position
+/// linearly, rotation by slerp); beyond the first or last pose the motion of the nearest
+/// pair is extrapolated. A single pose stands still.
+pub fn pose_between(poses: &[TimedPose], k: usize, dt: f64) -> Isometry3<f64> {
+    let here = poses[k];
+    if dt == 0.0 || poses.len() < 2 {
+        return here.pose;
+    }
+    let (a, b) = if dt > 0.0 { (k.min(poses.len() - 2), k.min(poses.len() - 2) + 1) } else { (k.max(1) - 1, k.max(1)) };
+    let (pa, pb) = (poses[a], poses[b]);
+    let span = pb.time - pa.time;
+    if span <= 0.0 {
+        return here.pose;
+    }
+    let f = (here.time + dt - pa.time) / span;
+    let position = pa.pose.translation.vector + (pb.pose.translation.vector - pa.pose.translation.vector) * f;
+    let rotation = pa.pose.rotation.try_slerp(&pb.pose.rotation, f.clamp(-1.0, 2.0), 1e-9).unwrap_or(pa.pose.rotation);
+    Isometry3::from_parts(Translation3::from(position), rotation)
 }
 
 /// Ground-vehicle poses that follow recorded LiDAR poses (every `stride`-th one): x, y and

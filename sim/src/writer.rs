@@ -1,6 +1,7 @@
 //! Write a simulated sequence in KITTI odometry layout: `velodyne/NNNNNN.bin`, `poses.txt`
-//! (LiDAR pose in the world frame, 12 columns), `times.txt` and `meta.json` (seed, sensor,
-//! world and motion parameters, revisit statistics). The output is a pure function of the
+//! (the ground truth: LiDAR pose in the world frame, 12 columns), `odometry.txt` (the same
+//! trajectory as a drifting odometry would estimate it, same format), `times.txt` and
+//! `meta.json` (seed, sensor, world and motion parameters, revisit statistics, drift). The output is a pure function of the
 //! spec: the same seed gives byte-identical files.
 
 use std::path::Path;
@@ -9,9 +10,13 @@ use serde::Serialize;
 
 use findernet::cloud::{CloudError, write_kitti_bin, write_kitti_poses};
 
-use crate::lidar::{LidarConfig, scan};
+use rand::SeedableRng;
+
+use crate::lidar::{LidarConfig, scan_moving};
+use crate::odometry::{Drift, draw_drift, drifting};
 use crate::sequence::{RevisitStats, SequenceSpec, revisit_stats};
 use crate::trajectory::TimedPose;
+use crate::trajectory::pose_between;
 use crate::world::{ObjectKind, World};
 
 /// Why writing failed.
@@ -47,8 +52,10 @@ pub struct Meta<'a> {
     pub mean_points: f64,
     /// Objects in the world by kind.
     pub objects: Vec<(ObjectKind, usize)>,
-    /// Revisits (>= 50 frames apart, < 4 m).
+    /// Revisits (>= 50 frames apart, < 4 m in plan).
     pub revisits: RevisitStats,
+    /// The drift of `odometry.txt`.
+    pub odometry_drift: Drift,
 }
 
 /// Seed of the sensor noise of frame `frame` of agent `agent` in a world seeded `seed`.
@@ -76,13 +83,19 @@ pub fn write_kitti_layout(
     let dirs = lidar.directions();
     let mut points = 0usize;
     for (k, tp) in poses.iter().enumerate() {
-        let cloud = scan(world, lidar, &dirs, &tp.pose, noise_seed(spec.world.seed, agent, k));
+        let pose_at = |dt: f64| pose_between(poses, k, dt);
+        let cloud =
+            scan_moving(&world.scene_at(tp.time), lidar, &dirs, &pose_at, noise_seed(spec.world.seed, agent, k));
         points += cloud.len();
         write_kitti_bin(&velo.join(format!("{k:06}.bin")), &cloud)?;
         progress(k + 1);
     }
     let iso: Vec<_> = poses.iter().map(|p| p.pose).collect();
     write_kitti_poses(&out.join("poses.txt"), &iso, None)?;
+    let mut odo_rng =
+        rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed(spec.world.seed ^ 0x0D0, agent, usize::MAX >> 1));
+    let drift = draw_drift(&spec.odometry, &mut odo_rng);
+    write_kitti_poses(&out.join("odometry.txt"), &drifting(&iso, &drift, &spec.odometry, &mut odo_rng), None)?;
     let times: String = poses.iter().map(|p| format!("{:.6}\n", p.time)).collect();
     let times_path = out.join("times.txt");
     std::fs::write(&times_path, times).map_err(io(&times_path))?;
@@ -97,6 +110,7 @@ pub fn write_kitti_layout(
         mean_points: points as f64 / poses.len().max(1) as f64,
         objects: kinds.iter().map(|k| (*k, world.count(*k))).collect(),
         revisits: revisits.clone(),
+        odometry_drift: drift,
     };
     let meta_path = out.join("meta.json");
     let json = serde_json::to_string_pretty(&meta).expect("metadata serialises");
@@ -140,7 +154,10 @@ mod tests {
         write(c.path(), 2);
         let fa = files(a.path());
         let names: Vec<&str> = fa.iter().map(|f| f.0.as_str()).collect();
-        assert_eq!(names, ["meta.json", "poses.txt", "times.txt", "000000.bin", "000001.bin", "000002.bin"]);
+        assert_eq!(
+            names,
+            ["meta.json", "odometry.txt", "poses.txt", "times.txt", "000000.bin", "000001.bin", "000002.bin"]
+        );
         assert!(fa == files(b.path()), "same seed, same bytes");
         assert!(fa[3].1 != files(c.path())[3].1, "another world, other scans");
         let seq = findernet::dataset::Sequence::open(a.path()).unwrap();

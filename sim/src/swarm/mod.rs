@@ -14,7 +14,6 @@ use anyhow::{Context, Result, bail};
 use findernet::codec::seal::Keyring;
 
 use crate::hosts::{Counters, Hosts};
-use crate::lidar::LidarConfig;
 use crate::procs::Proc;
 use crate::sequence::{LUF_AGENTS, agent_poses, build_world, luf};
 use crate::writer::write_kitti_layout;
@@ -74,9 +73,9 @@ fn zenoh_port() -> u16 {
 /// Write each agent's scans (KITTI layout) under `out/agent_<k>`; skips a dataset that is
 /// already complete.
 pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usize)) -> Result<Vec<PathBuf>> {
-    let mut spec = luf(cfg.seq).with_context(|| format!("--seq {}: LUF-like sequences are 1 to 4", cfg.seq))?;
+    let mut spec = luf(cfg.seq).with_context(|| format!("--seq {}: LUF-like sequences are 1 to 5", cfg.seq))?;
     if let Some(name) = &cfg.sensor {
-        spec.lidar = LidarConfig::preset(name)
+        spec = crate::sequence::with_sensor(spec, name)
             .with_context(|| format!("--sensor {name}: presets are {:?}", crate::lidar::PRESETS))?;
     }
     if cfg.agents == 0 || cfg.agents > LUF_AGENTS {

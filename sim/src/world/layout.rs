@@ -1,7 +1,7 @@
 //! Town layout: roads as polylines, a distance-to-road field, and placement of objects
 //! beside the roads and inside the blocks, never on the driving corridor.
 
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 
 use super::objects::{Object, ObjectKind};
 use super::terrain::Terrain;
@@ -29,6 +29,58 @@ pub struct TownConfig {
     pub walls_per_100m: f32,
     /// Extra buildings tried inside each 100 x 100 m of area.
     pub infill_per_hectare: f32,
+    /// Share of road sides whose buildings repeat one of `templates` facades (the same
+    /// footprints and heights in the same order): perceptual aliasing.
+    #[serde(default)]
+    pub template_fraction: f32,
+    /// Distinct repeated facades.
+    #[serde(default = "three")]
+    pub templates: usize,
+    /// Bushes per 100 m of road side (in the pavement's verge and the front gardens).
+    #[serde(default)]
+    pub bushes_per_100m: f32,
+    /// Hedges per 100 m of road side.
+    #[serde(default)]
+    pub hedges_per_100m: f32,
+    /// Height of the kerb: the road surface lies this far below the pavement (metres).
+    #[serde(default)]
+    pub curb_height: f32,
+    /// Share of grid blocks left open: parks (trees only), parking lots (rows of cars) and
+    /// squares (nothing), the feature-poor places.
+    #[serde(default)]
+    pub open_block_fraction: f32,
+}
+
+fn three() -> usize {
+    3
+}
+
+/// What an open block holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OpenBlock {
+    /// Scattered trees.
+    Park,
+    /// Rows of parked cars.
+    ParkingLot,
+    /// Nothing.
+    Square,
+}
+
+impl TownConfig {
+    /// This town with the clutter of real streets (the sim-to-real check in
+    /// `docs/SIMULATOR.md`: half of a real KITTI DEM's occupied cells stand 0.5-4 m high,
+    /// against a seventh in the first round's town): bushes, hedges, twice the trees, three
+    /// times the parked cars, and 12 cm kerbs.
+    pub fn cluttered(self) -> Self {
+        Self {
+            bushes_per_100m: 40.0,
+            hedges_per_100m: 12.0,
+            trees_per_100m: self.trees_per_100m * 2.0,
+            cars_per_100m: self.cars_per_100m * 3.0,
+            curb_height: 0.12,
+            ..self
+        }
+    }
 }
 
 impl Default for TownConfig {
@@ -44,6 +96,12 @@ impl Default for TownConfig {
             cars_per_100m: 4.0,
             walls_per_100m: 2.0,
             infill_per_hectare: 6.0,
+            template_fraction: 0.0,
+            templates: 3,
+            bushes_per_100m: 0.0,
+            hedges_per_100m: 0.0,
+            curb_height: 0.0,
+            open_block_fraction: 0.0,
         }
     }
 }
@@ -171,8 +229,9 @@ impl<'a> Placer<'a> {
     }
 
     /// Line both sides of every road segment with buildings, trees, poles, walls and cars.
-    pub fn line_roads(&mut self, roads: &[Vec<[f32; 2]>], rng: &mut impl Rng) {
-        let c = self.cfg;
+    pub fn line_roads(&mut self, roads: &[Vec<[f32; 2]>], world_rng: &mut impl Rng) {
+        // This world's repeated facades (each a seed of the building draws).
+        let facades: u64 = if self.cfg.template_fraction > 0.0 { world_rng.random() } else { 0 };
         for road in roads {
             for seg in road.windows(2) {
                 let (a, b) = (seg[0], seg[1]);
@@ -181,91 +240,160 @@ impl<'a> Placer<'a> {
                     continue;
                 }
                 let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
-                let yaw = dir[1].atan2(dir[0]);
                 for side in [-1.0f32, 1.0] {
-                    let normal = [-dir[1] * side, dir[0] * side];
-                    let at =
-                        |s: f32, off: f32| [a[0] + dir[0] * s + normal[0] * off, a[1] + dir[1] * s + normal[1] * off];
-                    // Buildings on the building line.
-                    let mut s = rng.random_range(0.0..6.0);
-                    while s < len {
-                        let w = rng.random_range(3.0..8.0f32);
-                        let d = rng.random_range(3.0..7.5f32);
-                        if rng.random::<f32>() < c.building_prob {
-                            let off = c.road_half_width + c.sidewalk + rng.random_range(0.0..5.0) + d;
-                            let h = rng.random_range(c.building_height.0..c.building_height.1);
-                            let annex = (rng.random::<f32>() < 0.35).then(|| {
-                                let ah = [rng.random_range(2.0..w), rng.random_range(2.0..d)];
-                                let off = [rng.random_range(-w..w), side * rng.random_range(0.0..d)];
-                                (off, ah, rng.random_range(3.0..h.max(3.5) * 1.6))
-                            });
-                            let obj = Object {
-                                kind: ObjectKind::Building,
-                                center: at(s + w, off),
-                                half: [w, d],
-                                yaw: yaw + rng.random_range(-0.08..0.08),
-                                height: h,
-                                base: 0.0,
-                                annex,
-                            };
-                            self.try_place(obj, c.road_half_width + c.sidewalk);
-                        }
-                        s += 2.0 * w + rng.random_range(1.0..4.0);
-                    }
-                    for _ in 0..count_along(len, c.trees_per_100m, rng) {
-                        let r = rng.random_range(1.2..2.8f32);
-                        let obj = Object {
-                            kind: ObjectKind::Tree,
-                            center: at(
-                                rng.random_range(0.0..len),
-                                c.road_half_width + rng.random_range(1.0..c.sidewalk + 2.0),
-                            ),
-                            half: [r, r],
-                            yaw: 0.0,
-                            height: rng.random_range(4.0..10.0),
-                            base: 0.0,
-                            annex: None,
-                        };
-                        self.try_place(obj, c.road_half_width + 0.5);
-                    }
-                    for _ in 0..count_along(len, c.poles_per_100m, rng) {
-                        let obj = Object {
-                            kind: ObjectKind::Pole,
-                            center: at(rng.random_range(0.0..len), c.road_half_width + 0.4),
-                            half: [0.12, 0.12],
-                            yaw: 0.0,
-                            height: rng.random_range(5.0..9.0),
-                            base: 0.0,
-                            annex: None,
-                        };
-                        self.try_place(obj, c.road_half_width);
-                    }
-                    for _ in 0..count_along(len, c.walls_per_100m, rng) {
-                        let obj = Object {
-                            kind: ObjectKind::Wall,
-                            center: at(rng.random_range(0.0..len), c.road_half_width + c.sidewalk - 0.3),
-                            half: [rng.random_range(2.5..9.0), 0.15],
-                            yaw,
-                            height: rng.random_range(1.0..2.8),
-                            base: 0.0,
-                            annex: None,
-                        };
-                        self.try_place(obj, c.road_half_width + 1.0);
-                    }
-                    for _ in 0..count_along(len, c.cars_per_100m, rng) {
-                        let obj = Object {
-                            kind: ObjectKind::Car,
-                            center: at(rng.random_range(0.0..len), c.road_half_width - 1.1),
-                            half: [2.25, 0.9],
-                            yaw: yaw + rng.random_range(-0.05..0.05),
-                            height: 1.0,
-                            base: 0.0,
-                            annex: Some(([rng.random_range(-0.6..0.3), 0.0], [1.2, 0.8], rng.random_range(1.4..1.7))),
-                        };
-                        self.try_place(obj, c.corridor_half_width);
-                    }
+                    let kerb = Kerb { a, dir, normal: [-dir[1] * side, dir[0] * side], side, len };
+                    self.line_buildings(&kerb, facades, world_rng);
+                    self.line_furniture(&kerb, world_rng);
                 }
             }
+        }
+    }
+
+    /// The building line of one side of a segment: from a repeated facade, or new buildings.
+    fn line_buildings(&mut self, k: &Kerb, facades: u64, world_rng: &mut impl Rng) {
+        let c = self.cfg;
+        let template = (world_rng.random::<f32>() < c.template_fraction)
+            .then(|| world_rng.random_range(0..c.templates.max(1)) as u64);
+        let mut facade =
+            rand_chacha::ChaCha8Rng::seed_from_u64(facades ^ template.unwrap_or(0).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let rng: &mut dyn rand::RngCore = if template.is_some() { &mut facade } else { world_rng };
+        let mut s = rng.random_range(0.0..6.0);
+        while s < k.len {
+            let w = rng.random_range(3.0..8.0f32);
+            let d = rng.random_range(3.0..7.5f32);
+            if rng.random::<f32>() < c.building_prob {
+                let off = c.road_half_width + c.sidewalk + rng.random_range(0.0..5.0) + d;
+                let h = rng.random_range(c.building_height.0..c.building_height.1);
+                let annex = (rng.random::<f32>() < 0.35).then(|| {
+                    let ah = [rng.random_range(2.0..w), rng.random_range(2.0..d)];
+                    let off = [rng.random_range(-w..w), k.side * rng.random_range(0.0..d)];
+                    (off, ah, rng.random_range(3.0..h.max(3.5) * 1.6))
+                });
+                let yaw = k.yaw() + rng.random_range(-0.08..0.08);
+                let obj = Object { annex, ..Object::plain(ObjectKind::Building, k.at(s + w, off), [w, d], yaw, h) };
+                self.try_place(obj, c.road_half_width + c.sidewalk);
+            }
+            s += 2.0 * w + rng.random_range(1.0..4.0);
+        }
+    }
+
+    /// Trees, poles, walls, bushes, hedges and parked cars along one side of a segment.
+    fn line_furniture(&mut self, k: &Kerb, rng: &mut impl Rng) {
+        let c = self.cfg;
+        let (len, yaw) = (k.len, k.yaw());
+        for _ in 0..count_along(len, c.trees_per_100m, rng) {
+            let r = rng.random_range(1.2..2.8f32);
+            let at = k.at(rng.random_range(0.0..len), c.road_half_width + rng.random_range(1.0..c.sidewalk + 2.0));
+            let obj = Object::plain(ObjectKind::Tree, at, [r, r], 0.0, rng.random_range(4.0..10.0));
+            self.try_place(obj, c.road_half_width + 0.5);
+        }
+        for _ in 0..count_along(len, c.poles_per_100m, rng) {
+            let at = k.at(rng.random_range(0.0..len), c.road_half_width + 0.4);
+            let obj = Object::plain(ObjectKind::Pole, at, [0.12, 0.12], 0.0, rng.random_range(5.0..9.0));
+            self.try_place(obj, c.road_half_width);
+        }
+        for _ in 0..count_along(len, c.walls_per_100m, rng) {
+            let at = k.at(rng.random_range(0.0..len), c.road_half_width + c.sidewalk - 0.3);
+            let half = [rng.random_range(2.5..9.0), 0.15];
+            let obj = Object::plain(ObjectKind::Wall, at, half, yaw, rng.random_range(1.0..2.8));
+            self.try_place(obj, c.road_half_width + 1.0);
+        }
+        for _ in 0..count_along(len, c.bushes_per_100m, rng) {
+            let r = rng.random_range(0.4..1.4f32);
+            let at = k.at(rng.random_range(0.0..len), c.road_half_width + rng.random_range(0.8..c.sidewalk + 5.0));
+            let half = [r, r * rng.random_range(0.7..1.3)];
+            let obj = Object::plain(ObjectKind::Bush, at, half, 0.0, rng.random_range(0.5..1.8));
+            self.try_place(obj, c.road_half_width + 0.5);
+        }
+        for _ in 0..count_along(len, c.hedges_per_100m, rng) {
+            let at = k.at(rng.random_range(0.0..len), c.road_half_width + c.sidewalk + rng.random_range(0.2..1.5));
+            let half = [rng.random_range(2.0..8.0), rng.random_range(0.4..0.7)];
+            let obj = Object::plain(ObjectKind::Hedge, at, half, yaw, rng.random_range(0.8..2.0));
+            self.try_place(obj, c.road_half_width + 1.0);
+        }
+        for _ in 0..count_along(len, c.cars_per_100m, rng) {
+            let at = k.at(rng.random_range(0.0..len), c.road_half_width - 1.1);
+            let car_yaw = yaw + rng.random_range(-0.05..0.05);
+            let annex = Some(([rng.random_range(-0.6..0.3), 0.0], [1.2, 0.8], rng.random_range(1.4..1.7)));
+            let obj = Object { annex, ..Object::plain(ObjectKind::Car, at, [2.25, 0.9], car_yaw, 1.0) };
+            self.try_place(obj, c.corridor_half_width);
+        }
+    }
+
+    /// Turn a share of the grid's blocks into open places: everything inside such a block
+    /// goes (the street furniture on its kerbs stays), and a park gets scattered trees, a
+    /// parking lot rows of cars. Returns the open blocks.
+    pub fn open_blocks(&mut self, blocks: [usize; 2], size: f32, rng: &mut impl Rng) -> Vec<([usize; 2], OpenBlock)> {
+        let c = self.cfg;
+        let inset = c.road_half_width + 1.0;
+        let mut open = Vec::new();
+        for i in 0..blocks[0] {
+            for j in 0..blocks[1] {
+                if rng.random::<f32>() >= c.open_block_fraction {
+                    continue;
+                }
+                let kind = [OpenBlock::Park, OpenBlock::ParkingLot, OpenBlock::Square][rng.random_range(0..3usize)];
+                let (x0, y0) = (i as f32 * size + inset, j as f32 * size + inset);
+                let (x1, y1) = ((i + 1) as f32 * size - inset, (j + 1) as f32 * size - inset);
+                let inside = |o: &Object| o.center[0] > x0 && o.center[0] < x1 && o.center[1] > y0 && o.center[1] < y1;
+                self.objects.retain(|o| !inside(o));
+                self.rebuild_buckets();
+                match kind {
+                    OpenBlock::Park => {
+                        for _ in 0..((x1 - x0) * (y1 - y0) / 150.0) as usize {
+                            let r = rng.random_range(1.5..3.5f32);
+                            let centre = [rng.random_range(x0..x1), rng.random_range(y0..y1)];
+                            let tree = Object {
+                                kind: ObjectKind::Tree,
+                                center: centre,
+                                half: [r, r],
+                                yaw: 0.0,
+                                height: rng.random_range(5.0..12.0),
+                                base: 0.0,
+                                annex: None,
+                            };
+                            self.try_place(tree, c.road_half_width + 1.0);
+                        }
+                    }
+                    OpenBlock::ParkingLot => {
+                        let mut x = x0 + 4.0;
+                        while x < x1 - 4.0 {
+                            let mut y = y0 + 3.0;
+                            while y < y1 - 3.0 {
+                                if rng.random::<f32>() < 0.7 {
+                                    let car = Object {
+                                        kind: ObjectKind::Car,
+                                        center: [x, y],
+                                        half: [0.9, 2.25],
+                                        yaw: 0.0,
+                                        height: 1.0,
+                                        base: 0.0,
+                                        annex: Some((
+                                            [0.0, rng.random_range(-0.6..0.3)],
+                                            [0.8, 1.2],
+                                            rng.random_range(1.4..1.7),
+                                        )),
+                                    };
+                                    self.try_place(car, c.corridor_half_width);
+                                }
+                                y += 5.5;
+                            }
+                            x += 2.6;
+                        }
+                    }
+                    OpenBlock::Square => {}
+                }
+                open.push(([i, j], kind));
+            }
+        }
+        open
+    }
+
+    fn rebuild_buckets(&mut self) {
+        self.buckets.clear();
+        for (i, o) in self.objects.iter().enumerate() {
+            let key = ((o.center[0] / BUCKET).floor() as i32, (o.center[1] / BUCKET).floor() as i32);
+            self.buckets.entry(key).or_default().push(i);
         }
     }
 
@@ -316,4 +444,25 @@ fn footprint_samples(o: &Object) -> Vec<[f32; 2]> {
         rect(off, h);
     }
     out
+}
+
+/// One side of a road segment: its start, direction, outward normal and length.
+struct Kerb {
+    a: [f32; 2],
+    dir: [f32; 2],
+    normal: [f32; 2],
+    side: f32,
+    len: f32,
+}
+
+impl Kerb {
+    /// The point `s` metres along the segment and `off` metres out from its centre line.
+    fn at(&self, s: f32, off: f32) -> [f32; 2] {
+        [self.a[0] + self.dir[0] * s + self.normal[0] * off, self.a[1] + self.dir[1] * s + self.normal[1] * off]
+    }
+
+    /// The segment's heading.
+    fn yaw(&self) -> f32 {
+        self.dir[1].atan2(self.dir[0])
+    }
 }

@@ -48,15 +48,26 @@ impl MeshBuilder {
         self.surfaces.push(s);
     }
 
-    /// Terrain over `bounds` as a grid of `step`-metre cells; cells near roads are asphalt.
-    pub fn terrain(&mut self, terrain: &Terrain, field: &RoadField, road_half: f32, bounds: [f32; 4], step: f32) {
+    /// Terrain over `bounds` as a grid of `step`-metre cells; cells near roads are asphalt,
+    /// and the road surface lies `curb` metres below the ground beside it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn terrain(
+        &mut self,
+        terrain: &Terrain,
+        field: &RoadField,
+        road_half: f32,
+        curb: f32,
+        bounds: [f32; 4],
+        step: f32,
+    ) {
         let nx = ((bounds[2] - bounds[0]) / step).ceil() as usize;
         let ny = ((bounds[3] - bounds[1]) / step).ceil() as usize;
         let first = self.vertices.len() as u32;
         for i in 0..=nx {
             for j in 0..=ny {
                 let (x, y) = (bounds[0] + i as f32 * step, bounds[1] + j as f32 * step);
-                self.vertex([x, y, terrain.height(x, y)]);
+                let sunk = if field.distance(x, y) < road_half { curb } else { 0.0 };
+                self.vertex([x, y, terrain.height(x, y) - sunk]);
             }
         }
         let id = |i: usize, j: usize| first + (i * (ny + 1) + j) as u32;
@@ -136,7 +147,7 @@ impl MeshBuilder {
     pub fn object(&mut self, o: &Object) {
         let s = Surface::Object(o.kind);
         match o.kind {
-            ObjectKind::Building | ObjectKind::Wall | ObjectKind::Car => {
+            ObjectKind::Building | ObjectKind::Wall | ObjectKind::Car | ObjectKind::Hedge => {
                 self.cuboid(o.center, o.half, o.yaw, o.base, o.base + o.height + 0.3, s);
                 if let Some((off, h, top)) = o.annex {
                     let (sn, cs) = o.yaw.sin_cos();
@@ -144,7 +155,13 @@ impl MeshBuilder {
                     self.cuboid(c, h, o.yaw, o.base, o.base + top + 0.3, s);
                 }
             }
-            ObjectKind::Pole => self.prism(o.center, o.half[0], 6, o.base, o.base + o.height, s),
+            ObjectKind::Pole | ObjectKind::Pedestrian => {
+                self.prism(o.center, o.half[0], 6, o.base, o.base + o.height, s)
+            }
+            ObjectKind::Bush => {
+                let rz = o.height * 0.5;
+                self.ellipsoid([o.center[0], o.center[1], o.base + 0.3 + rz], [o.half[0], o.half[1], rz + 0.3], s);
+            }
             ObjectKind::Tree => {
                 let trunk = o.height * 0.4;
                 self.prism(o.center, 0.2, 6, o.base, o.base + trunk + 0.3, s);

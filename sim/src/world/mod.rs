@@ -1,16 +1,25 @@
 //! A seeded procedural town: uneven terrain, roads, buildings, trees, poles, walls and
-//! parked cars, baked into one triangle mesh for ray casting (parry3d's BVH).
+//! parked cars, baked into triangle meshes for ray casting (parry3d's BVH). With
+//! [`Dynamics`] the world changes with time ([`World::scene_at`]): the permanent part is one
+//! mesh, the changeable objects of each epoch another (built once per epoch), the movers of
+//! the moment a third.
 
+pub mod dynamics;
 pub mod layout;
 pub mod mesh;
 pub mod objects;
 pub mod terrain;
 
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use parry3d::query::{Ray, RayCast};
 use parry3d::shape::TriMesh;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+pub use dynamics::{Dynamics, Mover};
 pub use layout::TownConfig;
 pub use mesh::Surface;
 pub use objects::{Object, ObjectKind};
@@ -46,6 +55,9 @@ pub struct WorldConfig {
     pub margin: f32,
     /// Terrain mesh cell (metres).
     pub terrain_step: f32,
+    /// How the world changes with time (static by default).
+    #[serde(default)]
+    pub dynamics: Dynamics,
 }
 
 /// Why a world could not be built.
@@ -59,6 +71,53 @@ pub enum WorldError {
     Mesh(String),
 }
 
+/// Triangles with a surface class each, as parry3d's mesh.
+pub struct SubMesh {
+    /// The triangles.
+    pub mesh: TriMesh,
+    /// Surface class of each triangle.
+    pub surfaces: Vec<Surface>,
+}
+
+impl SubMesh {
+    fn build(mb: mesh::MeshBuilder) -> Result<Option<Self>, WorldError> {
+        if mb.triangles.is_empty() {
+            return Ok(None);
+        }
+        let vertices = mb.vertices.iter().map(|v| parry3d::math::Vector::new(v[0], v[1], v[2])).collect();
+        let mesh = TriMesh::new(vertices, mb.triangles).map_err(|e| WorldError::Mesh(format!("{e:?}")))?;
+        Ok(Some(Self { mesh, surfaces: mb.surfaces }))
+    }
+
+    fn of_objects<'a>(objects: impl IntoIterator<Item = &'a Object>) -> Option<Self> {
+        let mut mb = mesh::MeshBuilder::default();
+        objects.into_iter().for_each(|o| mb.object(o));
+        // A mesh of boxes and prisms from finite numbers is always valid.
+        Self::build(mb).ok().flatten()
+    }
+
+    fn cast(&self, ray: &Ray, max: f32) -> Option<Hit> {
+        let h = self.mesh.cast_local_ray_and_get_normal(ray, max, false)?;
+        let tri = (h.subshape as usize).min(self.surfaces.len().saturating_sub(1));
+        Some(Hit {
+            toi: h.time_of_impact,
+            normal: [h.normal.x, h.normal.y, h.normal.z],
+            reflectivity: self.surfaces[tri].reflectivity(),
+        })
+    }
+}
+
+/// The first surface a ray meets.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    /// Distance along the (unit) ray.
+    pub toi: f32,
+    /// Surface normal.
+    pub normal: [f32; 3],
+    /// Diffuse reflectivity of the surface.
+    pub reflectivity: f32,
+}
+
 /// A built world.
 pub struct World {
     /// What it was built from.
@@ -69,12 +128,48 @@ pub struct World {
     pub terrain: Terrain,
     /// Road centrelines.
     pub roads: Vec<Vec<[f32; 2]>>,
-    /// Objects standing on the terrain.
+    /// Objects standing on the terrain (as generated; the changeable ones in their base state).
     pub objects: Vec<Object>,
-    /// All surfaces as one mesh.
+    /// The permanent surfaces: terrain and every object that never changes.
     pub mesh: TriMesh,
-    /// Surface class of each mesh triangle.
+    /// Surface class of each triangle of `mesh`.
     pub surfaces: Vec<Surface>,
+    /// Indices into `objects` of the changeable ones.
+    pub changing: Vec<usize>,
+    /// The cars and pedestrians going along the roads.
+    pub movers: Vec<Mover>,
+    epochs: Mutex<HashMap<i64, Arc<Option<SubMesh>>>>,
+}
+
+/// The world at one moment: its permanent mesh, its changeable objects of that epoch and its
+/// movers where they are then.
+pub struct Scene<'a> {
+    world: &'a World,
+    epoch: Arc<Option<SubMesh>>,
+    movers: Option<SubMesh>,
+}
+
+impl Scene<'_> {
+    /// The nearest surface along `ray` within `max`.
+    pub fn cast(&self, ray: &Ray, max: f32) -> Option<Hit> {
+        let w = self.world;
+        let fixed = w.mesh.cast_local_ray_and_get_normal(ray, max, false).map(|h| {
+            let tri = (h.subshape as usize).min(w.surfaces.len() - 1);
+            Hit {
+                toi: h.time_of_impact,
+                normal: [h.normal.x, h.normal.y, h.normal.z],
+                reflectivity: w.surfaces[tri].reflectivity(),
+            }
+        });
+        [
+            fixed,
+            self.epoch.as_ref().as_ref().and_then(|m| m.cast(ray, max)),
+            self.movers.as_ref().and_then(|m| m.cast(ray, max)),
+        ]
+        .into_iter()
+        .flatten()
+        .min_by(|a, b| a.toi.total_cmp(&b.toi))
+    }
 }
 
 impl World {
@@ -98,21 +193,91 @@ impl World {
         let mut placer = layout::Placer::new(&field, &terrain, config.town, bounds);
         placer.line_roads(&roads, &mut rng);
         placer.infill(&mut rng);
-        let objects = placer.objects;
-
-        let mut mb = mesh::MeshBuilder::default();
-        mb.terrain(&terrain, &field, config.town.road_half_width, bounds, config.terrain_step);
-        for o in &objects {
-            mb.object(o);
+        if let RoadPlan::Grid { blocks, block_size } = config.roads
+            && config.town.open_block_fraction > 0.0
+        {
+            placer.open_blocks(blocks, block_size, &mut rng);
         }
-        let vertices = mb.vertices.iter().map(|v| parry3d::math::Vector::new(v[0], v[1], v[2])).collect();
-        let mesh = TriMesh::new(vertices, mb.triangles).map_err(|e| WorldError::Mesh(format!("{e:?}")))?;
-        Ok(Self { config, bounds, terrain, roads, objects, mesh, surfaces: mb.surfaces })
+        let objects = placer.objects;
+        let d = config.dynamics;
+        let changing: Vec<usize> = (0..objects.len()).filter(|&i| d.changes(config.seed, i, objects[i].kind)).collect();
+        let mut mb = mesh::MeshBuilder::default();
+        mb.terrain(&terrain, &field, config.town.road_half_width, config.town.curb_height, bounds, config.terrain_step);
+        for (i, o) in objects.iter().enumerate() {
+            if changing.binary_search(&i).is_err() {
+                mb.object(o);
+            }
+        }
+        let fixed = SubMesh::build(mb)?.ok_or(WorldError::NoRoads)?;
+        let movers = if d.enabled() {
+            dynamics::movers(&roads, &d, config.town.road_half_width, config.seed)
+        } else {
+            Vec::new()
+        };
+        Ok(Self {
+            config,
+            bounds,
+            terrain,
+            roads,
+            objects,
+            mesh: fixed.mesh,
+            surfaces: fixed.surfaces,
+            changing,
+            movers,
+            epochs: Mutex::new(HashMap::new()),
+        })
     }
 
     /// Number of objects of a kind.
     pub fn count(&self, kind: ObjectKind) -> usize {
         self.objects.iter().filter(|o| o.kind == kind).count()
+    }
+
+    /// The changeable objects as they are in the epoch of time `t`, and the movers where
+    /// they are at `t` (seconds).
+    pub fn state_at(&self, t: f64) -> (Vec<Object>, Vec<Object>) {
+        let d = &self.config.dynamics;
+        let e = d.epoch(t);
+        let changing =
+            self.changing.iter().filter_map(|&i| d.in_epoch(self.config.seed, i, &self.objects[i], e)).collect();
+        let movers: Vec<Object> = self
+            .movers
+            .iter()
+            .filter_map(|m| m.at(&self.roads, t))
+            .map(|mut o| {
+                o.base = self.terrain.height(o.center[0], o.center[1]) - 0.3;
+                o
+            })
+            .collect();
+        (changing, movers)
+    }
+
+    /// The world at time `t` (seconds) for ray casting. The changeable objects' mesh of an
+    /// epoch is built once and kept.
+    pub fn scene_at(&self, t: f64) -> Scene<'_> {
+        let d = &self.config.dynamics;
+        let e = d.epoch(t);
+        let epoch = {
+            let mut cache = self.epochs.lock().unwrap_or_else(|p| p.into_inner());
+            cache
+                .entry(e)
+                .or_insert_with(|| {
+                    let objs: Vec<Object> = self
+                        .changing
+                        .iter()
+                        .filter_map(|&i| d.in_epoch(self.config.seed, i, &self.objects[i], e))
+                        .collect();
+                    Arc::new(SubMesh::of_objects(&objs))
+                })
+                .clone()
+        };
+        let movers = if self.movers.is_empty() {
+            None
+        } else {
+            let (_, objs) = self.state_at(t);
+            SubMesh::of_objects(&objs)
+        };
+        Scene { world: self, epoch, movers }
     }
 }
 

@@ -13,8 +13,14 @@ pub enum ObjectKind {
     Pole,
     /// A garden or boundary wall.
     Wall,
-    /// A parked car: body and cabin.
+    /// A car (parked or moving): body and cabin.
     Car,
+    /// A person walking.
+    Pedestrian,
+    /// A bush or low shrub (an ellipsoid on the ground).
+    Bush,
+    /// A hedge (a long low box of foliage).
+    Hedge,
 }
 
 impl ObjectKind {
@@ -26,6 +32,8 @@ impl ObjectKind {
             ObjectKind::Pole => 0.7,
             ObjectKind::Wall => 0.35,
             ObjectKind::Car => 0.6,
+            ObjectKind::Pedestrian => 0.4,
+            ObjectKind::Bush | ObjectKind::Hedge => 0.3,
         }
     }
 }
@@ -50,6 +58,11 @@ pub struct Object {
 }
 
 impl Object {
+    /// An object on the ground (base 0) without an annex.
+    pub fn plain(kind: ObjectKind, center: [f32; 2], half: [f32; 2], yaw: f32, height: f32) -> Self {
+        Self { kind, center, half, yaw, height, base: 0.0, annex: None }
+    }
+
     /// Whether the world point `(x, y)` lies inside the footprint grown by `margin`.
     pub fn footprint_contains(&self, x: f32, y: f32, margin: f32) -> bool {
         let (s, c) = self.yaw.sin_cos();
