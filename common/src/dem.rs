@@ -124,25 +124,7 @@ impl Dem {
     /// the rotation a scan undergoes when its points are rotated by `Rz(yaw)`), resampled
     /// with nearest neighbours; cells that come from outside the grid are empty.
     pub fn rotated(&self, yaw: f32) -> Dem {
-        let n = self.config.cells;
-        let half = n as f32 * 0.5;
-        let (s, c) = yaw.sin_cos();
-        let mut out = Dem::empty(self.config);
-        for row in 0..n {
-            for col in 0..n {
-                // Cell centre in metric units of cells: x up, y left.
-                let x = half - row as f32 - 0.5;
-                let y = half - col as f32 - 0.5;
-                // Source point: rotate back by -yaw.
-                let xs = c * x + s * y;
-                let ys = -s * x + c * y;
-                let (rs, cs) = (half - xs, half - ys);
-                if rs >= 0.0 && rs < n as f32 && cs >= 0.0 && cs < n as f32 {
-                    out.data[row * n + col] = self.get(rs as usize, cs as usize);
-                }
-            }
-        }
-        out
+        Dem { config: self.config, data: rotate_cells(&self.data, self.config.cells, yaw) }
     }
 
     /// Save as an 8-bit grayscale PNG with one grey level per decimetre (255 = 25.5 m and
@@ -175,6 +157,28 @@ impl Dem {
     pub fn occupied(&self) -> usize {
         self.data.iter().filter(|v| **v > 0.0).count()
     }
+}
+
+/// A row-major `n x n` raster in the DEM layout turned by `yaw` radians about its centre
+/// (counter-clockwise seen from above), resampled with nearest neighbours; cells that come
+/// from outside are 0.
+pub fn rotate_cells(data: &[f32], n: usize, yaw: f32) -> Vec<f32> {
+    let half = n as f32 * 0.5;
+    let (s, c) = yaw.sin_cos();
+    let mut out = vec![0.0; n * n];
+    for row in 0..n {
+        for col in 0..n {
+            // Cell centre in metric units of cells: x up, y left.
+            let x = half - row as f32 - 0.5;
+            let y = half - col as f32 - 0.5;
+            // Source point: rotate back by -yaw.
+            let (rs, cs) = (half - (c * x + s * y), half - (-s * x + c * y));
+            if rs >= 0.0 && rs < n as f32 && cs >= 0.0 && cs < n as f32 {
+                out[row * n + col] = data[rs as usize * n + cs as usize];
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]

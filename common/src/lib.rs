@@ -9,6 +9,7 @@
 //! See `docs/ARCHITECTURE.md` for the code map and the invariants.
 
 pub mod baseline;
+pub mod bev;
 pub mod canon;
 pub mod cloud;
 pub mod codec;

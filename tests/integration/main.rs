@@ -4,6 +4,7 @@
 //! The executables must be built first (`cargo build --workspace --bins`, which `.ci/run`
 //! does); the tests look for them beside the test binary's target folder.
 
+mod bev_cli;
 mod cli_scan;
 mod model_cli;
 mod service;

@@ -15,8 +15,9 @@ pub const KEY_DIM: usize = RINGS * STATS;
 /// A retrieval key.
 pub type RingKey = [f32; KEY_DIM];
 
-/// Bilinear sample of channel plane `plane` (`side x side`) at fractional (row, col).
-fn bilinear(plane: &[f32], side: usize, row: f32, col: f32) -> f32 {
+/// Bilinear sample of channel plane `plane` (`side x side`) at fractional (row, col), zero
+/// outside (burn's `grid_sample` with zero padding).
+pub(crate) fn bilinear(plane: &[f32], side: usize, row: f32, col: f32) -> f32 {
     let (r0, c0) = (row.floor(), col.floor());
     let (fr, fc) = (row - r0, col - c0);
     let at = |r: f32, c: f32| -> f32 {

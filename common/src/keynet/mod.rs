@@ -37,6 +37,16 @@ pub fn embedded(device: &Device) -> Result<KeyNet, WeightsError> {
     from_bytes(EMBEDDED_CONFIG, EMBEDDED_WEIGHTS, "embedded keypoint network", device)
 }
 
+/// The shipped keypoint network for BEV density images (`common/weights/bev/keynet.*`).
+pub const EMBEDDED_BEV_CONFIG: &[u8] = include_bytes!("../../weights/bev/keynet.json");
+/// Its weights.
+pub const EMBEDDED_BEV_WEIGHTS: &[u8] = include_bytes!("../../weights/bev/keynet.bpk");
+
+/// The shipped keypoint network for BEV density images.
+pub fn embedded_bev(device: &Device) -> Result<KeyNet, WeightsError> {
+    from_bytes(EMBEDDED_BEV_CONFIG, EMBEDDED_BEV_WEIGHTS, "embedded BEV keypoint network", device)
+}
+
 /// The keypoint network in `dir` (`keynet.json` + `keynet.bpk`), or the embedded one.
 pub fn load_or_embedded(dir: Option<&Path>, device: &Device) -> Result<KeyNet, WeightsError> {
     match dir {

@@ -32,12 +32,45 @@ pub struct YawEstimate {
 }
 
 impl YawEstimate {
+    /// Up to `k` yaw hypotheses per pair (radians), most likely first ([`peak_hypotheses`]).
+    pub fn hypotheses(&self, k: usize) -> Vec<Vec<f32>> {
+        let main = self.radians();
+        let [n, a] = self.probs.dims();
+        let p = self.probs.clone().into_data().try_into_vec::<f32>().expect("f32 tensor");
+        (0..n).map(|i| peak_hypotheses(main[i], &p[i * a..(i + 1) * a], k)).collect()
+    }
+
     /// The yaws in radians, `(-pi, pi]`, read back to the CPU.
     pub fn radians(&self) -> Vec<f32> {
         let c = self.cos.clone().into_data().try_into_vec::<f32>().expect("f32 tensor");
         let s = self.sin.clone().into_data().try_into_vec::<f32>().expect("f32 tensor");
         c.iter().zip(&s).map(|(c, s)| s.atan2(*c)).collect()
     }
+}
+
+/// Up to `k` yaw hypotheses (radians) of one pair, most likely first: the soft-argmax yaw
+/// `main`, then the centres of the other local maxima of the shift probabilities `probs`
+/// (bin `s` is the angle `s * 360 / A`), by probability, each at least 3 bins from every
+/// hypothesis already taken.
+pub fn peak_hypotheses(main: f32, probs: &[f32], k: usize) -> Vec<f32> {
+    let a = probs.len();
+    let bin = std::f32::consts::TAU / a as f32;
+    let mut peaks: Vec<(f32, usize)> = (0..a)
+        .filter(|&s| probs[s] >= probs[(s + a - 1) % a] && probs[s] > probs[(s + 1) % a])
+        .map(|s| (probs[s], s))
+        .collect();
+    peaks.sort_by(|x, y| y.0.total_cmp(&x.0));
+    let mut out = vec![main];
+    for (_, s) in peaks {
+        if out.len() >= k {
+            break;
+        }
+        let yaw = s as f32 * bin;
+        if out.iter().all(|&h| crate::geom::angle_diff(h as f64, yaw as f64) >= 3.0 * bin as f64) {
+            out.push(if yaw > std::f32::consts::PI { yaw - std::f32::consts::TAU } else { yaw });
+        }
+    }
+    out
 }
 
 fn sample_options() -> GridSampleOptions {

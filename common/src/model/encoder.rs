@@ -75,12 +75,14 @@ impl Decoder {
         }
     }
 
-    /// Decode latents to normalised DEMs.
+    /// Decode latents to normalised DEMs. The last layer is linear: a ReLU there can leave a
+    /// freshly initialised decoder all zeros with no gradient (it did, at 8 channels), and
+    /// readers of decoded DEMs clamp negative heights to 0 anyway.
     pub fn forward(&self, z: Tensor<4>) -> Tensor<4> {
         let a = |x| self.act.forward(x);
         let x = a(self.expand.forward(z));
         let x = a(self.smooth1.forward(a(self.upsample1.forward(x))));
         let x = a(self.smooth2.forward(a(self.upsample2.forward(x))));
-        a(self.to_height.forward(x))
+        self.to_height.forward(x)
     }
 }

@@ -9,10 +9,13 @@
 //! - [`triplets`] and [`train`]: triplet mining from poses and the training loop.
 
 pub mod dyt;
+pub mod dyt_fast;
 pub mod encoder;
 pub mod head;
+pub mod key;
 pub mod train;
 pub mod train_decoder;
+pub mod train_place;
 pub mod triplets;
 pub mod weights;
 
@@ -23,6 +26,18 @@ use crate::dem::DemConfig;
 use dyt::{YawEstimate, estimate_yaw, rotate, to_polar};
 use encoder::{Decoder, Encoder};
 use head::DistanceHead;
+use key::{KeyConfig, KeyHead};
+
+/// What the model's input raster (the DEM slot) holds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RasterKind {
+    /// Heights above the ground plane in metres ([`crate::dem`]).
+    #[default]
+    Height,
+    /// Point density levels 0-10 of a BEV image ([`crate::bev`]).
+    Density,
+}
 
 /// Everything that fixes the model's shapes; stored with the weights.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -51,6 +66,12 @@ pub struct ModelConfig {
     pub head_features: usize,
     /// Hidden units of the distance head's fully connected layer.
     pub head_hidden: usize,
+    /// What the input raster holds (heights unless the configuration says otherwise).
+    #[serde(default)]
+    pub raster: RasterKind,
+    /// The learned retrieval key, if the model has one (older models use the ring key).
+    #[serde(default)]
+    pub key: Option<KeyConfig>,
 }
 
 impl Default for ModelConfig {
@@ -67,6 +88,8 @@ impl Default for ModelConfig {
             dyt_temperature: 0.02,
             head_features: 8,
             head_hidden: 32,
+            raster: RasterKind::Height,
+            key: None,
         }
     }
 }
@@ -102,6 +125,8 @@ pub struct FinderNet {
     pub decoder: Decoder,
     /// Learned loop distance.
     pub head: DistanceHead,
+    /// Learned rotation-invariant retrieval key (when the configuration has one).
+    pub key: Option<KeyHead>,
     /// Shapes and DYT settings.
     #[module(skip)]
     pub config: ModelConfig,
@@ -124,6 +149,7 @@ impl FinderNet {
             encoder: Encoder::new(c.hidden_channels, c.latent_channels, device),
             decoder: Decoder::new(c.hidden_channels, c.decoder_width(), c.latent_channels, device),
             head: DistanceHead::new(c.latent_channels, c.latent_side(), c.head_features, c.head_hidden, device),
+            key: c.key.map(|k| KeyHead::new(c.latent_channels, &k, device)),
             config,
         }
     }
@@ -148,6 +174,11 @@ impl FinderNet {
     /// Normalised DEMs from latents.
     pub fn decode(&self, latents: Tensor<4>) -> Tensor<4> {
         self.decoder.forward(latents)
+    }
+
+    /// Unit retrieval keys `[N, dim]` of latents, if the model has a key head.
+    pub fn keys(&self, latents: Tensor<4>) -> Option<Tensor<2>> {
+        self.key.as_ref().map(|k| k.forward(latents))
     }
 
     /// DYT yaw of candidate latents relative to query latents.

@@ -48,6 +48,17 @@ pub fn embedded(device: &Device) -> Result<FinderNet, WeightsError> {
     from_bytes(EMBEDDED_CONFIG, EMBEDDED_WEIGHTS, "embedded model", device)
 }
 
+/// The shipped BEV model's configuration (`common/weights/bev/model.json`).
+pub const EMBEDDED_BEV_CONFIG: &[u8] = include_bytes!("../../weights/bev/model.json");
+/// The shipped BEV model's weights (`common/weights/bev/model.bpk`): trained on real KITTI 00
+/// BEV density images, frames 0-2999 only; see `docs/MODEL.md`.
+pub const EMBEDDED_BEV_WEIGHTS: &[u8] = include_bytes!("../../weights/bev/model.bpk");
+
+/// The shipped model for BEV density images (with its learned retrieval key).
+pub fn embedded_bev(device: &Device) -> Result<FinderNet, WeightsError> {
+    from_bytes(EMBEDDED_BEV_CONFIG, EMBEDDED_BEV_WEIGHTS, "embedded BEV model", device)
+}
+
 /// The model in `dir`, or the embedded one when `dir` is None.
 pub fn load_or_embedded(dir: Option<&Path>, device: &Device) -> Result<FinderNet, WeightsError> {
     match dir {

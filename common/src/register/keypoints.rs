@@ -155,25 +155,29 @@ pub fn detect(smooth: &Grid, cfg: &KeypointConfig) -> Vec<[f32; 2]> {
 /// Descriptors of given keypoints of a smoothed DEM, the pattern turned by `-yaw` (see
 /// [`describe`]).
 pub fn describe_points(smooth: &Grid, points: Vec<[f32; 2]>, yaw: f32, cfg: &KeypointConfig) -> Features {
-    let (s, c) = yaw.sin_cos();
-    let turn = |d: [f32; 2]| [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
-    let pairs: Vec<([f32; 2], [f32; 2])> =
-        pattern(cfg.patch_radius).into_iter().map(|(a, b)| (turn(a), turn(b))).collect();
-    let descriptors = points
-        .iter()
-        .map(|p| {
-            let mut d = [0u64; 4];
-            for (bit, (a, b)) in pairs.iter().enumerate() {
-                let va = smooth.sample(p[0] + a[0], p[1] + a[1]);
-                let vb = smooth.sample(p[0] + b[0], p[1] + b[1]);
-                if va < vb {
-                    d[bit / 64] |= 1 << (bit % 64);
-                }
-            }
-            d
-        })
-        .collect();
+    let pairs = turned_pattern(&pattern(cfg.patch_radius), -yaw);
+    let descriptors = points.iter().map(|p| brief(smooth, *p, &pairs)).collect();
     Features { points, descriptors }
+}
+
+/// The pattern's offsets turned by `angle` (radians, counter-clockwise).
+fn turned_pattern(pattern: &[([f32; 2], [f32; 2])], angle: f32) -> Vec<([f32; 2], [f32; 2])> {
+    let (s, c) = angle.sin_cos();
+    let turn = |d: [f32; 2]| [c * d[0] - s * d[1], s * d[0] + c * d[1]];
+    pattern.iter().map(|(a, b)| (turn(*a), turn(*b))).collect()
+}
+
+/// The binary descriptor at `p`: bit k is set when the first point of pair k is lower.
+fn brief(smooth: &Grid, p: [f32; 2], pairs: &[([f32; 2], [f32; 2])]) -> Descriptor {
+    let mut d = [0u64; 4];
+    for (bit, (a, b)) in pairs.iter().enumerate() {
+        let va = smooth.sample(p[0] + a[0], p[1] + a[1]);
+        let vb = smooth.sample(p[0] + b[0], p[1] + b[1]);
+        if va < vb {
+            d[bit / 64] |= 1 << (bit % 64);
+        }
+    }
+    d
 }
 
 fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {

@@ -28,6 +28,7 @@ use crate::codec::Keyframe;
 use crate::keynet::features::{LearnedConfig, LearnedFeatures, match_learned};
 use crate::keynet::features_turned;
 use crate::keynet::net::KeyNet;
+use crate::model::dyt::YawEstimate;
 use crate::model::{FinderNet, latent_tensor};
 use grid::Grid;
 use keypoints::{Features, KeypointConfig, describe_points, detect, match_features};
@@ -47,11 +48,26 @@ pub struct RegisterConfig {
     pub se2: Se2Config,
     /// Fewest RANSAC inliers for a registration (below it: [`RegisterError::NoConsensus`]).
     pub min_inliers: usize,
+    /// Yaw hypotheses tried from the DYT (its estimate, then the other peaks of its shift
+    /// probabilities); the one with the most inliers wins.
+    #[serde(default = "one")]
+    pub yaw_hypotheses: usize,
+    /// Also try the DYT estimate turned by +-k times `yaw_fan_deg`, k = 1..=this (the DYT
+    /// errs by more than the RANSAC yaw gate when the two scans are metres apart).
+    #[serde(default)]
+    pub yaw_fan_steps: usize,
+    /// Spacing of those extra hypotheses (degrees).
+    #[serde(default)]
+    pub yaw_fan_deg: f32,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Default for RegisterConfig {
-    /// The default keypoint and RANSAC settings, the classical fallback on, and at least 6
-    /// inliers required.
+    /// The default keypoint and RANSAC settings, the classical fallback on, at least 6
+    /// inliers required, and the DYT's estimate as the only yaw hypothesis.
     fn default() -> Self {
         Self {
             keypoints: KeypointConfig::default(),
@@ -59,7 +75,29 @@ impl Default for RegisterConfig {
             fallback: true,
             se2: Se2Config::default(),
             min_inliers: 6,
+            yaw_hypotheses: 1,
+            yaw_fan_steps: 0,
+            yaw_fan_deg: 0.0,
         }
+    }
+}
+
+impl RegisterConfig {
+    /// The yaw hypotheses of every pair of a DYT estimate, in the order they are tried: the
+    /// estimate, its fan, then the other peaks.
+    pub fn yaw_hypotheses_of(&self, estimate: &YawEstimate) -> Vec<Vec<f32>> {
+        estimate.hypotheses(self.yaw_hypotheses).into_iter().map(|h| self.with_fan(h)).collect()
+    }
+
+    /// One pair's DYT hypotheses (estimate first) with the fan around the estimate.
+    pub fn with_fan(&self, peaks: Vec<f32>) -> Vec<f32> {
+        let mut out = vec![peaks[0]];
+        for k in 1..=self.yaw_fan_steps {
+            let d = (k as f32 * self.yaw_fan_deg).to_radians();
+            out.extend([peaks[0] + d, peaks[0] - d]);
+        }
+        out.extend(&peaks[1..]);
+        out
     }
 }
 
@@ -287,8 +325,24 @@ fn planar_motion(
     keypoints: [usize; 2],
     method: KeypointMethod,
 ) -> Result<PlanarMatch, RegisterError> {
-    let no_consensus = |inliers| RegisterError::NoConsensus { inliers, matches: pa.len(), required: cfg.min_inliers };
-    let (motion, inliers) = ransac_given_yaw(pa, pb, yaw, &cfg.se2, cfg.min_inliers).ok_or_else(|| no_consensus(0))?;
+    let found = ransac_given_yaw(pa, pb, yaw, &cfg.se2, cfg.min_inliers);
+    refined_match(a, b, found, pa.len(), resolution, cfg, keypoints, method)
+}
+
+/// A RANSAC result checked against the required inliers, refined densely, in metres.
+#[allow(clippy::too_many_arguments)]
+fn refined_match(
+    a: &PreparedDem,
+    b: &PreparedDem,
+    found: Option<(Se2, Vec<usize>)>,
+    matches: usize,
+    resolution: f32,
+    cfg: &RegisterConfig,
+    keypoints: [usize; 2],
+    method: KeypointMethod,
+) -> Result<PlanarMatch, RegisterError> {
+    let no_consensus = |inliers| RegisterError::NoConsensus { inliers, matches, required: cfg.min_inliers };
+    let (motion, inliers) = found.ok_or_else(|| no_consensus(0))?;
     if inliers.len() < cfg.min_inliers {
         return Err(no_consensus(inliers.len()));
     }
@@ -296,9 +350,37 @@ fn planar_motion(
     Ok(PlanarMatch {
         motion: Se2 { yaw: refined.yaw, t: [refined.t[0] * resolution, refined.t[1] * resolution] },
         inliers: inliers.len(),
-        matches: pa.len(),
+        matches,
         keypoints,
         method,
+    })
+}
+
+/// [`register_prepared_dems`] from each yaw hypothesis in turn (most likely first); the
+/// motion with the most inliers wins, with the yaw that seeded it. The error of the first
+/// hypothesis is returned when none registers.
+pub fn register_hypotheses(
+    a: &PreparedDem,
+    b: &PreparedDem,
+    yaws: &[f32],
+    resolution: f32,
+    cfg: &RegisterConfig,
+    keypoints: Keypoints,
+    device: &Device,
+) -> Result<(f32, PlanarMatch), RegisterError> {
+    let mut best: Option<(f32, PlanarMatch)> = None;
+    let mut first_error = None;
+    for &yaw in yaws {
+        match register_prepared_dems(a, b, yaw, resolution, cfg, keypoints, device) {
+            Ok(m) if best.as_ref().is_none_or(|(_, b)| m.inliers > b.inliers) => best = Some((yaw, m)),
+            Ok(_) => {}
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    best.ok_or_else(|| {
+        first_error.unwrap_or(RegisterError::NoConsensus { inliers: 0, matches: 0, required: cfg.min_inliers })
     })
 }
 
@@ -389,10 +471,11 @@ pub fn register_prepared(
 ) -> Result<Registration, RegisterError> {
     let c = &model.config;
     let start = Instant::now();
-    let yaw = model.yaw(latent_tensor(c, &[&a.latent], device), latent_tensor(c, &[&b.latent], device)).radians()[0];
+    let estimate = model.yaw(latent_tensor(c, &[&a.latent], device), latent_tensor(c, &[&b.latent], device));
+    let yaws = cfg.yaw_hypotheses_of(&estimate).swap_remove(0);
     let dyt = ms(start);
     let t = Instant::now();
-    let planar = register_prepared_dems(&a.dem, &b.dem, yaw, c.dem.resolution, cfg, keypoints, device)?;
+    let (yaw, planar) = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints, device)?;
     let planar_ms = ms(t);
     let m = planar.motion;
     let transform = lift(&a.ground, &b.ground, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]);

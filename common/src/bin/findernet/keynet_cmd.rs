@@ -22,6 +22,8 @@ use crate::model_cmds::load_dems;
 pub struct KeynetArgs {
     /// Training sequence folders.
     pub seqs: Vec<PathBuf>,
+    /// Or BEV images with the frames to use.
+    pub bev: Option<(crate::bev_cmd::BevInput, std::ops::Range<usize>)>,
     /// Output folder.
     pub output: PathBuf,
     /// Bits per latent code of the keyframes the DEMs are decoded from.
@@ -48,11 +50,22 @@ fn decoded(model: &FinderNet, dems: &[&[f32]], bits: u8, device: &Device) -> Vec
 
 /// `findernet train-keypoints`.
 pub fn run_train_keypoints(model: &FinderNet, args: &KeynetArgs, cfg: &KeyTrainConfig) -> Result<()> {
-    if args.seqs.is_empty() {
-        bail!("give at least one training sequence with --seq");
-    }
     let device = Device::flex();
     let (mut train, mut val) = (Vec::new(), Vec::new());
+    if let Some((input, frames)) = &args.bev {
+        let seq = input.open()?;
+        let slots = crate::bev_cmd::read_frames(&seq, model.config.dem.cells)?;
+        let end = frames.end.min(seq.len());
+        // The last tenth of the frames is held out for the matching benchmark.
+        let split = frames.start + (end - frames.start) * 9 / 10;
+        let pick = |lo: usize, hi: usize| -> Vec<&[f32]> {
+            (lo..hi).step_by(args.frame_step.max(1)).map(|i| slots.raster(i)).collect()
+        };
+        train.extend(decoded(model, &pick(frames.start, split), args.bits, &device));
+        val.extend(decoded(model, &pick(split, end), args.bits, &device));
+    } else if args.seqs.is_empty() {
+        bail!("give at least one training sequence with --seq, or BEV images with --images and --poses");
+    }
     for dir in &args.seqs {
         let (_, set) = load_dems(dir, model.config.dem)?;
         // The last tenth of every sequence is held out for the matching benchmark.

@@ -1,5 +1,6 @@
 //! `findernet`: the offline command-line tool (canonicalise, DEM, inspect, evaluate).
 
+mod bev_cmd;
 mod closure_cmd;
 mod encode_cmd;
 mod eval_cmd;
@@ -196,9 +197,17 @@ enum Command {
     /// matches with the classical keypoints' on held-out warped pairs.
     TrainKeypoints {
         /// Training sequence folders (KITTI layout; never the test sequence).
-        #[arg(long = "seq", required = true, num_args = 1..)]
+        #[arg(long = "seq", num_args = 1.., required_unless_present = "images")]
         seqs: Vec<PathBuf>,
-        /// Model whose decoder makes the DEMs; the shipped model by default.
+        /// Train on BEV density images instead (`--images DIR --poses FILE`; the model must
+        /// be a BEV model); frames of `--bev-frames` only.
+        #[command(flatten)]
+        bev: Option<bev_cmd::BevInput>,
+        /// With BEV images: the frames used (training and the held-out last tenth).
+        #[arg(long, default_value = "0..3000", value_parser = bev_cmd::parse_range)]
+        bev_frames: std::ops::Range<usize>,
+        /// Model whose decoder makes the DEMs; the shipped model (with `--images`, the
+        /// shipped BEV model) by default.
         #[arg(long)]
         model: Option<PathBuf>,
         /// Output folder (keynet.json, keynet.bpk, keynet_metrics.csv).
@@ -235,6 +244,12 @@ enum Command {
         #[arg(long, default_value_t = KeyTrainConfig::default().seed)]
         seed: u64,
     },
+    /// Train the model (encoder, decoder, DYT, distance head, retrieval key) on real BEV
+    /// density images with their poses (BEVPlace's protocol: KITTI 00 frames 0-2999).
+    TrainBev(bev_cmd::TrainBevArgs),
+    /// Place recognition (Recall@1/5/10, plain and rotated images), LCDNet's AP and SE(2)
+    /// registration of the positive pairs on BEV images, with baselines, from keyframes.
+    EvalBev(bev_cmd::EvalBevArgs),
     /// Write the keyframe an agent would send for a scan (quantised, compressed latent with
     /// its header) and report its size against the raw scan.
     Encode {
@@ -424,6 +439,8 @@ fn main() -> Result<()> {
         }
         Command::TrainKeypoints {
             seqs,
+            bev,
+            bev_frames,
             model,
             output,
             bits,
@@ -437,12 +454,17 @@ fn main() -> Result<()> {
             eval_every,
             seed,
         } => {
-            let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            let device = burn::prelude::Device::flex();
+            let model = match (&model, &bev) {
+                (None, Some(_)) => findernet::model::weights::embedded_bev(&device)?,
+                _ => findernet::model::weights::load_or_embedded(model.as_deref(), &device)?,
+            };
             let cfg = KeyTrainConfig { steps, batch, lr, max_yaw_deg, eval_every, seed, ..KeyTrainConfig::default() };
             let channels: [usize; 3] =
                 channels.try_into().map_err(|c| anyhow::anyhow!("--channels takes 3 values, got {c:?}"))?;
             let net = KeyNetConfig { descriptor_dim, channels, ..KeyNetConfig::default() };
-            let args = keynet_cmd::KeynetArgs { seqs, output, bits, frame_step, net };
+            let args =
+                keynet_cmd::KeynetArgs { seqs, bev: bev.map(|b| (b, bev_frames)), output, bits, frame_step, net };
             keynet_cmd::run_train_keypoints(&model, &args, &cfg)
         }
         Command::Register { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, keypoints, json } => {
@@ -454,5 +476,7 @@ fn main() -> Result<()> {
         }
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
         Command::Keygen { agents, out, add } => keygen_cmd::run(&agents, &out, add),
+        Command::TrainBev(args) => bev_cmd::run_train_bev(&args),
+        Command::EvalBev(args) => bev_cmd::run_eval_bev(&args),
     }
 }

@@ -1,0 +1,414 @@
+//! `findernet train-bev` and `findernet eval-bev`: the model trained and scored on real BEV
+//! density images.
+
+use std::ops::Range;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use findernet::bev::sequence::{BevProtocol, BevSequence};
+use findernet::dem::DemConfig;
+use findernet::eval::bev::BevEvalConfig;
+use findernet::eval::bev::place::SearchConfig;
+use findernet::model::key::KeyConfig;
+use findernet::model::train_place::{PlaceFrames, PlaceTrainConfig, ValQuery, Validation, train_place};
+use findernet::model::{ModelConfig, RasterKind};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+/// Where the BEV images and their poses are.
+#[derive(clap::Args, Clone, Debug)]
+pub struct BevInput {
+    /// Folder of BEV images `NNNNNN.png` (151 x 151, 0.4 m per pixel, point density).
+    #[arg(long, required = false)]
+    pub images: PathBuf,
+    /// LiDAR poses, one 12-column line per image (KITTI camera poses with `--calib`).
+    #[arg(long, required = false)]
+    pub poses: PathBuf,
+    /// KITTI calibration file with `Tr`: the poses are camera poses and are converted.
+    #[arg(long, requires = "kitti_seq")]
+    pub calib: Option<PathBuf>,
+    /// KITTI sequence number that picks the `Tr` line of the calibration file.
+    #[arg(long)]
+    pub kitti_seq: Option<u32>,
+}
+
+impl BevInput {
+    /// Open the sequence.
+    pub fn open(&self) -> Result<BevSequence> {
+        let calib = self.calib.as_deref().map(|c| (c, self.kitti_seq));
+        BevSequence::open(&self.images, &self.poses, calib).context("opening the BEV sequence")
+    }
+}
+
+/// A frame range `A..B` on the command line.
+pub fn parse_range(s: &str) -> Result<Range<usize>, String> {
+    let (a, b) = s.split_once("..").ok_or_else(|| format!("'{s}' is not a range A..B"))?;
+    let (a, b) = (a.parse::<usize>().map_err(|e| e.to_string())?, b.parse::<usize>().map_err(|e| e.to_string())?);
+    if a >= b {
+        return Err(format!("empty range {s}"));
+    }
+    Ok(a..b)
+}
+
+/// Train the model on BEV images (KITTI 00 frames 0-2999 in the BEVPlace protocol).
+#[derive(clap::Args)]
+pub struct TrainBevArgs {
+    #[command(flatten)]
+    pub input: BevInput,
+    /// Frames that may be used at all (training and validation).
+    #[arg(long, default_value = "0..3000", value_parser = parse_range)]
+    pub frames: Range<usize>,
+    /// Frames held out of training for validation (repeatable); the validation queries are
+    /// the held-out frames with a training frame within the positive radius at least
+    /// `--val-gap` frames earlier (revisits).
+    #[arg(long = "holdout", default_values = ["1500..1700", "2400..2500"], value_parser = parse_range)]
+    pub holdout: Vec<Range<usize>>,
+    /// Smallest frame gap between a validation query and its positives.
+    #[arg(long, default_value_t = 200)]
+    pub val_gap: usize,
+    /// Output folder (model.bpk, model.json, place_metrics.csv).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Optimiser steps (the shipped model: 2000, about 45 minutes on 2 cores).
+    #[arg(long, default_value_t = 2000)]
+    pub steps: usize,
+    /// Anchors per step.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().batch)]
+    pub batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().lr)]
+    pub lr: f64,
+    /// Steps between hard-negative minings and validations.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().mine_every)]
+    pub mine_every: usize,
+    /// Seed of everything random.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().seed)]
+    pub seed: u64,
+    /// Latent channels.
+    #[arg(long, default_value_t = ModelConfig::default().latent_channels)]
+    pub latent_channels: usize,
+    /// Key dimension.
+    #[arg(long, default_value_t = KeyConfig::default().dim)]
+    pub key_dim: usize,
+    /// Key CNN channels.
+    #[arg(long, default_value_t = KeyConfig::default().channels)]
+    pub key_channels: usize,
+}
+
+/// The model configuration for BEV density images: the DEM slot of 128 cells of 0.4 m
+/// holding density levels 0-10, scaled to 0-3 like heights are; the decoder has 8 channels
+/// at full resolution, as the shipped DEM model (it sets the decode time).
+pub fn bev_model_config(latent_channels: usize, key: KeyConfig) -> ModelConfig {
+    ModelConfig {
+        dem: DemConfig { cells: 128, resolution: 0.4, max_height: findernet::bev::MAX_LEVEL },
+        height_clip: findernet::bev::MAX_LEVEL,
+        height_scale: findernet::bev::MAX_LEVEL / 3.0,
+        latent_channels,
+        decoder_channels: Some(8),
+        raster: RasterKind::Density,
+        key: Some(key),
+        ..ModelConfig::default()
+    }
+}
+
+/// Read the DEM slots of the frames `ids` of a sequence (in parallel, with a progress bar).
+pub fn read_frames(seq: &BevSequence, cells: usize) -> Result<PlaceFrames> {
+    let bar = progress(seq.len() as u64, "reading BEV images");
+    let rasters: Vec<Vec<f32>> = (0..seq.len())
+        .into_par_iter()
+        .map(|i| {
+            let img = seq.image(i)?;
+            bar.inc(1);
+            Ok(img.slot(cells))
+        })
+        .collect::<Result<_, findernet::bev::BevError>>()?;
+    bar.finish_and_clear();
+    Ok(PlaceFrames {
+        cells,
+        rasters: rasters.concat(),
+        xy: seq.poses.iter().map(|p| [p.translation.x, p.translation.y]).collect(),
+        yaw: seq.poses.iter().map(|p| p.rotation.euler_angles().2).collect(),
+    })
+}
+
+fn progress(len: u64, what: &'static str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}").expect("template"),
+    );
+    bar.set_message(what);
+    bar
+}
+
+/// The training frames and the validation of `args` (see `TrainBevArgs::holdout`).
+fn split(frames: &PlaceFrames, args: &TrainBevArgs, radius: f64) -> (Vec<usize>, Validation) {
+    let end = args.frames.end.min(frames.len());
+    let held = |i: usize| args.holdout.iter().any(|r| r.contains(&i));
+    let train: Vec<usize> = (args.frames.start..end).filter(|&i| !held(i)).collect();
+    let queries = (args.frames.start..end)
+        .filter(|&i| held(i))
+        .filter_map(|q| {
+            let positives: Vec<usize> =
+                train.iter().copied().filter(|&j| j + args.val_gap <= q && frames.distance(q, j) < radius).collect();
+            (!positives.is_empty()).then_some(ValQuery { frame: q, positives })
+        })
+        .collect();
+    (train.clone(), Validation { database: train, queries })
+}
+
+/// Run `findernet train-bev`.
+pub fn run_train_bev(args: &TrainBevArgs) -> Result<()> {
+    if args.steps == 0 || args.batch < 2 {
+        anyhow::bail!("--steps must be positive and --batch at least 2");
+    }
+    let seq = args.input.open()?;
+    let key = KeyConfig { dim: args.key_dim, channels: args.key_channels, ..KeyConfig::default() };
+    let model_cfg = bev_model_config(args.latent_channels, key);
+    let frames = read_frames(&seq, model_cfg.dem.cells)?;
+    let cfg = PlaceTrainConfig {
+        steps: args.steps,
+        batch: args.batch,
+        lr: args.lr,
+        mine_every: args.mine_every,
+        seed: args.seed,
+        ..PlaceTrainConfig::default()
+    };
+    let (train, val) = split(&frames, args, cfg.positive_radius);
+    eprintln!(
+        "training on {} frames of {}; validation: {} revisit queries against them",
+        train.len(),
+        args.input.images.display(),
+        val.queries.len()
+    );
+    std::fs::create_dir_all(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
+    let bar = progress(cfg.steps as u64, "training");
+    let started = std::time::Instant::now();
+    let (_, history) = train_place(model_cfg, &frames, &train, &val, &cfg, &args.output, &mut |step, _, loss| {
+        bar.set_position(step as u64);
+        bar.set_message(format!("training (loss {loss:.3})"));
+    })?;
+    bar.finish_and_clear();
+    let best = history.iter().max_by(|a, b| a.val_recall_1.total_cmp(&b.val_recall_1)).context("no validation ran")?;
+    eprintln!(
+        "kept the model of step {} (validation recall@1 {:.3}, @10 {:.3}); {:.1} min; {}",
+        best.step,
+        best.val_recall_1,
+        best.val_recall_10,
+        started.elapsed().as_secs_f64() / 60.0,
+        args.output.display()
+    );
+    Ok(())
+}
+
+/// Evaluate place recognition and registration on BEV images (BEVPlace's protocol).
+#[derive(clap::Args)]
+pub struct EvalBevArgs {
+    #[command(flatten)]
+    pub input: BevInput,
+    /// First frame that is not in the database (KITTI: 00 3000, 02 3400, 05 1000, 06 600;
+    /// taken from `--kitti-seq` when not given).
+    #[arg(long)]
+    pub split: Option<usize>,
+    /// Frames after the split that are neither database nor query.
+    #[arg(long, default_value_t = 200)]
+    pub gap: usize,
+    /// Only the first N frames of the sequence (the validation protocol inside KITTI 00's
+    /// training frames: `--frames 3000 --split 1500 --gap 0`).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Sequence name in the report (the image folder's parent by default).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Model folder (model.json + model.bpk, with a retrieval key); the shipped BEV model
+    /// by default.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Keypoint network folder (keynet.json + keynet.bpk); the model folder's if it holds
+    /// one, else the shipped BEV keypoint network.
+    #[arg(long)]
+    pub keynet: Option<PathBuf>,
+    /// Bits per latent code in the keyframes.
+    #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
+    pub bits: u8,
+    /// Candidates from the learned key that are verified.
+    #[arg(long, default_value_t = SearchConfig::default().k)]
+    pub k: usize,
+    /// Extra candidates from the second key (the polar descriptor of the decoded DEM).
+    #[arg(long, default_value_t = SearchConfig::default().polar_k)]
+    pub polar_k: usize,
+    /// Yaw hypotheses from the DYT tried by each registration (its estimate, then the
+    /// other peaks of its shift probabilities).
+    #[arg(long, default_value_t = 3)]
+    pub yaw_hypotheses: usize,
+    /// Also try the DYT yaw turned by +-k times `--yaw-fan-deg`, k = 1..=this.
+    #[arg(long, default_value_t = 2)]
+    pub yaw_fan_steps: usize,
+    /// Spacing of those hypotheses (degrees).
+    #[arg(long, default_value_t = 12.0)]
+    pub yaw_fan_deg: f32,
+    /// Register every n-th positive pair (0: skip the registration).
+    #[arg(long, default_value_t = 1)]
+    pub pair_step: usize,
+    /// Skip the rotated variant.
+    #[arg(long)]
+    pub no_rotated: bool,
+    /// Skip LCDNet's AP over all revisits.
+    #[arg(long)]
+    pub no_ap: bool,
+    /// Skip the baselines.
+    #[arg(long)]
+    pub no_baselines: bool,
+    /// Write report.json here (and pairs_plain.csv, pairs_rotated.csv: every registered
+    /// positive pair with its errors).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the report as JSON (keys queries, recall_at_1, recall_at_5, recall_at_10,
+    /// rotated.recall_at_1, ap_fn, ap_fp, registration.success_rate, query_ms_median, ...).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Run `findernet eval-bev`.
+pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
+    let device = burn::prelude::Device::flex();
+    let mut seq = args.input.open()?;
+    if let Some(n) = args.frames {
+        seq.images.truncate(n);
+        seq.poses.truncate(n);
+    }
+    let mut protocol = match (args.split, args.input.kitti_seq) {
+        (Some(split), _) => BevProtocol::with_split(split),
+        (None, Some(k)) => {
+            BevProtocol::kitti(k).with_context(|| format!("no BEVPlace split for KITTI {k:02}; give --split"))?
+        }
+        (None, None) => anyhow::bail!("give --split (or --kitti-seq for BEVPlace's KITTI splits)"),
+    };
+    protocol.gap = args.gap;
+    let (model, keynet) = load_bev_models(args.model.as_deref(), args.keynet.as_deref(), &device)?;
+    let cfg = BevEvalConfig {
+        bits: args.bits,
+        search: SearchConfig { k: args.k, polar_k: args.polar_k, ..SearchConfig::default() },
+        pair_step: args.pair_step,
+        lcdnet_ap: !args.no_ap,
+        baselines: !args.no_baselines,
+        rotated: !args.no_rotated,
+        register: findernet::register::RegisterConfig {
+            yaw_hypotheses: args.yaw_hypotheses.max(1),
+            yaw_fan_steps: args.yaw_fan_steps,
+            yaw_fan_deg: args.yaw_fan_deg,
+            ..findernet::register::RegisterConfig::default()
+        },
+        ..BevEvalConfig::default()
+    };
+    let name = args.name.clone().unwrap_or_else(|| {
+        args.input
+            .images
+            .parent()
+            .and_then(|p| p.file_name())
+            .map_or("bev".into(), |n| n.to_string_lossy().into_owned())
+    });
+    let bar = progress(seq.len() as u64 * (1 + cfg.rotated as u64), "preparing keyframes");
+    let report = findernet::eval::bev::run(&seq, &name, &protocol, &model, &keynet, &cfg, &bar)?;
+    bar.finish_and_clear();
+    let json = serde_json::to_string_pretty(&report)?;
+    if let Some(out) = &args.out {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        std::fs::write(out.join("report.json"), &json).with_context(|| format!("writing {}", out.display()))?;
+        for (name, v) in [("plain", Some(&report.plain)), ("rotated", report.rotated.as_ref())] {
+            if let Some(v) = v.filter(|v| !v.pair_rows.is_empty()) {
+                write_pair_rows(&out.join(format!("pairs_{name}.csv")), &v.pair_rows)?;
+            }
+        }
+    }
+    if args.json {
+        println!("{json}");
+    } else {
+        print_bev_summary(&report);
+    }
+    Ok(())
+}
+
+/// The BEV model and keypoint network: from the folders given, the keypoint network from
+/// the model's folder when it holds one, the shipped BEV ones otherwise.
+pub fn load_bev_models(
+    model: Option<&std::path::Path>,
+    keynet: Option<&std::path::Path>,
+    device: &burn::prelude::Device,
+) -> Result<(findernet::model::FinderNet, findernet::keynet::net::KeyNet)> {
+    let m = match model {
+        Some(dir) => findernet::model::weights::load(dir, device)?,
+        None => findernet::model::weights::embedded_bev(device)?,
+    };
+    let keynet_dir = keynet.or(model.filter(|d| d.join("keynet.json").exists()));
+    let k = match keynet_dir {
+        Some(dir) => findernet::keynet::load_or_embedded(Some(dir), device)?,
+        None => findernet::keynet::embedded_bev(device)?,
+    };
+    Ok((m, k))
+}
+
+fn write_pair_rows(path: &std::path::Path, rows: &[findernet::eval::bev::pairs::PairRow]) -> Result<()> {
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
+    let mut csv = String::from("a,b,true_yaw_deg,true_offset_m,dyt_yaw_err_deg,te_m,yaw_err_deg\n");
+    for r in rows {
+        csv += &format!(
+            "{},{},{:.3},{:.3},{:.3},{},{}\n",
+            r.a,
+            r.b,
+            r.true_yaw_deg,
+            r.true_offset_m,
+            r.dyt_yaw_err_deg,
+            opt(r.te_m),
+            opt(r.yaw_err_deg)
+        );
+    }
+    std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))
+}
+
+fn print_bev_summary(r: &findernet::eval::bev::BevReport) {
+    let pct = |v: f64| format!("{:.1}", 100.0 * v);
+    println!("{}: {} frames, database {}, {} queries", r.sequence, r.frames, r.database, r.queries);
+    let line = |name: &str, v: &findernet::eval::bev::VariantReport| {
+        println!(
+            "  {name:<8} R@1 {} R@5 {} R@10 {} (key alone R@1 {}, key candidates hold a positive {}), query {:.1} ms median / {:.1} p99",
+            pct(v.recall_at_1),
+            pct(v.recall_at_5),
+            pct(v.recall_at_10),
+            pct(v.key_recall_at_1),
+            pct(v.key_recall_at_k),
+            v.query_ms_median,
+            v.query_ms_p99
+        );
+        if let (Some(f), Some(p)) = (v.ap_fn, v.ap_fp) {
+            println!("           LCDNet AP-FN {f:.3} AP-FP {p:.3}");
+        }
+        for (what, reg) in
+            [("ours", &v.registration), ("learned", &v.registration_learned), ("classical", &v.registration_classical)]
+        {
+            if let Some(g) = reg {
+                println!(
+                    "           registration ({what}): success {} % of {} pairs, TE median {:.3} m, yaw median {:.3} deg (DYT yaw error median {:.2} / p95 {:.1} deg)",
+                    pct(g.success_rate),
+                    g.pairs,
+                    g.te_median_m,
+                    g.yaw_median_deg,
+                    g.dyt_yaw_err_deg.median,
+                    g.dyt_yaw_err_deg.p95
+                );
+            }
+        }
+    };
+    line("plain", &r.plain);
+    if let Some(rot) = &r.rotated {
+        line("rotated", rot);
+    }
+    for (name, b) in &r.baselines {
+        let rot = b.rotated_recall_at_1.map_or(String::new(), |v| format!(", rotated R@1 {}", pct(v)));
+        println!(
+            "  baseline {name}: R@1 {} R@5 {} R@10 {}{rot}",
+            pct(b.recall_at_1),
+            pct(b.recall_at_5),
+            pct(b.recall_at_10)
+        );
+    }
+}

@@ -1,0 +1,150 @@
+//! SE(2) registration of every positive pair of the protocol from the two keyframes alone
+//! (decoded DEMs, DYT yaw, keypoints, RANSAC, dense refinement), against the ground-truth
+//! relative pose of the two LiDAR frames.
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::frames::PreparedFrame;
+use crate::eval::closure::{SUCCESS_RE_DEG, SUCCESS_TE_M};
+use crate::eval::stats::{Summary, summarise};
+use crate::geom::angle_diff;
+use crate::model::FinderNet;
+use crate::model::dyt_fast::{PolarFft, yaw_of};
+use crate::register::{Keypoints, RegisterConfig, register_hypotheses};
+
+/// The planar relative pose `T_ab` (maps b's points into a's frame) as (yaw, [x, y]),
+/// with frame a turned by `turn_a` and frame b by `turn_b` (the rotated variant).
+pub fn planar_truth(a: &Isometry3<f64>, b: &Isometry3<f64>, turn_a: f64, turn_b: f64) -> (f64, [f64; 2]) {
+    let t = a.inverse() * b;
+    let yaw = t.rotation.euler_angles().2 + turn_a - turn_b;
+    let (s, c) = turn_a.sin_cos();
+    let (x, y) = (t.translation.x, t.translation.y);
+    (yaw, [c * x - s * y, s * x + c * y])
+}
+
+/// Errors of one pair: translation (m) and yaw (deg); `None` when nothing registered.
+pub type PairErrors = Option<(f64, f64)>;
+
+/// One pair's outcome: the DYT's yaw error (deg) and the registration's errors.
+type PairOutcome = (f64, PairErrors);
+
+/// One registered pair, for a per-pair table.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct PairRow {
+    /// Frame a (the query).
+    pub a: usize,
+    /// Frame b (the database frame).
+    pub b: usize,
+    /// True relative yaw (deg).
+    pub true_yaw_deg: f64,
+    /// True planar offset (m).
+    pub true_offset_m: f64,
+    /// The DYT's yaw error (deg).
+    pub dyt_yaw_err_deg: f64,
+    /// Translation error (m), `None` when nothing registered.
+    pub te_m: Option<f64>,
+    /// Yaw error (deg), `None` when nothing registered.
+    pub yaw_err_deg: Option<f64>,
+}
+
+/// Registration accuracy of one method over the positive pairs.
+#[derive(Clone, Debug, Serialize)]
+pub struct RegistrationResult {
+    /// Pairs tried.
+    pub pairs: usize,
+    /// Pairs that gave a motion.
+    pub registered: usize,
+    /// Share within 2 m and 5 degrees.
+    pub success_rate: f64,
+    /// Median translation error (m), a failure counting as infinite.
+    pub te_median_m: f64,
+    /// Median yaw error (deg), a failure counting as infinite.
+    pub yaw_median_deg: f64,
+    /// Translation error over the registered pairs (m).
+    pub te_m: Summary,
+    /// Yaw error over the registered pairs (deg).
+    pub yaw_deg: Summary,
+    /// The DYT's yaw error before registration (deg), every pair.
+    pub dyt_yaw_err_deg: Summary,
+    /// Wall time per pair (ms): the run's wall time over the pairs (pairs run in parallel).
+    pub ms_per_pair: f64,
+}
+
+/// Summarise per-pair errors (with the DYT's yaw errors, degrees).
+pub fn summarise_pairs(errs: &[PairErrors], dyt: &[f64], seconds: f64) -> RegistrationResult {
+    let inf = |f: fn(&(f64, f64)) -> f64| errs.iter().map(|e| e.as_ref().map_or(f64::INFINITY, f)).collect::<Vec<_>>();
+    let ok = errs.iter().flatten().filter(|(te, re)| *te <= SUCCESS_TE_M && *re <= SUCCESS_RE_DEG).count();
+    RegistrationResult {
+        pairs: errs.len(),
+        registered: errs.iter().flatten().count(),
+        success_rate: ok as f64 / errs.len().max(1) as f64,
+        te_median_m: summarise(&inf(|e| e.0)).median,
+        yaw_median_deg: summarise(&inf(|e| e.1)).median,
+        te_m: summarise(&errs.iter().flatten().map(|e| e.0).collect::<Vec<_>>()),
+        yaw_deg: summarise(&errs.iter().flatten().map(|e| e.1).collect::<Vec<_>>()),
+        dyt_yaw_err_deg: summarise(dyt),
+        ms_per_pair: seconds * 1e3 / errs.len().max(1) as f64,
+    }
+}
+
+/// Register frame b onto frame a (both prepared) and compare with the truth.
+#[allow(clippy::too_many_arguments)]
+fn pair_errors(
+    model: &FinderNet,
+    a: &PreparedFrame,
+    b: &PreparedFrame,
+    truth: (f64, [f64; 2]),
+    cfg: &RegisterConfig,
+    keypoints: Keypoints,
+    device: &Device,
+) -> PairOutcome {
+    let c = &model.config;
+    let dyt = yaw_of(&PolarFft::new(c), &a.spectrum, &b.spectrum, c.dyt_temperature);
+    let yaws = cfg.with_fan(dyt.hypotheses(cfg.yaw_hypotheses));
+    let dyt = angle_diff(yaws[0] as f64, truth.0).to_degrees();
+    let found = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints, device);
+    let errs = found.ok().map(|(_, m)| {
+        let te = (m.motion.t[0] as f64 - truth.1[0]).hypot(m.motion.t[1] as f64 - truth.1[1]);
+        (te, angle_diff(m.motion.yaw as f64, truth.0).to_degrees())
+    });
+    (dyt, errs)
+}
+
+/// Register every `(a, b)` pair of `pairs` (frame indices into `frames`) with `keypoints`
+/// and summarise against `truth[k]` for pair k. Pairs run in parallel.
+pub fn register_pairs(
+    model: &FinderNet,
+    frames: &[PreparedFrame],
+    pairs: &[(usize, usize)],
+    truth: &[(f64, [f64; 2])],
+    cfg: &RegisterConfig,
+    keypoints: Keypoints,
+) -> (RegistrationResult, Vec<PairRow>) {
+    let start = Instant::now();
+    let device = Device::flex();
+    let (dyt, errs): (Vec<f64>, Vec<PairErrors>) = pairs
+        .par_iter()
+        .zip(truth)
+        .map(|(&(a, b), &t)| pair_errors(model, &frames[a], &frames[b], t, cfg, keypoints, &device))
+        .unzip();
+    let rows = pairs
+        .iter()
+        .zip(truth)
+        .zip(dyt.iter().zip(&errs))
+        .map(|((&(a, b), t), (&d, e))| PairRow {
+            a,
+            b,
+            true_yaw_deg: t.0.to_degrees(),
+            true_offset_m: t.1[0].hypot(t.1[1]),
+            dyt_yaw_err_deg: d,
+            te_m: e.map(|e| e.0),
+            yaw_err_deg: e.map(|e| e.1),
+        })
+        .collect();
+    (summarise_pairs(&errs, &dyt, start.elapsed().as_secs_f64()), rows)
+}

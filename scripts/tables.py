@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""Regenerate the tables of docs/EVALUATION.md from the report JSON files in docs/results/.
+
+Each table stands between `<!-- table:NAME -->` and `<!-- /table:NAME -->` in the document
+and is rewritten from the reports; everything else in the document is left as it is. Every
+report carries its provenance (commit, date, machine, command), listed under each table.
+
+    python3 scripts/tables.py [--check]
+
+With --check nothing is written; the exit code is 1 when a table is out of date.
+"""
+
+import json
+import pathlib
+import re
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results"
+DOC = ROOT / "docs" / "EVALUATION.md"
+
+# Published Recall@1 (%) on the same images (BEVPlace, ICCV 2023, Table 2).
+PUBLISHED = {
+    "BEVPlace (ICCV 2023)": {"00": 99.7, "02": 98.1, "05": 99.3, "06": 100.0},
+    "OverlapTransformer": {"00": 96.7, "02": 80.1, "05": 91.9, "06": 95.6},
+    "MinkLoc3D-V2": {"00": 95.9, "02": 72.3, "05": 86.4, "06": 80.4},
+    "PointNetVLAD": {"00": 91.6, "02": 62.3, "05": 76.9, "06": 77.8},
+}
+BEV_SEQS = ["00", "02", "05", "06"]
+
+
+def load(pattern):
+    return {p.stem: json.loads(p.read_text()) for p in sorted(RESULTS.glob(pattern))}
+
+
+def pct(v):
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def provenance(reports):
+    lines = []
+    for name, r in reports.items():
+        p = r.get("provenance", {})
+        lines.append(f"- `{name}.json`: {p.get('commit', '?')}, {p.get('date', '?')}, {p.get('machine', '?')}: `{p.get('command', '?')}`")
+    return "\n".join(lines)
+
+
+def bev_recall():
+    reps = {f"bev_{s}": r for s, r in ((s, load(f"bev_{s}.json").get(f"bev_{s}")) for s in BEV_SEQS) if r}
+    if not reps:
+        return None
+    by_seq = {r["sequence"]: r for r in reps.values()}
+    head = "| method | " + " | ".join(BEV_SEQS) + " |\n|---|" + "---|" * len(BEV_SEQS) + "\n"
+    rows = []
+
+    def row(name, get):
+        rows.append(f"| {name} | " + " | ".join(get(by_seq[s]) if s in by_seq else "-" for s in BEV_SEQS) + " |")
+
+    row("findernet, Recall@1 (key + verification)", lambda r: f"**{pct(r['recall_at_1'])}**")
+    row("findernet, Recall@5", lambda r: pct(r["recall_at_5"]))
+    row("findernet, Recall@10", lambda r: pct(r["recall_at_10"]))
+    row("findernet, rotated images, Recall@1", lambda r: pct(r["rotated"]["recall_at_1"]) if r.get("rotated") else "-")
+    row("findernet key alone (no verification), Recall@1", lambda r: pct(r["key_recall_at_1"]))
+    row("candidates verified hold a positive", lambda r: pct(r["key_recall_at_k"]))
+    for name, label in [("scan_context_density", "Scan Context on the density image (ring key + column shift)"),
+                        ("scan_context_ring_key", "its ring-key pre-filter alone")]:
+        row(label, lambda r, n=name: pct(r["baselines"].get(n, {}).get("recall_at_1")))
+        row(label + ", rotated", lambda r, n=name: pct(r["baselines"].get(n, {}).get("rotated_recall_at_1")))
+    for name, vals in PUBLISHED.items():
+        rows.append(f"| {name} (published) | " + " | ".join(f"{vals[s]:.1f}" for s in BEV_SEQS) + " |")
+    row("queries", lambda r: str(r["queries"]))
+    row("query time median / p99 (ms)", lambda r: f"{r['query_ms_median']:.1f} / {r['query_ms_p99']:.1f}")
+    return head + "\n".join(rows) + "\n\n" + provenance(reps)
+
+
+def bev_registration():
+    reps = {f"bev_{s}": r for s, r in ((s, load(f"bev_{s}.json").get(f"bev_{s}")) for s in BEV_SEQS) if r}
+    if not reps or not any(r.get("registration") for r in reps.values()):
+        return None
+    head = "| sequence | images | keypoints | pairs | success | TE median (m) | yaw median (deg) | DYT yaw error median / p95 (deg) |\n|---|---|---|---|---|---|---|---|\n"
+    rows = []
+    for r in sorted(reps.values(), key=lambda r: r["sequence"]):
+        for variant, v in [("plain", r), ("rotated", r.get("rotated"))]:
+            if not v:
+                continue
+            for kind, key in [("ours (learned, classical fallback)", "registration"), ("learned alone", "registration_learned"), ("classical alone", "registration_classical")]:
+                g = v.get(key)
+                if g:
+                    rows.append(f"| {r['sequence']} | {variant} | {kind} | {g['pairs']} | {pct(g['success_rate'])} % | {g['te_median_m']:.3f} | {g['yaw_median_deg']:.3f} | {g['dyt_yaw_err_deg']['median']:.2f} / {g['dyt_yaw_err_deg']['p95']:.1f} |")
+    return head + "\n".join(rows)
+
+
+def bev_ap():
+    reps = {f"bev_{s}": r for s, r in ((s, load(f"bev_{s}.json").get(f"bev_{s}")) for s in BEV_SEQS) if r}
+    if not reps or not any(r.get("ap_fn") is not None for r in reps.values()):
+        return None
+    by_seq = {r["sequence"]: r for r in reps.values()}
+    head = "| | " + " | ".join(BEV_SEQS) + " |\n|---|" + "---|" * len(BEV_SEQS) + "\n"
+    f3 = lambda v: "-" if v is None else f"{v:.3f}"
+    rows = [
+        "| AP-FN | " + " | ".join(f3(by_seq[s].get("ap_fn")) if s in by_seq else "-" for s in BEV_SEQS) + " |",
+        "| AP-FP | " + " | ".join(f3(by_seq[s].get("ap_fp")) if s in by_seq else "-" for s in BEV_SEQS) + " |",
+        "| AP-FN, rotated | " + " | ".join(f3((by_seq[s].get("rotated") or {}).get("ap_fn")) if s in by_seq else "-" for s in BEV_SEQS) + " |",
+    ]
+    return head + "\n".join(rows)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap}
+
+
+def main():
+    check = "--check" in sys.argv
+    doc = DOC.read_text()
+    stale = []
+    for name, make in TABLES.items():
+        table = make()
+        if table is None:
+            continue
+        pattern = re.compile(rf"(<!-- table:{name} -->\n).*?(<!-- /table:{name} -->)", re.S)
+        if not pattern.search(doc):
+            print(f"## {name}\n{table}\n")
+            continue
+        new = pattern.sub(lambda m: m.group(1) + table + "\n" + m.group(2), doc)
+        if new != doc:
+            stale.append(name)
+        doc = new
+    if check:
+        if stale:
+            print("out of date:", ", ".join(stale))
+            sys.exit(1)
+        return
+    DOC.write_text(doc)
+    print("tables written:", ", ".join(stale) or "none changed")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+//! `findernet eval-bev` and `train-bev` on a few real KITTI 00 BEV images (training frames
+//! of the BEVPlace protocol: 00 frames 0-2999), renumbered into a small sequence.
+
+use std::path::Path;
+
+use crate::util::{real_data, run_err, run_ok};
+
+/// A small BEV sequence in `dir`: 00 frames 100-129 (the database: the start of the route)
+/// then 1565-1574 (the revisit of those streets, 1450 frames later), with their camera
+/// poses (13 columns) for `--calib`.
+fn small_sequence(dir: &Path) {
+    let real = real_data();
+    let frames: Vec<usize> = (100..130).chain(1565..1575).collect();
+    std::fs::create_dir_all(dir.join("imgs")).unwrap();
+    let poses = std::fs::read_to_string(real.join("kitti_poses/00.txt")).unwrap();
+    let lines: Vec<&str> = poses.lines().collect();
+    let mut out = String::new();
+    for (k, &f) in frames.iter().enumerate() {
+        std::fs::copy(real.join(format!("kitti_bev/00/imgs/{f:06}.png")), dir.join(format!("imgs/{k:06}.png")))
+            .unwrap();
+        out += lines[f];
+        out.push('\n');
+    }
+    std::fs::write(dir.join("poses.txt"), out).unwrap();
+}
+
+fn input_args(dir: &Path) -> Vec<String> {
+    let real = real_data();
+    [
+        "--images",
+        dir.join("imgs").to_str().unwrap(),
+        "--poses",
+        dir.join("poses.txt").to_str().unwrap(),
+        "--calib",
+        real.join("kitti_calib/Tr_velo_to_cam.txt").to_str().unwrap(),
+        "--kitti-seq",
+        "0",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// The shipped BEV model reads the images, encodes them into keyframes, finds each revisit
+/// query's place among the database frames and registers the positive pairs, with the
+/// report's keys; the baselines run on the same queries.
+#[test]
+fn eval_bev_finds_and_registers_real_revisits() {
+    let dir = tempfile::tempdir().unwrap();
+    small_sequence(dir.path());
+    let mut args: Vec<String> = vec!["eval-bev".into()];
+    args.extend(input_args(dir.path()));
+    args.extend(["--split", "30", "--gap", "0", "--pair-step", "3", "--json"].map(String::from));
+    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+    let v: serde_json::Value = serde_json::from_str(&run_ok("findernet", &argv)).unwrap();
+    let queries = v["queries"].as_u64().unwrap();
+    assert!(queries >= 8, "{queries} revisit queries within 5 m");
+    assert_eq!(v["recall_at_1"].as_f64().unwrap(), 1.0, "{}", v["misses"]);
+    assert!(v["rotated"]["recall_at_1"].as_f64().unwrap() >= 0.9, "{}", v["rotated"]["misses"]);
+    let reg = &v["registration"];
+    assert!(reg["success_rate"].as_f64().unwrap() >= 0.8, "{reg}");
+    assert!(reg["te_median_m"].as_f64().unwrap() < 0.5, "{reg}");
+    assert!(v["rotated"]["registration"]["success_rate"].as_f64().unwrap() >= 0.7);
+    assert!(v["ap_fn"].as_f64().is_some() && v["query_ms_median"].as_f64().unwrap() > 0.0);
+    for name in ["scan_context_density", "scan_context_ring_key", "findernet_key_only"] {
+        let r = v["baselines"][name]["recall_at_1"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&r), "{name}: {r}");
+    }
+}
+
+/// A few training steps write a model that `eval-bev` then reads; a model without a key
+/// and a missing split are refused with a reason.
+#[test]
+fn train_bev_writes_a_model_eval_bev_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    small_sequence(dir.path());
+    let model = dir.path().join("model");
+    let mut args: Vec<String> = vec!["train-bev".into()];
+    args.extend(input_args(dir.path()));
+    args.extend(
+        [
+            "--frames",
+            "0..40",
+            "--holdout",
+            "30..40",
+            "--val-gap",
+            "0",
+            "--steps",
+            "2",
+            "--mine-every",
+            "1",
+            "--batch",
+            "4",
+            "-o",
+            model.to_str().unwrap(),
+        ]
+        .map(String::from),
+    );
+    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+    run_ok("findernet", &argv);
+    assert!(model.join("model.bpk").is_file() && model.join("place_metrics.csv").is_file());
+    let mut eval: Vec<String> = vec!["eval-bev".into()];
+    eval.extend(input_args(dir.path()));
+    eval.extend(
+        [
+            "--split",
+            "30",
+            "--gap",
+            "0",
+            "--pair-step",
+            "0",
+            "--no-rotated",
+            "--no-ap",
+            "--no-baselines",
+            "--json",
+            "--model",
+            model.to_str().unwrap(),
+        ]
+        .map(String::from),
+    );
+    let argv: Vec<&str> = eval.iter().map(String::as_str).collect();
+    let v: serde_json::Value = serde_json::from_str(&run_ok("findernet", &argv)).unwrap();
+    assert!(v["recall_at_1"].as_f64().is_some());
+    let mut nosplit: Vec<String> =
+        vec!["eval-bev".into(), "--images".into(), dir.path().join("imgs").to_str().unwrap().into()];
+    nosplit.extend(["--poses".into(), dir.path().join("poses.txt").to_str().unwrap().into()]);
+    let argv: Vec<&str> = nosplit.iter().map(String::as_str).collect();
+    assert!(run_err("findernet", &argv).contains("--split"));
+}
