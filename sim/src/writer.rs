@@ -159,7 +159,8 @@ mod tests {
             ["meta.json", "odometry.txt", "poses.txt", "times.txt", "000000.bin", "000001.bin", "000002.bin"]
         );
         assert!(fa == files(b.path()), "same seed, same bytes");
-        assert!(fa[3].1 != files(c.path())[3].1, "another world, other scans");
+        let first_scan = |f: &[(String, Vec<u8>)]| f.iter().find(|(n, _)| n == "000000.bin").unwrap().1.clone();
+        assert!(first_scan(&fa) != first_scan(&files(c.path())), "another world, other scans");
         let seq = findernet::dataset::Sequence::open(a.path()).unwrap();
         assert_eq!(seq.len(), 3);
         assert_eq!(seq.poses.as_ref().unwrap().len(), 3);
