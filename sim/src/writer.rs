@@ -121,10 +121,12 @@ pub fn write_kitti_layout(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sequence::{agent_poses, build_world, luf};
+    use crate::sequence::{Realism, agent_poses, build_world, luf_with};
 
+    /// The first scans of agent 1 in world `seq`, flown low (without the geometry factor,
+    /// whose high flights see little within a realistic sensor's range).
     fn write(dir: &Path, seq: u32) {
-        let spec = luf(seq).unwrap();
+        let spec = luf_with(seq, Realism::all().without("geometry").unwrap()).unwrap();
         let world = build_world(&spec).unwrap();
         let poses = agent_poses(&spec, &world, 1, None);
         write_kitti_layout(dir, &spec, &world, 1, &poses[..3], &|_| {}).unwrap();

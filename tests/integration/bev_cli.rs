@@ -5,12 +5,19 @@ use std::path::Path;
 
 use crate::util::{real_data, run_err, run_ok};
 
-/// A small BEV sequence in `dir`: 00 frames 100-129 (the database: the start of the route)
-/// then 1565-1574 (the revisit of those streets, 1450 frames later), with their camera
-/// poses (13 columns) for `--calib`.
+/// The 00 frames of the small sequence: every 10th of 0-290 (the database: the first 170 m
+/// of the route, places 4-10 m apart) then the route's return over those streets at the
+/// end of the sequence (each within 2.5 m of a database frame).
+const FRAMES: [usize; 44] = [
+    0, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120, 130, 140, 150, 160, 170, 180, 190, 200, 210, 220, 230, 240,
+    250, 260, 270, 280, 290, 4444, 4448, 4456, 4460, 4468, 4480, 4488, 4496, 4504, 4512, 4520, 4524, 4528, 4532,
+];
+
+/// A small BEV sequence in `dir` (`FRAMES` renumbered), with their camera poses (13 columns)
+/// for `--calib`.
 fn small_sequence(dir: &Path) {
     let real = real_data();
-    let frames: Vec<usize> = (100..130).chain(1565..1575).collect();
+    let frames = FRAMES;
     std::fs::create_dir_all(dir.join("imgs")).unwrap();
     let poses = std::fs::read_to_string(real.join("kitti_poses/00.txt")).unwrap();
     let lines: Vec<&str> = poses.lines().collect();
@@ -53,7 +60,7 @@ fn eval_bev_finds_and_registers_real_revisits() {
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
     let v: serde_json::Value = serde_json::from_str(&run_ok("findernet", &argv)).unwrap();
     let queries = v["queries"].as_u64().unwrap();
-    assert!(queries >= 8, "{queries} revisit queries within 5 m");
+    assert_eq!(queries, 14, "every revisit frame has a database frame within 5 m");
     assert_eq!(v["recall_at_1"].as_f64().unwrap(), 1.0, "{}", v["misses"]);
     assert!(v["rotated"]["recall_at_1"].as_f64().unwrap() >= 0.9, "{}", v["rotated"]["misses"]);
     let reg = &v["registration"];
@@ -79,9 +86,9 @@ fn train_bev_writes_a_model_eval_bev_reads() {
     args.extend(
         [
             "--frames",
-            "0..40",
+            "0..44",
             "--holdout",
-            "30..40",
+            "30..44",
             "--val-gap",
             "0",
             "--steps",

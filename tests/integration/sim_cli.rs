@@ -31,21 +31,38 @@ fn generate_is_byte_identical() {
         assert_eq!(v["frames"], 4);
     }
     let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
-    assert_eq!(ta.len(), 7, "meta.json, poses.txt, times.txt and 4 scans");
+    assert_eq!(ta.len(), 8, "meta.json, odometry.txt, poses.txt, times.txt and 4 scans");
     assert!(ta == tb, "same seed, different bytes");
     let meta: serde_json::Value = serde_json::from_slice(&ta[0].1).unwrap();
-    assert_eq!(meta["spec"]["world"]["seed"], 0x5EED_0004u64);
+    assert_eq!(meta["spec"]["world"]["seed"], 0x5EED_0104u64, "the benchmark world 4 has its own seed");
     assert_eq!(meta["spec"]["lidar"]["name"], "os0-64");
+    for factor in ["geometry", "dynamics", "aliasing", "sensor", "motion"] {
+        assert_eq!(meta["spec"]["realism"][factor], true, "{factor} is on in the preset");
+    }
+    // `--without all` gives the first round's world 4; an unknown factor is refused.
+    let old = dir.path().join("old");
+    run_ok(
+        "findernet-sim",
+        &["generate", "--seq", "4", "--without", "all", "--out", old.to_str().unwrap(), "--frames", "1"],
+    );
+    let meta: serde_json::Value = serde_json::from_slice(&tree_bytes(&old)[0].1).unwrap();
+    assert_eq!(meta["spec"]["world"]["seed"], 0x5EED_0004u64);
+    let err =
+        run_err("findernet-sim", &["generate", "--without", "rain", "--out", dir.path().join("x").to_str().unwrap()]);
+    assert!(err.contains("rain") && err.contains("geometry"), "{err}");
 }
 
-/// The canonicaliser evaluation runs on a generated sequence and meets the accuracy target.
+/// The canonicaliser evaluation runs on a generated sequence (realistic sensor, clutter and
+/// motion, flown low: without the geometry factor, whose flights at 30-40 m leave a 35 m
+/// range sensor without ground in view) and meets the accuracy target.
 #[test]
 fn canon_eval_on_generated_sequence() {
     let dir = tempfile::tempdir().unwrap();
     let seq = dir.path().join("s1");
+    let out = seq.to_str().unwrap();
     run_ok(
         "findernet-sim",
-        &["generate", "--seq", "1", "--out", seq.to_str().unwrap(), "--frames", "40", "--agent", "2"],
+        &["generate", "--seq", "1", "--without", "geometry", "--out", out, "--frames", "40", "--agent", "2"],
     );
     let v: serde_json::Value =
         serde_json::from_str(&run_ok("findernet", &["canon-eval", "--seq", seq.to_str().unwrap(), "--json"])).unwrap();
@@ -95,7 +112,7 @@ fn world_png_and_argument_errors() {
     run_ok("findernet-sim", &["world", "--seq", "2", "-o", png.to_str().unwrap(), "--mpp", "2"]);
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
     let err = run_err("findernet-sim", &["generate", "--seq", "9", "--out", dir.path().join("x").to_str().unwrap()]);
-    assert!(err.contains("1 to 4"), "{err}");
+    assert!(err.contains("1 to 5"), "{err}");
     let err =
         run_err("findernet-sim", &["generate", "--preset", "kitti", "--out", dir.path().join("y").to_str().unwrap()]);
     assert!(err.contains("--poses"), "{err}");

@@ -243,11 +243,13 @@ fn swarm_over_zenoh_reports_what_crossed_the_network() {
     assert_eq!(r["link"], "zenoh", "{r}");
     assert_eq!(r["authenticated"], true, "{r}");
     assert_eq!(r["hosts"], if netns { "namespaces" } else { "loopback" }, "{r}");
-    assert_eq!(r["keyframes_published"], 24, "{r}");
-    assert_eq!(r["keyframes_stored"], 24, "{r}");
+    // 12 keyframes offered per agent; scans without ground in view are skipped, not lost.
+    let published = r["keyframes_published"].as_u64().unwrap();
+    assert!((12..=24).contains(&published), "{r}");
+    assert_eq!(r["keyframes_stored"], published, "{r}");
     assert_eq!(r["keyframes_lost"], 0, "{r}");
     let zenoh = r["link_payload_bytes"]["zenoh"].as_u64().unwrap();
-    let keyframes = r["bytes_per_keyframe"].as_f64().unwrap() * 24.0;
+    let keyframes = r["bytes_per_keyframe"].as_f64().unwrap() * published as f64;
     assert!(zenoh as f64 >= keyframes, "zenoh carried {zenoh} bytes: {r}");
     assert_eq!(r["link_payload_bytes"]["iceoryx2"], 0, "{r}");
     assert!(r["ratio"].as_f64().unwrap() >= 830.0, "{r}");

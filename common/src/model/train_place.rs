@@ -264,9 +264,20 @@ fn mine_hard(
     out
 }
 
+/// A training frame farther than `radius` from `a`: a few random draws, then the first one
+/// in order (every anchor has one: `train_place` keeps only those).
+fn random_negative(frames: &PlaceFrames, a: usize, train: &[usize], radius: f64, rng: &mut ChaCha8Rng) -> usize {
+    (0..64)
+        .map(|_| *train.choose(rng).expect("training frames"))
+        .find(|&j| frames.distance(a, j) > radius)
+        .or_else(|| train.iter().copied().find(|&j| frames.distance(a, j) > radius))
+        .expect("anchors have negatives")
+}
+
 fn draw_samples(
     frames: &PlaceFrames,
     anchors: &[usize],
+    train: &[usize],
     pos: &[Vec<usize>],
     hard: &[Vec<usize>],
     cfg: &PlaceTrainConfig,
@@ -278,12 +289,7 @@ fn draw_samples(
         let p = *pos[a].choose(rng).expect("anchors have positives");
         let n = match hard[a].choose(rng) {
             Some(&h) if rng.random_bool(cfg.hard_fraction) => h,
-            _ => loop {
-                let j = *anchors.choose(rng).expect("anchors");
-                if frames.distance(a, j) > cfg.negative_radius {
-                    break j;
-                }
-            },
+            _ => random_negative(frames, a, train, cfg.negative_radius, rng),
         };
         let mut turn =
             || if cfg.random_yaw { rng.random_range(-std::f32::consts::PI..std::f32::consts::PI) } else { 0.0 };
@@ -374,7 +380,12 @@ pub fn train_place(
     on_step: &mut dyn FnMut(usize, usize, f64),
 ) -> Result<(FinderNet, Vec<PlaceMetrics>), TrainError> {
     let pos = positives(frames, train, cfg.positive_radius);
-    let anchors: Vec<usize> = train.iter().copied().filter(|&a| !pos[a].is_empty()).collect();
+    // Anchors: frames with a positive and a negative among the training frames.
+    let anchors: Vec<usize> = train
+        .iter()
+        .copied()
+        .filter(|&a| !pos[a].is_empty() && train.iter().any(|&j| frames.distance(a, j) > cfg.negative_radius))
+        .collect();
     if anchors.is_empty() || model_cfg.key.is_none() {
         return Err(TrainError::NoTriplets);
     }
@@ -387,7 +398,7 @@ pub fn train_place(
     let (started, mut history, mut best) = (Instant::now(), Vec::new(), -1.0f64);
     let mut sums = [0.0f64; 5];
     for step in 1..=cfg.steps {
-        let batch = draw_samples(frames, &anchors, &pos, &hard, cfg, &mut rng);
+        let batch = draw_samples(frames, &anchors, train, &pos, &hard, cfg, &mut rng);
         let l = step_loss(&model, frames, &batch, cfg, &device);
         let total = l.total.clone().into_scalar::<f32>() as f64;
         sums[0] += total;
@@ -451,4 +462,44 @@ fn write_metrics(out: &Path, history: &[PlaceMetrics]) -> Result<(), TrainError>
     std::fs::create_dir_all(out)
         .map_err(|e| TrainError::Io { path: out.display().to_string(), message: e.to_string() })?;
     std::fs::write(&path, csv).map_err(|e| TrainError::Io { path: path.display().to_string(), message: e.to_string() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::key::KeyConfig;
+
+    /// `n` frames 1 m apart on a line, with random rasters.
+    fn line(n: usize) -> PlaceFrames {
+        let cells = ModelConfig::default().dem.cells;
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        PlaceFrames {
+            cells,
+            rasters: (0..n * cells * cells).map(|_| rng.random_range(0.0..3.0)).collect(),
+            xy: (0..n).map(|i| [i as f64, 0.0]).collect(),
+            yaw: vec![0.0; n],
+        }
+    }
+
+    fn small_model() -> ModelConfig {
+        ModelConfig { key: Some(KeyConfig::default()), ..ModelConfig::default() }
+    }
+
+    /// Frames that all lie within the negative radius of each other give no triplet: the
+    /// training says so instead of searching for a negative forever; with frames far enough
+    /// apart, it trains and writes its model and metrics.
+    #[test]
+    fn training_needs_negatives_and_then_runs() {
+        let out = tempfile::tempdir().unwrap();
+        let cfg = PlaceTrainConfig { steps: 1, batch: 2, mine_every: 1, ..PlaceTrainConfig::default() };
+        let near = line(6);
+        let val = Validation { database: vec![0, 1], queries: vec![ValQuery { frame: 5, positives: vec![4] }] };
+        let err = train_place(small_model(), &near, &[0, 1, 2, 3, 4], &val, &cfg, out.path(), &mut |_, _, _| {});
+        assert!(matches!(err, Err(TrainError::NoTriplets)), "{:?}", err.as_ref().err());
+        let far = line(12);
+        let train: Vec<usize> = (0..10).collect();
+        let (_, metrics) = train_place(small_model(), &far, &train, &val, &cfg, out.path(), &mut |_, _, _| {}).unwrap();
+        assert_eq!(metrics.len(), 1);
+        assert!(out.path().join("place_metrics.csv").is_file());
+    }
 }
