@@ -5,19 +5,20 @@ use std::path::Path;
 
 use crate::util::{real_data, run_err, run_ok};
 
-/// The 00 frames of the small sequence: every 10th of 0-290 (the database: the first 170 m
-/// of the route, places 4-10 m apart) then the route's return over those streets at the
-/// end of the sequence (each within 2.5 m of a database frame).
-const FRAMES: [usize; 44] = [
-    0, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120, 130, 140, 150, 160, 170, 180, 190, 200, 210, 220, 230, 240,
-    250, 260, 270, 280, 290, 4444, 4448, 4456, 4460, 4468, 4480, 4488, 4496, 4504, 4512, 4520, 4524, 4528, 4532,
-];
+/// The 00 frames of the small sequence: every 10th of 0-590 (the database: the first
+/// 330 m of the route, places 4-10 m apart) then the route's return over its first streets
+/// at the end of the sequence (each within 2.5 m of a database frame; 60 frames later than
+/// it, so LCDNet's protocol, which skips the last 50 frames, finds these loops too).
+fn frames() -> Vec<usize> {
+    let revisits = [4444, 4448, 4456, 4460, 4468, 4480, 4488, 4496, 4504, 4512, 4520, 4524, 4528, 4532];
+    (0..600).step_by(10).chain(revisits).collect()
+}
 
-/// A small BEV sequence in `dir` (`FRAMES` renumbered), with their camera poses (13 columns)
-/// for `--calib`.
+/// A small BEV sequence in `dir` (`frames()` renumbered), with their camera poses (13
+/// columns) for `--calib`.
 fn small_sequence(dir: &Path) {
     let real = real_data();
-    let frames = FRAMES;
+    let frames = frames();
     std::fs::create_dir_all(dir.join("imgs")).unwrap();
     let poses = std::fs::read_to_string(real.join("kitti_poses/00.txt")).unwrap();
     let lines: Vec<&str> = poses.lines().collect();
@@ -56,7 +57,7 @@ fn eval_bev_finds_and_registers_real_revisits() {
     small_sequence(dir.path());
     let mut args: Vec<String> = vec!["eval-bev".into()];
     args.extend(input_args(dir.path()));
-    args.extend(["--split", "30", "--gap", "0", "--pair-step", "3", "--json"].map(String::from));
+    args.extend(["--split", "60", "--gap", "0", "--pair-step", "3", "--json"].map(String::from));
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
     let v: serde_json::Value = serde_json::from_str(&run_ok("findernet", &argv)).unwrap();
     let queries = v["queries"].as_u64().unwrap();
@@ -67,7 +68,11 @@ fn eval_bev_finds_and_registers_real_revisits() {
     assert!(reg["success_rate"].as_f64().unwrap() >= 0.8, "{reg}");
     assert!(reg["te_median_m"].as_f64().unwrap() < 0.5, "{reg}");
     assert!(v["rotated"]["registration"]["success_rate"].as_f64().unwrap() >= 0.7);
-    assert!(v["ap_fn"].as_f64().is_some() && v["query_ms_median"].as_f64().unwrap() > 0.0);
+    for ap in ["ap_fn", "ap_fp"] {
+        let ap = v[ap].as_f64().unwrap();
+        assert!(ap > 0.5 && ap <= 1.0, "{v}");
+    }
+    assert!(v["query_ms_median"].as_f64().unwrap() > 0.0);
     for name in ["scan_context_density", "scan_context_ring_key", "findernet_key_only"] {
         let r = v["baselines"][name]["recall_at_1"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&r), "{name}: {r}");
@@ -86,9 +91,9 @@ fn train_bev_writes_a_model_eval_bev_reads() {
     args.extend(
         [
             "--frames",
-            "0..44",
+            "0..74",
             "--holdout",
-            "30..44",
+            "60..74",
             "--val-gap",
             "0",
             "--steps",
@@ -110,7 +115,7 @@ fn train_bev_writes_a_model_eval_bev_reads() {
     eval.extend(
         [
             "--split",
-            "30",
+            "60",
             "--gap",
             "0",
             "--pair-step",
