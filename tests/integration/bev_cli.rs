@@ -5,13 +5,13 @@ use std::path::Path;
 
 use crate::util::{real_data, run_err, run_ok};
 
-/// The 00 frames of the small sequence: every 10th of 0-590 (the database: the first
-/// 330 m of the route, places 4-10 m apart) then the route's return over its first streets
-/// at the end of the sequence (each within 2.5 m of a database frame; 60 frames later than
-/// it, so LCDNet's protocol, which skips the last 50 frames, finds these loops too).
+/// The 00 frames of the small sequence: every 10th of 0-990 (the database: the first
+/// 100 places of the route, 4-10 m apart) then the route's return over its first streets at
+/// the end of the sequence (each within 2.5 m of a database frame). LCDNet's protocol
+/// queries from frame 100 on, so it scores exactly these 14 loops.
 fn frames() -> Vec<usize> {
     let revisits = [4444, 4448, 4456, 4460, 4468, 4480, 4488, 4496, 4504, 4512, 4520, 4524, 4528, 4532];
-    (0..600).step_by(10).chain(revisits).collect()
+    (0..1000).step_by(10).chain(revisits).collect()
 }
 
 /// A small BEV sequence in `dir` (`frames()` renumbered), with their camera poses (13
@@ -57,7 +57,7 @@ fn eval_bev_finds_and_registers_real_revisits() {
     small_sequence(dir.path());
     let mut args: Vec<String> = vec!["eval-bev".into()];
     args.extend(input_args(dir.path()));
-    args.extend(["--split", "60", "--gap", "0", "--pair-step", "3", "--json"].map(String::from));
+    args.extend(["--split", "100", "--gap", "0", "--pair-step", "3", "--json"].map(String::from));
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
     let v: serde_json::Value = serde_json::from_str(&run_ok("findernet", &argv)).unwrap();
     let queries = v["queries"].as_u64().unwrap();
@@ -91,9 +91,9 @@ fn train_bev_writes_a_model_eval_bev_reads() {
     args.extend(
         [
             "--frames",
-            "0..74",
+            "0..114",
             "--holdout",
-            "60..74",
+            "100..114",
             "--val-gap",
             "0",
             "--steps",
@@ -115,7 +115,7 @@ fn train_bev_writes_a_model_eval_bev_reads() {
     eval.extend(
         [
             "--split",
-            "60",
+            "100",
             "--gap",
             "0",
             "--pair-step",
