@@ -98,9 +98,10 @@ enum Command {
         /// zenoh runs on loopback.
         #[arg(long)]
         hosts: Option<PathBuf>,
-        /// A found loop is correct when its keyframes are at most this far apart (m).
-        #[arg(long, default_value_t = 10.0)]
-        true_radius: f64,
+        /// A found loop is correct, and a keyframe a loop opportunity, when the keyframes are at
+        /// most this far apart (m; LCDNet's 4 m by default).
+        #[arg(long, default_value_t = findernet::eval::loops::LoopProtocol::default().positive_radius)]
+        radius: f64,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -338,7 +339,7 @@ fn main() -> Result<()> {
             broker_args,
             link,
             hosts,
-            true_radius,
+            radius,
             json,
         } => {
             let bin_dir = match bin_dir {
@@ -352,7 +353,7 @@ fn main() -> Result<()> {
             };
             let cfg =
                 SwarmConfig { agents, seq, duration, rate, keyframe_every, sensor, out, bin_dir, broker_args, link };
-            run_swarm(&cfg, true_radius, json)
+            run_swarm(&cfg, radius, json)
         }
         Command::Soak {
             agents,
@@ -477,7 +478,7 @@ fn generate(
     Ok(())
 }
 
-fn run_swarm(cfg: &SwarmConfig, true_radius: f64, json: bool) -> Result<()> {
+fn run_swarm(cfg: &SwarmConfig, radius: f64, json: bool) -> Result<()> {
     std::fs::create_dir_all(&cfg.out).with_context(|| cfg.out.display().to_string())?;
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} scans [{elapsed_precise} < {eta_precise}]")
@@ -493,12 +494,7 @@ fn run_swarm(cfg: &SwarmConfig, true_radius: f64, json: bool) -> Result<()> {
     let files = run_processes(cfg, &datasets)?;
     // The broker's default: its own recent keyframes are not loop candidates for an agent.
     let own_recent = findernet_broker::places::PlaceConfig::default().own_recent;
-    let r = report::build(
-        &files,
-        own_recent,
-        true_radius,
-        findernet::eval::loops::LoopProtocol::default().positive_radius,
-    )?;
+    let r = report::build(&files, own_recent, radius)?;
     let json_text = serde_json::to_string_pretty(&r)?;
     std::fs::write(cfg.out.join("report.json"), &json_text)?;
     std::fs::write(cfg.out.join("report.svg"), report::svg(&files, &r)?)?;

@@ -11,7 +11,7 @@ use findernet::eval::closure::{SUCCESS_RE_DEG, SUCCESS_TE_M};
 use findernet::procstats::ProcessUsage;
 use findernet::register::se3::errors;
 use findernet_agent::journal::JournalState;
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::accounting::{account, stored_ids};
@@ -162,13 +162,12 @@ pub struct SwarmReport {
     pub loops_found: usize,
     /// Found loops whose two keyframes come from different agents.
     pub loops_between_agents: usize,
-    /// Found loops whose keyframes are within `true_radius_m` of each other.
+    /// Found loops whose keyframes are within `positive_radius_m` of each other.
     pub loop_precision: f64,
-    /// Query keyframes with a stored keyframe within `positive_radius_m` that got a loop.
+    /// Loop opportunities (a keyframe with an earlier one within `positive_radius_m`) that
+    /// got a correct loop.
     pub loop_recall: f64,
-    /// Radius of a correct loop (m).
-    pub true_radius_m: f64,
-    /// Radius of a loop opportunity (m).
+    /// Radius of a correct loop and of a loop opportunity, the same for both (m).
     pub positive_radius_m: f64,
     /// Loop opportunities.
     pub loop_opportunities: usize,
@@ -210,8 +209,58 @@ fn isometry(m: &[f64]) -> Option<Isometry3<f64>> {
     findernet::cloud::poses::isometry_from_row_major(m.get(..12)?).ok()
 }
 
+/// A keyframe: (agent, sequence number).
+type KeyframeId = (u32, u64);
+
+/// How the swarm's loops score against the ground truth.
+#[derive(Debug, PartialEq)]
+struct LoopScores {
+    /// Indices of the correct replies.
+    correct: Vec<usize>,
+    /// Keyframes that had a loop to find.
+    opportunities: usize,
+    /// Of them, those a correct reply answered.
+    hits: usize,
+}
+
+/// Score replies `(query, matched)` with one radius for both sides: a reply is correct when
+/// its two keyframes lie within `radius`; a keyframe is an opportunity when an earlier
+/// keyframe (another agent's of a lower sequence number, or its own at least `own_recent`
+/// older) lies within `radius`, and a hit when a correct reply answered it. `counts` holds
+/// each agent's number of keyframes; `position` gives a keyframe's true position.
+fn score_loops(
+    replies: &[(KeyframeId, KeyframeId)],
+    counts: &[(u32, u64)],
+    position: &dyn Fn(KeyframeId) -> Option<Vector3<f64>>,
+    radius: f64,
+    own_recent: u64,
+) -> LoopScores {
+    let near = |a: KeyframeId, b: KeyframeId| match (position(a), position(b)) {
+        (Some(p), Some(q)) => (p - q).norm() <= radius,
+        _ => false,
+    };
+    let correct: Vec<usize> = (0..replies.len()).filter(|&k| near(replies[k].0, replies[k].1)).collect();
+    let answered: HashSet<KeyframeId> = correct.iter().map(|&k| replies[k].0).collect();
+    let (mut opportunities, mut hits) = (0, 0);
+    for &(a, n) in counts {
+        for s in 0..n {
+            let had_loop = counts.iter().any(|&(b, m)| {
+                (0..m).any(|t| {
+                    let earlier = if b == a { t + own_recent <= s } else { t < s };
+                    earlier && near((a, s), (b, t))
+                })
+            });
+            if had_loop {
+                opportunities += 1;
+                hits += usize::from(answered.contains(&(a, s)));
+            }
+        }
+    }
+    LoopScores { correct, opportunities, hits }
+}
+
 /// Build the report of a finished run.
-pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radius: f64) -> Result<SwarmReport> {
+pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmReport> {
     let agents = files.read_agents()?;
     let broker = files.read_broker()?;
     let poses: Vec<Vec<Isometry3<f64>>> = files
@@ -223,12 +272,7 @@ pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radiu
         let a = agents.iter().find(|s| s.agent == agent)?;
         poses.get(agent as usize)?.get(*a.keyframe_frames.get(seq as usize)?).copied()
     };
-    let mut r = SwarmReport {
-        agents: agents.len(),
-        true_radius_m: true_radius,
-        positive_radius_m: positive_radius,
-        ..Default::default()
-    };
+    let mut r = SwarmReport { agents: agents.len(), positive_radius_m: radius, ..Default::default() };
     r.keyframes_published = agents.iter().map(|a| a.published).sum();
     let keyframes: usize = agents.iter().map(|a| a.keyframe_frames.len()).sum();
     r.bytes_per_keyframe =
@@ -263,48 +307,28 @@ pub fn build(files: &RunFiles, own_recent: u64, true_radius: f64, positive_radiu
         agents.iter().flat_map(|a| &a.replies).filter(|x| seen.insert((x.query, x.matched))).collect();
     r.loops_found = replies.len();
     r.loops_between_agents = replies.iter().filter(|x| x.query.0 != x.matched.0).count();
-    let (mut te, mut re, mut correct, mut ok) = (Vec::new(), Vec::new(), 0usize, 0usize);
-    for x in &replies {
+    let pairs: Vec<(KeyframeId, KeyframeId)> = replies.iter().map(|x| (x.query, x.matched)).collect();
+    let counts: Vec<(u32, u64)> = agents.iter().map(|a| (a.agent, a.keyframe_frames.len() as u64)).collect();
+    let position = |(agent, seq): KeyframeId| pose_of(agent, seq).map(|p| p.translation.vector);
+    let scores = score_loops(&pairs, &counts, &position, radius, own_recent);
+    let (mut te, mut re, mut ok) = (Vec::new(), Vec::new(), 0usize);
+    for x in scores.correct.iter().map(|&k| replies[k]) {
         let (Some(pq), Some(pm), Some(est)) =
             (pose_of(x.query.0, x.query.1), pose_of(x.matched.0, x.matched.1), isometry(&x.transform))
         else {
             continue;
         };
-        if (pq.translation.vector - pm.translation.vector).norm() <= true_radius {
-            correct += 1;
-            let (t, _, rot) = errors(&est, &(pq.inverse() * pm));
-            ok += usize::from(t <= SUCCESS_TE_M && rot <= SUCCESS_RE_DEG);
-            te.push(t);
-            re.push(rot);
-        }
+        let (t, _, rot) = errors(&est, &(pq.inverse() * pm));
+        ok += usize::from(t <= SUCCESS_TE_M && rot <= SUCCESS_RE_DEG);
+        te.push(t);
+        re.push(rot);
     }
-    r.loop_precision = correct as f64 / r.loops_found.max(1) as f64;
+    r.loop_precision = scores.correct.len() as f64 / r.loops_found.max(1) as f64;
     r.te_median_m = quantile(&mut te, 0.5);
     r.re_median_deg = quantile(&mut re, 0.5);
-    r.pose_success_rate = ok as f64 / correct.max(1) as f64;
-    // Opportunities: a keyframe with an earlier keyframe (another agent's of a lower number,
-    // or its own older than `own_recent`) within the positive radius.
-    let answered: HashSet<(u32, u64)> = replies.iter().map(|x| x.query).collect();
-    let (mut chances, mut hits) = (0usize, 0usize);
-    for a in &agents {
-        for s in 0..a.keyframe_frames.len() as u64 {
-            let Some(p) = pose_of(a.agent, s) else { continue };
-            let near = agents.iter().any(|b| {
-                (0..b.keyframe_frames.len() as u64).any(|t| {
-                    let earlier = if b.agent == a.agent { t + own_recent <= s } else { t < s };
-                    earlier
-                        && pose_of(b.agent, t)
-                            .is_some_and(|q| (q.translation.vector - p.translation.vector).norm() <= positive_radius)
-                })
-            });
-            if near {
-                chances += 1;
-                hits += usize::from(answered.contains(&(a.agent, s)));
-            }
-        }
-    }
-    r.loop_opportunities = chances;
-    r.loop_recall = hits as f64 / chances.max(1) as f64;
+    r.pose_success_rate = ok as f64 / scores.correct.len().max(1) as f64;
+    r.loop_opportunities = scores.opportunities;
+    r.loop_recall = scores.hits as f64 / scores.opportunities.max(1) as f64;
     let mut lat: Vec<f64> = agents.iter().flat_map(|a| a.replies.iter().filter_map(|x| x.latency_ms)).collect();
     r.latency_p50_ms = quantile(&mut lat, 0.5);
     r.latency_p99_ms = quantile(&mut lat, 0.99);
@@ -349,11 +373,10 @@ pub fn text(r: &SwarmReport) -> String {
     );
     let _ = writeln!(
         s,
-        "  loops: {} found ({} between agents), precision {:.3} (within {} m), recall {:.3} of {} opportunities (within {} m)",
+        "  loops: {} found ({} between agents), precision {:.3}, recall {:.3} of {} opportunities (both within {} m)",
         r.loops_found,
         r.loops_between_agents,
         r.loop_precision,
-        r.true_radius_m,
         r.loop_recall,
         r.loop_opportunities,
         r.positive_radius_m
@@ -414,7 +437,7 @@ pub fn svg(files: &RunFiles, r: &SwarmReport) -> Result<String> {
     for x in agents.iter().flat_map(|a| &a.replies).filter(|x| seen.insert((x.query, x.matched))) {
         let at = |(a, q): (u32, u64)| -> Option<[f64; 2]> { tracks.get(a as usize)?.get(q as usize).copied() };
         let (Some(p), Some(q)) = (at(x.query), at(x.matched)) else { continue };
-        let good = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() <= r.true_radius_m;
+        let good = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() <= r.positive_radius_m;
         let ((x1, y1), (x2, y2)) = (xy(p), xy(q));
         let _ = writeln!(
             s,
@@ -428,10 +451,32 @@ pub fn svg(files: &RunFiles, r: &SwarmReport) -> Result<String> {
         "<text x='10' y='{}'>{} loops (green: within {} m, red: wrong), precision {:.3}, recall {:.3}, ratio {:.0}x</text>\n</svg>",
         h - 10.0,
         r.loops_found,
-        r.true_radius_m,
+        r.positive_radius_m,
         r.loop_precision,
         r.loop_recall,
         r.ratio
     );
     Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A wrong reply to a keyframe that had a loop is neither precise nor a hit, and one
+    /// radius decides both: agent 1 passes agent 0's keyframes 0 and 1 (at x = 0 and 10 m)
+    /// 3 m away from each; it is answered correctly at its keyframe 0 and wrongly (matched
+    /// 10 m away) at its keyframe 1.
+    #[test]
+    fn recall_counts_only_correct_replies_with_the_precision_radius() {
+        let position =
+            |(agent, seq): KeyframeId| Some(Vector3::new(seq as f64 * 10.0, if agent == 1 { 3.0 } else { 0.0 }, 0.0));
+        let counts = [(0, 2), (1, 2)];
+        let replies = [((1, 0), (0, 0)), ((1, 1), (0, 0))];
+        let s = score_loops(&replies, &counts, &position, 4.0, 10);
+        assert_eq!(s, LoopScores { correct: vec![0], opportunities: 2, hits: 1 });
+        // A wider radius makes the second reply correct and both keyframes hits.
+        let s = score_loops(&replies, &counts, &position, 12.0, 10);
+        assert_eq!(s, LoopScores { correct: vec![0, 1], opportunities: 2, hits: 2 });
+    }
 }
