@@ -74,10 +74,11 @@ def bev_recall():
 
 
 def bev_registration():
-    reps = {f"bev_{s}": r for s, r in ((s, load(f"bev_{s}.json").get(f"bev_{s}")) for s in BEV_SEQS) if r}
+    reps = {f"bev_{s}": r for s, r in ((s, load(f"bev_{s}.json").get(f"bev_{s}")) for s in BEV_SEQS + ["val00"]) if r}
     if not reps or not any(r.get("registration") for r in reps.values()):
         return None
-    head = "| sequence | images | keypoints | pairs | success | TE median (m) | yaw median (deg) | DYT yaw error median / p95 (deg) |\n|---|---|---|---|---|---|---|---|\n"
+    head = "| sequence | images | keypoints | pairs | success | TE median (m) | yaw median (deg) | TE / yaw median of the registered | DYT yaw error median / p95 (deg) |\n|---|---|---|---|---|---|---|---|---|\n"
+    med = lambda v: "inf" if v is None else f"{v:.3f}"
     rows = []
     for r in sorted(reps.values(), key=lambda r: r["sequence"]):
         for variant, v in [("plain", r), ("rotated", r.get("rotated"))]:
@@ -86,7 +87,7 @@ def bev_registration():
             for kind, key in [("ours (learned, classical fallback)", "registration"), ("learned alone", "registration_learned"), ("classical alone", "registration_classical")]:
                 g = v.get(key)
                 if g:
-                    rows.append(f"| {r['sequence']} | {variant} | {kind} | {g['pairs']} | {pct(g['success_rate'])} % | {g['te_median_m']:.3f} | {g['yaw_median_deg']:.3f} | {g['dyt_yaw_err_deg']['median']:.2f} / {g['dyt_yaw_err_deg']['p95']:.1f} |")
+                    rows.append(f"| {r['sequence']} | {variant} | {kind} | {g['pairs']} | {pct(g['success_rate'])} % | {med(g['te_median_m'])} | {med(g['yaw_median_deg'])} | {g['te_m']['median']:.3f} / {g['yaw_deg']['median']:.3f} | {g['dyt_yaw_err_deg']['median']:.2f} / {g['dyt_yaw_err_deg']['p95']:.1f} |")
     return head + "\n".join(rows)
 
 

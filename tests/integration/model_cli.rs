@@ -76,6 +76,14 @@ fn train_then_eval_on_generated_sequences() {
         assert!(v["baselines"]["icp"].get(key).is_some(), "ICP baseline misses {key}");
     }
     assert_eq!(v["frames"], 170);
+    // The evaluation's own check on the same frames and labels: ranking by the true distance
+    // scores 1 under every protocol, a random ranking far less.
+    let (oracle, shuffled) = (&v["sanity"]["oracle"], &v["sanity"]["shuffled"]);
+    assert!(oracle["queries_with_loop"].as_u64().unwrap() > 0, "{oracle}");
+    for key in ["ap_fp", "ap_fn", "ap_pairs", "gated_ap_uses_ground_truth"] {
+        assert!((oracle[key].as_f64().unwrap() - 1.0).abs() < 1e-9, "oracle {key}: {oracle}");
+        assert!(shuffled[key].as_f64().unwrap() < 0.5, "shuffled {key}: {shuffled}");
+    }
 }
 
 /// `register --json` on the consecutive KITTI 00 pair 94/95: the transform maps 95 into 94

@@ -188,3 +188,85 @@ pub fn evaluate_scancontext(
         recall_at_k: None,
     }
 }
+
+/// A ranking that checks the evaluation itself rather than a method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reference {
+    /// Ranks by the true distance: every protocol must score 1.
+    Oracle,
+    /// Ranks at random (seeded): every protocol scores about its share of positives.
+    Shuffled(u64),
+}
+
+/// A pseudo-random number in [0, 1) from a pair and a seed (splitmix64).
+fn hashed(seed: u64, i: usize, j: usize) -> f64 {
+    let mut z = seed ^ (((i as u64) << 32) | j as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (z ^ (z >> 31)) as f64 / (u64::MAX as f64 + 1.0)
+}
+
+/// Evaluate a reference ranking under the same protocols as the methods: the oracle's
+/// candidate is the nearest database frame and its distance the true one; the shuffled
+/// ranking's candidate and distance are random. Ground truth is used on purpose here: these
+/// rows bound the metrics and are no method.
+pub fn evaluate_reference(name: &str, reference: Reference, truth: &Truth<'_>, cfg: &PlaceEvalConfig) -> MethodResult {
+    let n = truth.positions.len();
+    let p = &cfg.protocol;
+    let score = |i: usize, j: usize| match reference {
+        Reference::Oracle => (truth.positions[i] - truth.positions[j]).norm(),
+        Reference::Shuffled(seed) => hashed(seed, i, j),
+    };
+    let mut top1: Vec<TopOne> = vec![None; n];
+    for i in p.queries(n) {
+        let end = p.database_end(i).unwrap_or(0);
+        top1[i] = match reference {
+            Reference::Oracle => (0..end).map(|j| (j, score(i, j))).min_by(|a, b| a.1.total_cmp(&b.1)),
+            Reference::Shuffled(seed) => (end > 0)
+                .then(|| ((hashed(seed ^ 1, i, 0) * end as f64) as usize).min(end - 1))
+                .map(|j| (j, score(i, j))),
+        };
+    }
+    let scored: Vec<(usize, usize, f64)> =
+        p.pairs(n, cfg.pairs_query_step).into_iter().map(|(i, j)| (i, j, score(i, j))).collect();
+    let gated = gated_ap(truth.positions, &cfg.gated, score);
+    MethodResult {
+        report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
+        yaw_err_deg: None,
+        recall_at_k: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Frames on a line out and back: every frame of the way back lies 1 m beside one of
+    /// the way out. The oracle scores 1 under every protocol; the shuffled ranking scores
+    /// far less, near the share of positives among the scored pairs.
+    #[test]
+    fn oracle_scores_one_and_shuffled_the_base_rate() {
+        let out: Vec<Vector3<f64>> = (0..150).map(|i| Vector3::new(i as f64 * 2.0, 0.0, 0.0)).collect();
+        let back: Vec<Vector3<f64>> = (0..150).rev().map(|i| Vector3::new(i as f64 * 2.0, 1.0, 0.0)).collect();
+        let positions: Vec<Vector3<f64>> = out.into_iter().chain(back).collect();
+        let yaws = vec![0.0; positions.len()];
+        let truth = Truth { positions: &positions, yaws: &yaws };
+        let cfg = PlaceEvalConfig { pairs_query_step: 1, ..PlaceEvalConfig::default() };
+        let o = evaluate_reference("oracle", Reference::Oracle, &truth, &cfg).report;
+        assert!(o.queries_with_loop > 100, "{}", o.queries_with_loop);
+        for ap in [o.ap_fp, o.ap_fn, o.ap_pairs.unwrap(), o.gated_ap.unwrap()] {
+            assert!((ap - 1.0).abs() < 1e-9, "{}", o.summary());
+        }
+        let s = evaluate_reference("shuffled", Reference::Shuffled(7), &truth, &cfg).report;
+        let positives = cfg
+            .protocol
+            .pairs(positions.len(), 1)
+            .iter()
+            .filter(|&&(i, j)| (positions[i] - positions[j]).norm() <= 4.0)
+            .count();
+        let base = positives as f64 / s.pairs as f64;
+        let ap_pairs = s.ap_pairs.unwrap();
+        assert!((ap_pairs - base).abs() < 0.02 && ap_pairs < 0.1, "AP-Pairs {ap_pairs} against the base rate {base}");
+        assert!(s.ap_fn < 0.2, "{}", s.summary());
+    }
+}

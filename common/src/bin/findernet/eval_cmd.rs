@@ -12,7 +12,8 @@ use serde_json::{Value, json};
 use findernet::baseline::scancontext::{MAX_RADIUS, REFERENCE_LIDAR_HEIGHT, ScanContext};
 use findernet::dem::Dem;
 use findernet::eval::place::{
-    LatentScorer, MethodResult, PlaceEvalConfig, Truth, evaluate_learned, evaluate_scancontext,
+    LatentScorer, MethodResult, PlaceEvalConfig, Reference, Truth, evaluate_learned, evaluate_reference,
+    evaluate_scancontext,
 };
 use findernet::eval::pr::write_pr_svg;
 use findernet::keynet::net::KeyNet;
@@ -199,6 +200,11 @@ fn run_place(
     let positions: Vec<_> = poses.iter().map(|p| p.translation.vector).collect();
     let yaws: Vec<f64> = poses.iter().map(|p| p.rotation.euler_angles().2).collect();
     let truth = Truth { positions: &positions, yaws: &yaws };
+    // The evaluation's own check: the oracle must score 1, the shuffled ranking the base rate.
+    let sanity = json!({
+        "oracle": method_json(&evaluate_reference("oracle (true distances)", Reference::Oracle, &truth, &cfg)),
+        "shuffled": method_json(&evaluate_reference("shuffled", Reference::Shuffled(2023), &truth, &cfg)),
+    });
     let ours = evaluate_learned(
         "findernet",
         &LatentScorer { model, latents, align: true, device: device.clone() },
@@ -208,6 +214,7 @@ fn run_place(
     if tasks.only_ours {
         let mut report = method_json(&ours);
         report["protocol"] = json!(cfg);
+        report["sanity"] = sanity;
         lines.push(ours.report.summary());
         return Ok(report);
     }
@@ -261,6 +268,7 @@ fn run_place(
 
     let mut report = method_json(&ours);
     report["protocol"] = json!(cfg);
+    report["sanity"] = sanity;
     report["baselines"] = json!({
         "scancontext": method_json(&sc),
         "scancontext_canonical": method_json(&sc_canon),
