@@ -464,15 +464,20 @@ mod tests {
     use super::*;
 
     /// A wrong reply to a keyframe that had a loop is neither precise nor a hit, and one
-    /// radius decides both: agent 1 passes agent 0's keyframes 0 and 1 (at x = 0 and 10 m)
-    /// 3 m away from each; it is answered correctly at its keyframe 0 and wrongly (matched
-    /// 10 m away) at its keyframe 1.
+    /// radius decides both: agent 0's keyframes 0 and 1 lie at x = 0 and 10 m; agent 1 starts
+    /// 1 km away and then passes them 3 m beside (its keyframes 2 and 3); it is answered
+    /// correctly at its keyframe 2 and wrongly (matched 10 m away) at its keyframe 3.
     #[test]
     fn recall_counts_only_correct_replies_with_the_precision_radius() {
-        let position =
-            |(agent, seq): KeyframeId| Some(Vector3::new(seq as f64 * 10.0, if agent == 1 { 3.0 } else { 0.0 }, 0.0));
-        let counts = [(0, 2), (1, 2)];
-        let replies = [((1, 0), (0, 0)), ((1, 1), (0, 0))];
+        let position = |(agent, seq): KeyframeId| {
+            Some(match (agent, seq) {
+                (0, s) => Vector3::new(s as f64 * 10.0, 0.0, 0.0),
+                (_, s) if s < 2 => Vector3::new(1000.0 + s as f64 * 10.0, 3.0, 0.0),
+                (_, s) => Vector3::new((s - 2) as f64 * 10.0, 3.0, 0.0),
+            })
+        };
+        let counts = [(0, 2), (1, 4)];
+        let replies = [((1, 2), (0, 0)), ((1, 3), (0, 0))];
         let s = score_loops(&replies, &counts, &position, 4.0, 10);
         assert_eq!(s, LoopScores { correct: vec![0], opportunities: 2, hits: 1 });
         // A wider radius makes the second reply correct and both keyframes hits.
