@@ -123,6 +123,7 @@ mod tests {
     /// between different latents.
     #[test]
     fn keys_are_unit_and_invariant_to_quarter_turns() {
+        let _guard = crate::model::test_rng_lock();
         let device = Device::flex();
         let head = KeyHead::new(4, &KeyConfig { channels: 8, dim: 16, gem_p: 3.0 }, &device);
         let z = latent(&device);

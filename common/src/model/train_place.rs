@@ -490,6 +490,8 @@ mod tests {
     /// apart, it trains and writes its model and metrics.
     #[test]
     fn training_needs_negatives_and_then_runs() {
+        // Training seeds and draws from burn's one global random source.
+        let _guard = crate::model::test_rng_lock();
         let out = tempfile::tempdir().unwrap();
         let cfg = PlaceTrainConfig { steps: 1, batch: 2, mine_every: 1, ..PlaceTrainConfig::default() };
         let near = line(6);
