@@ -23,13 +23,37 @@ fn encode_real_kitti_scan() {
 }
 
 /// A short training run on a generated sequence, then the evaluation with that model on a
-/// different generated sequence: every protocol and baseline is reported.
+/// different generated sequence (the ground vehicle along KITTI 00): every protocol and
+/// baseline is reported, and the evaluation's own check holds (oracle 1, shuffled far less).
 #[test]
 fn train_then_eval_on_generated_sequences() {
     let dir = tempfile::tempdir().unwrap();
     let (train_seq, test_seq, model) = (dir.path().join("s1"), dir.path().join("s4"), dir.path().join("m"));
     run_ok("findernet-sim", &["generate", "--seq", "1", "--out", train_seq.to_str().unwrap(), "--frames", "60"]);
-    run_ok("findernet-sim", &["generate", "--seq", "4", "--out", test_seq.to_str().unwrap(), "--frames", "170"]);
+    // The test family with real revisits early on: the ground vehicle along KITTI 00 (every
+    // 10th pose; its 170 frames hold 7 loop queries under LCDNet's protocol).
+    let real = crate::util::real_data();
+    let (poses, calib) = (real.join("kitti_poses/00.txt"), real.join("kitti_calib/Tr_velo_to_cam.txt"));
+    run_ok(
+        "findernet-sim",
+        &[
+            "generate",
+            "--preset",
+            "kitti",
+            "--poses",
+            poses.to_str().unwrap(),
+            "--calib",
+            calib.to_str().unwrap(),
+            "--kitti-seq",
+            "0",
+            "--stride",
+            "10",
+            "--out",
+            test_seq.to_str().unwrap(),
+            "--frames",
+            "170",
+        ],
+    );
     let log = run_ok(
         "findernet",
         &[
