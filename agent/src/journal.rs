@@ -1,15 +1,22 @@
-//! The agent's journal: an append-only text file of what it published and what the broker
-//! acknowledged. A restarted agent reads it to resend exactly the keyframes that were
-//! published but never acknowledged; the soak orchestrator reads it to count keyframes
-//! published, stored and lost, and to time reconnections.
+//! The agent's journal, its keyframe ledger: an append-only text file with every state each
+//! sequence number went through. A keyframe is `made` (in the outbox), `pub` (delivered to
+//! the link at least once) and `ack` (acknowledged by the broker); a sequence number whose
+//! scan gave no keyframe is `skip`ped with a reason (`backlog`, `no_ground_plane`, ...). A
+//! restarted agent reads it to make again and resend exactly the keyframes that were made
+//! and never acknowledged; the swarm and soak reports read it (and the database) to say
+//! where every keyframe went, and to time reconnections.
 //!
 //! One event per line, times in Unix milliseconds:
 //!
 //! ```text
 //! start <unix_ms>
+//! made <seq> <unix_ms>
+//! skip <seq> <reason> <unix_ms>
 //! pub <seq> <unix_ms>
 //! ack <seq> <stored|duplicate|refused> <unix_ms> <scan-to-ack ms, or ->
 //! ```
+//!
+//! Journals written before `made` lines existed read the same: a `pub` implies `made`.
 //!
 //! Each line is written with one `write` call, so a killed agent leaves at most one torn
 //! last line, which readers skip (and count).
@@ -43,6 +50,10 @@ pub struct AckEntry {
 pub struct JournalState {
     /// Start time of each incarnation of the agent (Unix ms).
     pub starts: Vec<u64>,
+    /// Keyframes made (put in the outbox), with the first time; every published one too.
+    pub made: BTreeMap<u64, u64>,
+    /// Sequence numbers whose scan gave no keyframe, with the reason.
+    pub skipped: BTreeMap<u64, String>,
     /// Keyframes delivered to the broker at least once, with the first delivery time.
     pub published: BTreeMap<u64, u64>,
     /// The first acknowledgement of each keyframe.
@@ -56,15 +67,32 @@ pub struct JournalState {
 }
 
 impl JournalState {
-    /// Published keyframes without an acknowledgement: what a restarted agent resends.
+    /// Keyframes made and not acknowledged (sent or not): what a restarted agent makes
+    /// again and resends.
     pub fn unacknowledged(&self) -> BTreeSet<u64> {
-        self.published.keys().filter(|s| !self.acked.contains_key(s)).copied().collect()
+        self.made.keys().filter(|s| !self.acked.contains_key(s)).copied().collect()
     }
 
-    /// The sequence number after every one published or acknowledged.
+    /// The sequence number after every one the journal names.
     pub fn next_seq(&self) -> u64 {
-        let last = self.published.keys().chain(self.acked.keys()).max();
+        let last = self.made.keys().chain(self.skipped.keys()).chain(self.acked.keys()).max();
         last.map_or(0, |s| s + 1)
+    }
+
+    /// The last state the ledger holds for keyframe `seq`: `acked`, `sent`, `made`, or
+    /// `skipped`; `None` for a number it never used.
+    pub fn state(&self, seq: u64) -> Option<&'static str> {
+        if self.acked.contains_key(&seq) {
+            Some("acked")
+        } else if self.published.contains_key(&seq) {
+            Some("sent")
+        } else if self.made.contains_key(&seq) {
+            Some("made")
+        } else if self.skipped.contains_key(&seq) {
+            Some("skipped")
+        } else {
+            None
+        }
     }
 
     /// Parse journal text.
@@ -82,9 +110,18 @@ impl JournalState {
         let f: Vec<&str> = line.split_whitespace().collect();
         match f.as_slice() {
             ["start", t] => self.starts.push(t.parse().ok()?),
-            ["pub", seq, t] => {
+            ["made", seq, t] => {
                 let t = t.parse().ok()?;
-                self.published.entry(seq.parse().ok()?).or_insert(t);
+                self.made.entry(seq.parse().ok()?).or_insert(t);
+            }
+            ["skip", seq, reason, t] => {
+                let _: u64 = t.parse().ok()?;
+                self.skipped.entry(seq.parse().ok()?).or_insert_with(|| (*reason).to_owned());
+            }
+            ["pub", seq, t] => {
+                let (seq, t) = (seq.parse().ok()?, t.parse().ok()?);
+                self.published.entry(seq).or_insert(t);
+                self.made.entry(seq).or_insert(t);
             }
             ["ack", seq, status, t, latency] => {
                 let status = match *status {
@@ -140,6 +177,16 @@ impl Journal {
         }
     }
 
+    /// A keyframe was made and put in the outbox.
+    pub fn made(&mut self, seq: u64) -> std::io::Result<()> {
+        self.line(&format!("made {seq} {}", unix_ms()))
+    }
+
+    /// Sequence number `seq` gives no keyframe, for `reason` (one word).
+    pub fn skipped(&mut self, seq: u64, reason: &str) -> std::io::Result<()> {
+        self.line(&format!("skip {seq} {reason} {}", unix_ms()))
+    }
+
     /// A keyframe was delivered for the first time.
     pub fn published(&mut self, seq: u64) -> std::io::Result<()> {
         self.line(&format!("pub {seq} {}", unix_ms()))
@@ -165,8 +212,11 @@ mod tests {
         {
             let mut j = Journal::open(Some(&path), false).unwrap();
             for seq in 0..4 {
+                j.made(seq).unwrap();
                 j.published(seq).unwrap();
             }
+            j.made(4).unwrap();
+            j.skipped(5, "backlog").unwrap();
             j.acked(0, AckStatus::Stored, Some(120.5)).unwrap();
             j.acked(2, AckStatus::Refused, None).unwrap();
             j.acked(0, AckStatus::Duplicate, None).unwrap();
@@ -184,9 +234,25 @@ mod tests {
         assert_eq!(st.acked[&0].latency_ms, Some(120.5));
         assert_eq!(st.acked[&2].status, AckStatus::Refused);
         assert_eq!(st.acks.len(), 3);
-        assert_eq!(st.unacknowledged().into_iter().collect::<Vec<_>>(), vec![1, 3]);
-        assert_eq!(st.next_seq(), 4);
+        // 4 was made and never sent: it is made again and sent too; 5 gave no keyframe.
+        assert_eq!(st.unacknowledged().into_iter().collect::<Vec<_>>(), vec![1, 3, 4]);
+        assert_eq!(st.next_seq(), 6);
+        assert_eq!(st.skipped[&5], "backlog");
+        let states: Vec<_> = (0..7).map(|s| st.state(s)).collect();
+        assert_eq!(
+            states,
+            [Some("acked"), Some("sent"), Some("acked"), Some("sent"), Some("made"), Some("skipped"), None]
+        );
         assert_eq!(st.bad_lines, 1);
         assert_eq!(JournalState::read(&dir.path().join("missing")).unwrap(), JournalState::default());
+    }
+
+    /// A journal written before `made` lines existed: every published keyframe was made.
+    #[test]
+    fn old_journals_read_published_as_made() {
+        let st = JournalState::parse("start 1\npub 0 5\npub 1 6\nack 0 stored 7 -\n");
+        assert_eq!(st.made.keys().copied().collect::<Vec<_>>(), vec![0, 1]);
+        assert_eq!(st.unacknowledged().into_iter().collect::<Vec<_>>(), vec![1]);
+        assert_eq!(st.next_seq(), 2);
     }
 }

@@ -1,6 +1,8 @@
-//! The agent's parts that other crates read too: its journal (what it published and what
-//! was acknowledged), its outbox of unacknowledged keyframes, and its exit statistics.
+//! The agent as a library: its state machine over an injected keyframe source, link and
+//! clock ([`core`]), its journal, the ledger of every keyframe's state ([`journal`]), its
+//! outbox of unacknowledged keyframes ([`outbox`]) and its exit statistics ([`stats`]).
 
+pub mod core;
 pub mod journal;
 pub mod outbox;
 pub mod stats;

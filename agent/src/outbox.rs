@@ -16,8 +16,10 @@ pub struct Outgoing {
     pub message: EncodedKeyframe,
     /// When its scan was read (this incarnation's clock).
     pub made: Instant,
-    /// When it was last delivered to the link.
-    pub sent: Option<Instant>,
+    /// When it was last tried on the link (delivered or not).
+    pub last_try: Option<Instant>,
+    /// Whether the link took it at least once.
+    pub delivered: bool,
 }
 
 /// Keyframes by sequence number.
@@ -45,16 +47,16 @@ impl Outbox {
 
     /// Add keyframe `seq`, made at `made`.
     pub fn push(&mut self, seq: u64, message: EncodedKeyframe, made: Instant) {
-        self.items.insert(seq, Outgoing { message, made, sent: None });
+        self.items.insert(seq, Outgoing { message, made, last_try: None, delivered: false });
     }
 
-    /// The keyframes to send now, oldest first: never sent, or sent longer ago than the
+    /// The keyframes to send now, oldest first: never tried, or tried longer ago than the
     /// acknowledgement timeout.
     pub fn due(&self, now: Instant) -> Vec<u64> {
         let timeout = self.ack_timeout;
         self.items
             .iter()
-            .filter(|(_, o)| o.sent.is_none_or(|t| now.duration_since(t) >= timeout))
+            .filter(|(_, o)| o.last_try.is_none_or(|t| now.duration_since(t) >= timeout))
             .map(|(&s, _)| s)
             .collect()
     }
@@ -66,7 +68,23 @@ impl Outbox {
 
     /// Record a delivery of `seq` at `now`; true if it was its first.
     pub fn sent(&mut self, seq: u64, now: Instant) -> bool {
-        self.items.get_mut(&seq).is_some_and(|o| o.sent.replace(now).is_none())
+        self.items.get_mut(&seq).is_some_and(|o| {
+            o.last_try = Some(now);
+            !std::mem::replace(&mut o.delivered, true)
+        })
+    }
+
+    /// Record a try of `seq` at `now` that the link did not take (a send error): it is
+    /// tried again after the acknowledgement timeout.
+    pub fn attempted(&mut self, seq: u64, now: Instant) {
+        if let Some(o) = self.items.get_mut(&seq) {
+            o.last_try = Some(now);
+        }
+    }
+
+    /// Keyframes waiting that the link never took.
+    pub fn never_sent(&self) -> usize {
+        self.items.values().filter(|o| !o.delivered).count()
     }
 
     /// Remove `seq` on its acknowledgement; the keyframe if it was waiting.
@@ -111,5 +129,13 @@ mod tests {
         assert!(o.acknowledge(3).is_none());
         assert_eq!(o.due(t0 + Duration::from_secs(9)), vec![5]);
         assert_eq!(o.len(), 1);
+        // A try the link did not take waits for the timeout too, and counts as never sent.
+        o.push(7, message(), t0);
+        assert_eq!(o.never_sent(), 1);
+        o.attempted(7, t0 + Duration::from_secs(9));
+        assert_eq!(o.due(t0 + Duration::from_secs(10)), vec![5]);
+        assert_eq!(o.never_sent(), 1);
+        assert!(o.sent(7, t0 + Duration::from_secs(11)), "the first delivery after a failed try");
+        assert_eq!(o.never_sent(), 0);
     }
 }

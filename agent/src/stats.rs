@@ -42,6 +42,8 @@ impl ReplyRecord {
 pub struct AgentStats {
     /// Agent number.
     pub agent: u32,
+    /// Keyframes made by this incarnation (again for those an earlier one left unacknowledged).
+    pub made: u64,
     /// Keyframes delivered to the broker (each counted once, however often resent).
     pub published: u64,
     /// Deliveries of keyframes that were already delivered once (no acknowledgement came in
@@ -49,11 +51,13 @@ pub struct AgentStats {
     pub resent: u64,
     /// Acknowledgements received, by status (stored, duplicate, refused).
     pub acknowledged: BTreeMap<String, u64>,
-    /// Keyframes still unacknowledged at exit.
-    pub unsent: u64,
+    /// Keyframes made and still unacknowledged at exit (sent or not).
+    pub unacknowledged: u64,
+    /// Of those, keyframes the link never took.
+    pub never_sent: u64,
     /// Messages sent as given by `--inject` (not counted as published).
     pub injected: u64,
-    /// Scans without a keyframe, by reason.
+    /// Sequence numbers without a keyframe, by reason (`backlog`, or why the scan gave none).
     pub skipped: BTreeMap<String, u64>,
     /// Wire bytes of the delivered keyframes (first deliveries).
     pub bytes_total: u64,
@@ -71,9 +75,9 @@ pub struct AgentStats {
     /// The link used (`iceoryx2` or `zenoh`).
     pub link: String,
     /// What the link carried: payload bytes, every resend and reply included.
-    pub traffic: findernet::link::Traffic,
+    pub traffic: findernet_link::Traffic,
     /// Scan read to acknowledgement (ms) of each keyframe this incarnation made.
     pub ack_latency_ms: Vec<f64>,
     /// CPU time and peak memory.
-    pub usage: Option<findernet::procstats::ProcessUsage>,
+    pub usage: Option<findernet_link::procstats::ProcessUsage>,
 }

@@ -7,13 +7,13 @@ use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
 use findernet::codec::seal::Keyring;
-use findernet::link::BrokerLink;
-use findernet::link::dual::DualBroker;
-use findernet::link::ipc::{IpcBroker, IpcSettings};
-use findernet::link::zenoh::{ZenohBroker, ZenohSettings};
 use findernet_broker::db::PlaceDb;
 use findernet_broker::places::{PlaceConfig, Places};
-use findernet_broker::service::Broker;
+use findernet_broker::service::{Broker, verified_sender};
+use findernet_link::BrokerLink;
+use findernet_link::dual::DualBroker;
+use findernet_link::ipc::{IpcBroker, IpcSettings};
+use findernet_link::zenoh::{ZenohBroker, ZenohSettings};
 
 /// Receive keyframes from all agents over shared memory (and over zenoh from other
 /// machines), store them durably, find loops within and between agents, and send each
@@ -120,7 +120,7 @@ fn main() -> Result<()> {
         let zenoh = ZenohBroker::listen(&zs)?;
         tracing::info!(endpoints = ?args.zenoh_listen, prefix = %args.zenoh_prefix, "listening on zenoh");
         let ring = keyring.clone().context("--zenoh-listen needs --keys")?;
-        let link = DualBroker::new(ipc, zenoh).routing_by(ring);
+        let link = DualBroker::new(ipc, zenoh, verified_sender(ring));
         serve(Broker::new(link, db, places, loop_log)?, keyring, &args)
     }
 }

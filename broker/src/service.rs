@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use findernet::codec::reply::KeyframeId;
 use findernet::codec::seal::{Direction, Keyring, is_sealed};
 use findernet::codec::{Ack, AckStatus, CodecError, Keyframe};
-use findernet::link::{BrokerLink, LinkError, Traffic};
+use findernet_link::{BrokerLink, LinkError, Traffic};
 use serde::Serialize;
 
 use crate::db::{DbError, PlaceDb};
@@ -72,7 +72,7 @@ pub struct BrokerStats {
     /// See `handle_ms_p50`.
     pub handle_ms_p99: f64,
     /// This process's CPU time and peak memory.
-    pub usage: Option<findernet::procstats::ProcessUsage>,
+    pub usage: Option<findernet_link::procstats::ProcessUsage>,
 }
 
 /// Handling times kept for the percentiles (the most recent ones).
@@ -186,7 +186,7 @@ impl<L: BrokerLink> Broker<L> {
         let q = |p: f64| if v.is_empty() { 0.0 } else { v[((v.len() - 1) as f64 * p).round() as usize] };
         (s.handle_ms_p50, s.handle_ms_p99) = (q(0.5), q(0.99));
         s.traffic = self.link.traffic().into_iter().map(|(name, t)| (name.to_owned(), t)).collect();
-        s.usage = findernet::procstats::self_usage();
+        s.usage = findernet_link::procstats::self_usage();
         s
     }
 
@@ -399,4 +399,38 @@ pub fn loop_json(r: &findernet::codec::reply::LoopReply) -> serde_json::Value {
         "distance": r.distance,
         "inliers": r.inliers,
     })
+}
+
+/// Which agent a message comes from, for the dual link's reply routing: the agent whose key
+/// in `ring` verifies it. An unsigned or forged message names no one, whatever its header
+/// says, so nobody can draw another agent's replies to the end they listen on.
+pub fn verified_sender(ring: Keyring) -> impl Fn(&[u8]) -> Option<u32> + Send + 'static {
+    move |message| ring.open(message).ok().map(|(agent, _)| agent)
+}
+
+#[cfg(test)]
+mod tests {
+    use findernet::codec::seal::AgentKey;
+
+    use super::*;
+
+    /// Only a message signed with the agent's own key is attributed to it: the same bytes
+    /// unsigned, or signed with another key for the same agent number, are not.
+    #[test]
+    fn only_signed_messages_have_a_sender() {
+        let key = AgentKey::generate(1);
+        let sender = verified_sender(Keyring::new([key.clone()]));
+        let message = b"a keyframe from agent 1".to_vec();
+        assert_eq!(sender(&key.seal(Direction::ToBroker, &message)), Some(1));
+        assert_eq!(sender(&message), None);
+        assert_eq!(sender(&AgentKey::generate(1).seal(Direction::ToBroker, &message)), None);
+        assert_eq!(sender(&key.seal(Direction::ToAgent, &message)), None, "a reply is not an agent's message");
+    }
+
+    /// The links carry the wire format's largest message in its signature envelope.
+    #[test]
+    fn the_links_carry_the_largest_signed_message() {
+        let largest = findernet::codec::MAX_MESSAGE_BYTES + findernet::codec::seal::SEAL_BYTES;
+        assert!(largest <= findernet_link::DEFAULT_MAX_MESSAGE, "{largest} bytes do not fit the links' default");
+    }
 }

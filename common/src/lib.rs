@@ -1,6 +1,7 @@
 //! findernet: LiDAR loop detection and loop closure from compressed elevation maps.
 //!
-//! The science lives in this crate as plain modules that do no IPC:
+//! The science lives in this crate as plain modules that do no IPC (the transports are in
+//! the `findernet-link` crate, which this one does not depend on):
 //! - [`cloud`]: point-cloud type, readers (KITTI, NCLT, PCD, PLY), KITTI poses and calibration;
 //! - [`canon`]: ground-plane canonicalisation (RANSAC, closed-form roll/pitch, Gauss-Newton);
 //! - [`dem`]: the digital elevation map of a canonical scan, with PNG and raw exports;
@@ -20,8 +21,6 @@ pub mod eval;
 pub mod geom;
 pub mod index;
 pub mod keynet;
-pub mod link;
 pub mod model;
 pub mod pipeline;
-pub mod procstats;
 pub mod register;

@@ -6,6 +6,7 @@
 
 mod bev_cli;
 mod cli_scan;
+mod ledger;
 mod model_cli;
 mod service;
 mod sim_cli;

@@ -23,12 +23,13 @@ pub(crate) fn dataset(dir: &Path, frames: &[usize]) -> PathBuf {
 }
 
 /// A broker process that is stopped (SIGTERM) when dropped.
-struct Broker {
+pub(crate) struct Broker {
     child: Child,
 }
 
 impl Broker {
-    fn start(dir: &Path, prefix: &str) -> Self {
+    /// Start a broker on `dir/places.redb` and wait for its ready line.
+    pub(crate) fn start(dir: &Path, prefix: &str) -> Self {
         let mut child = Command::new(bin("findernet-broker"))
             .args(["--db", dir.join("places.redb").to_str().unwrap(), "--prefix", prefix])
             .args(["--stats", dir.join("broker.json").to_str().unwrap(), "--tick", "0.2"])
@@ -43,7 +44,7 @@ impl Broker {
     }
 
     /// Stop it and return its final counters.
-    fn stop(mut self, dir: &Path) -> serde_json::Value {
+    pub(crate) fn stop(mut self, dir: &Path) -> serde_json::Value {
         let pid = self.child.id().to_string();
         Command::new("kill").args(["-TERM", &pid]).status().unwrap();
         let start = Instant::now();
@@ -64,7 +65,7 @@ impl Drop for Broker {
 }
 
 /// Start an agent; it listens `linger` seconds for replies after its last keyframe.
-fn start_agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, extra: &[&str]) -> Child {
+pub(crate) fn start_agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, extra: &[&str]) -> Child {
     Command::new(bin("findernet-agent"))
         .args(["--agent", &id.to_string(), "--replay", data.to_str().unwrap(), "--prefix", prefix])
         .args(["--rate", "5", "--linger", linger, "--stats", dir.join(format!("agent{id}.json")).to_str().unwrap()])
@@ -235,7 +236,9 @@ fn short_swarm_reports_every_figure() {
         "latency_p99_ms",
         "keyframes_published",
         "keyframes_stored",
-        "keyframes_rejected",
+        "keyframes_made",
+        "keyframes_refused",
+        "messages_rejected",
         "keyframes_lost",
     ] {
         assert!(r.get(key).is_some(), "report without {key}: {r}");

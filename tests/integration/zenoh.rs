@@ -141,7 +141,7 @@ fn agents_without_the_credential_never_reach_the_database() {
     }
     for s in &bad {
         assert!(s["acknowledged"].as_object().unwrap().is_empty(), "a rejected agent was acknowledged: {s}");
-        assert_eq!(s["unsent"], 2, "{s}");
+        assert_eq!(s["unacknowledged"], 2, "{s}");
         assert!(s["published"].as_u64().unwrap() >= 1, "the rejected agent did send: {s}");
     }
     assert!(b["traffic"]["zenoh"]["bytes_received"].as_u64().unwrap() > 0, "{b}");

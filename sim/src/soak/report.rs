@@ -35,18 +35,20 @@ pub struct SoakReport {
     pub agents: usize,
     /// Seconds of keyframes.
     pub duration_s: f64,
-    /// Keyframes published (each once).
+    /// Keyframes the agents made (their ledgers; each once).
+    pub keyframes_made: u64,
+    /// Of those, delivered to the link.
     pub keyframes_published: u64,
     /// Of those, in the database at the end.
     pub keyframes_stored: u64,
     /// Of those, refused by the broker.
     pub keyframes_refused: u64,
-    /// Of those, neither stored nor refused.
+    /// Of those, neither stored nor refused, in whatever state the agent's ledger left them.
     pub keyframes_lost: u64,
-    /// Messages the broker refused (last broker process: rogue and damaged ones).
-    pub keyframes_rejected: u64,
-    /// Where every keyframe went.
+    /// Every ledger state of the keyframes, and where they went.
     pub accounting: Accounting,
+    /// Messages the last broker process refused, keyframes or not (rogue and damaged ones).
+    pub messages_rejected: u64,
     /// Keyframes stored per second.
     pub throughput_kf_per_s: f64,
     /// Scan-to-acknowledgement latency over the run (ms).
@@ -111,6 +113,7 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     let mut r = SoakReport {
         agents: journals.len(),
         duration_s: duration,
+        keyframes_made: accounting.made,
         keyframes_published: accounting.published,
         keyframes_stored: accounting.stored,
         keyframes_refused: accounting.refused,
@@ -154,7 +157,7 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     if let Ok(text) = std::fs::read_to_string(&files.broker_stats) {
         r.rejected_by_reason = serde_json::from_str::<BrokerFile>(&text).map(|b| b.rejected).unwrap_or_default();
     }
-    r.keyframes_rejected = r.rejected_by_reason.values().sum();
+    r.messages_rejected = r.rejected_by_reason.values().sum();
     r.loops_found = std::fs::read_to_string(&files.loops).map_or(0, |t| t.lines().count());
     Ok(r)
 }
@@ -212,11 +215,7 @@ fn max_reconnect_ms(journals: &[(u32, JournalState)], rec: &RunRecord) -> f64 {
 pub fn text(r: &SoakReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "soak: {} agents, {:.0} s", r.agents, r.duration_s);
-    let _ = writeln!(
-        s,
-        "  keyframes: {} published, {} stored, {} refused, {} lost ({:.2} stored/s)",
-        r.keyframes_published, r.keyframes_stored, r.keyframes_refused, r.keyframes_lost, r.throughput_kf_per_s
-    );
+    let _ = writeln!(s, "  {} ({:.2} stored/s)", r.accounting.text(), r.throughput_kf_per_s);
     let _ = writeln!(
         s,
         "  latency scan to acknowledgement: p50 {:.1} ms, p99 {:.1} ms; p99 first {:.0} s {:.1} ms, last {:.0} s {:.1} ms",

@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use findernet::codec::{Keyframe, MAX_MESSAGE_BYTES, QuantisedLatent, WIRE_VERSION};
-use findernet::link::ipc::{IpcAgent, IpcSettings};
-use findernet::link::{AgentLink, LinkError};
+use findernet_link::ipc::{IpcAgent, IpcSettings};
+use findernet_link::{AgentLink, LinkError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;

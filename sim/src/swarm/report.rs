@@ -8,15 +8,15 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use findernet::cloud::read_kitti_poses;
 use findernet::eval::closure::{SUCCESS_RE_DEG, SUCCESS_TE_M};
-use findernet::procstats::ProcessUsage;
 use findernet::register::se3::errors;
 use findernet_agent::journal::JournalState;
+use findernet_link::procstats::ProcessUsage;
 use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::accounting::{account, stored_ids};
+use crate::accounting::{Accounting, account, stored_ids};
 use crate::swarm::WireRecord;
-use findernet::link::Traffic;
+use findernet_link::Traffic;
 
 /// The files of one run.
 #[derive(Clone, Debug)]
@@ -44,8 +44,9 @@ pub struct AgentFile {
     pub agent: u32,
     /// Keyframes delivered.
     pub published: u64,
-    /// Keyframes never delivered.
-    pub unsent: u64,
+    /// Keyframes made and unacknowledged at exit.
+    #[serde(default)]
+    pub unacknowledged: u64,
     /// Wire bytes delivered.
     pub bytes_total: u64,
     /// Raw scan bytes of the keyframes.
@@ -181,17 +182,23 @@ pub struct SwarmReport {
     pub latency_p50_ms: f64,
     /// See `latency_p50_ms`.
     pub latency_p99_ms: f64,
-    /// Keyframes the agents delivered.
+    /// Keyframes the agents made (their ledgers).
+    pub keyframes_made: u64,
+    /// Of those, delivered to the link.
     pub keyframes_published: u64,
-    /// Keyframes the broker stored.
+    /// Of those, in the database.
     pub keyframes_stored: u64,
-    /// Keyframes the broker refused (with a reason in its stats).
-    pub keyframes_rejected: u64,
-    /// Keyframes an agent delivered that are neither in the database nor refused (from the
-    /// agents' journals against the database).
+    /// Of those, refused by the broker.
+    pub keyframes_refused: u64,
+    /// Of those, neither in the database nor refused, in whatever state the agent's ledger
+    /// left them (never sent, never acknowledged).
     pub keyframes_lost: u64,
-    /// Keyframes delivered whose acknowledgement never reached the agent (stored or not).
+    /// Of those, whose acknowledgement never reached the agent (stored or not).
     pub keyframes_unacknowledged: u64,
+    /// Every ledger state of the keyframes, and where they went.
+    pub accounting: Accounting,
+    /// Messages the broker refused, keyframes or not (with reasons in its stats).
+    pub messages_rejected: u64,
     /// CPU seconds and peak memory of each process.
     pub processes: BTreeMap<String, ProcessUsage>,
 }
@@ -273,7 +280,21 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
         poses.get(agent as usize)?.get(*a.keyframe_frames.get(seq as usize)?).copied()
     };
     let mut r = SwarmReport { agents: agents.len(), positive_radius_m: radius, ..Default::default() };
-    r.keyframes_published = agents.iter().map(|a| a.published).sum();
+    // Every keyframe made must be in the database or refused by the broker.
+    let journals: Vec<(u32, JournalState)> = agents
+        .iter()
+        .zip(&files.journals)
+        .map(|(a, p)| Ok((a.agent, JournalState::read(p).with_context(|| p.display().to_string())?)))
+        .collect::<Result<_>>()?;
+    let accounting = account(&journals, &stored_ids(&files.db)?);
+    r.keyframes_made = accounting.made;
+    r.keyframes_published = accounting.published;
+    r.keyframes_stored = accounting.stored;
+    r.keyframes_refused = accounting.refused;
+    r.keyframes_lost = accounting.lost;
+    r.keyframes_unacknowledged = accounting.unacknowledged;
+    r.accounting = accounting;
+    r.messages_rejected = broker.rejected.values().sum();
     let keyframes: usize = agents.iter().map(|a| a.keyframe_frames.len()).sum();
     r.bytes_per_keyframe =
         agents.iter().map(|a| a.bytes_total).sum::<u64>() as f64 / r.keyframes_published.max(1) as f64;
@@ -290,17 +311,6 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
         let raw: u64 = agents.iter().map(|a| a.raw_bytes_total).sum();
         r.wire_ratio = w.tx_bytes.map(|tx| raw as f64 / tx.max(1) as f64);
     }
-    r.keyframes_stored = broker.stored;
-    r.keyframes_rejected = broker.rejected.values().sum();
-    // Every published keyframe must be in the database or refused by the broker.
-    let journals: Vec<(u32, JournalState)> = agents
-        .iter()
-        .zip(&files.journals)
-        .map(|(a, p)| Ok((a.agent, JournalState::read(p).with_context(|| p.display().to_string())?)))
-        .collect::<Result<_>>()?;
-    let accounting = account(&journals, &stored_ids(&files.db)?);
-    r.keyframes_lost = accounting.lost;
-    r.keyframes_unacknowledged = accounting.unacknowledged;
     // Loops, each once (both agents of a loop get the reply).
     let mut seen = HashSet::new();
     let replies: Vec<&ReplyFile> =
@@ -366,11 +376,7 @@ pub fn text(r: &SwarmReport) -> String {
         let _ =
             writeln!(s, "  network: agent hosts sent {tx} bytes and received {rx}; raw scans over sent {ratio:.0}x");
     }
-    let _ = writeln!(
-        s,
-        "  keyframes: {} published, {} stored, {} rejected, {} lost",
-        r.keyframes_published, r.keyframes_stored, r.keyframes_rejected, r.keyframes_lost
-    );
+    let _ = writeln!(s, "  {}; the broker rejected {} messages", r.accounting.text(), r.messages_rejected);
     let _ = writeln!(
         s,
         "  loops: {} found ({} between agents), precision {:.3}, recall {:.3} of {} opportunities (both within {} m)",

@@ -1,20 +1,22 @@
 //! Two broker ends as one: the broker listens on shared memory and on zenoh at once.
 //!
 //! Keyframes are taken from both ends. A reply goes to the end(s) the agent's messages came
-//! from; to an agent not heard from yet, it is tried on both. With a keyring
-//! ([`DualBroker::routing_by`]), only a message signed by its agent's key tells where that
-//! agent is, so nobody can draw another agent's replies to an end where they could listen;
-//! without one, the agent named in a message's header does. A message can only add an end
-//! to its agent's, never remove one. At most [`MAX_ROUTED`] agents are remembered (messages
-//! naming ever new agent numbers must not grow the broker's memory); agents beyond get
-//! their replies on both ends.
+//! from; to an agent not heard from yet, it is tried on both. Which agent a message comes
+//! from is the caller's [`SenderOf`]: the broker verifies each message's signature, so
+//! nobody can draw another agent's replies to an end where they could listen (a message
+//! it cannot attribute changes nothing). A message can only add an end to its agent's,
+//! never remove one. At most [`MAX_ROUTED`] agents are remembered (messages naming ever new
+//! agent numbers must not grow the broker's memory); agents beyond get their replies on
+//! both ends.
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use super::{BrokerLink, LinkError, Traffic};
-use crate::codec::message_agent;
-use crate::codec::seal::Keyring;
+
+/// Which agent a message comes from, if it can be told (for a broker with keys: the agent
+/// whose key verifies the message, never just the number its header names).
+pub type SenderOf = Box<dyn Fn(&[u8]) -> Option<u32> + Send>;
 
 /// The ends an agent's messages came from.
 #[derive(Clone, Copy, Debug, Default)]
@@ -28,20 +30,15 @@ pub struct DualBroker<A, B> {
     first: A,
     second: B,
     seen: HashMap<u32, Seen>,
-    keyring: Option<Keyring>,
+    sender_of: SenderOf,
 }
 
 /// Most agents whose ends are remembered.
 pub const MAX_ROUTED: usize = 4096;
 
-/// Remember that the agent of `message` is reached on an end (`first` or not): the agent
-/// that signed it with a keyring, else the one its header names.
-fn note(seen: &mut HashMap<u32, Seen>, keyring: Option<&Keyring>, message: &[u8], first: bool) {
-    let agent = match keyring {
-        Some(ring) => ring.open(message).ok().map(|(agent, _)| agent),
-        None => message_agent(message),
-    };
-    let Some(agent) = agent else { return };
+/// Remember that the agent `message` comes from is reached on an end (`first` or not).
+fn note(seen: &mut HashMap<u32, Seen>, sender_of: &SenderOf, message: &[u8], first: bool) {
+    let Some(agent) = sender_of(message) else { return };
     if seen.len() >= MAX_ROUTED && !seen.contains_key(&agent) {
         return;
     }
@@ -57,15 +54,9 @@ fn note(seen: &mut HashMap<u32, Seen>, keyring: Option<&Keyring>, message: &[u8]
 const SLICE: Duration = Duration::from_millis(2);
 
 impl<A: BrokerLink, B: BrokerLink> DualBroker<A, B> {
-    /// Join two ends.
-    pub fn new(first: A, second: B) -> Self {
-        Self { first, second, seen: HashMap::new(), keyring: None }
-    }
-
-    /// Learn where agents are only from messages signed by them (the broker's keyring).
-    pub fn routing_by(mut self, keyring: Keyring) -> Self {
-        self.keyring = Some(keyring);
-        self
+    /// Join two ends; `sender_of` tells which agent a message comes from.
+    pub fn new(first: A, second: B, sender_of: impl Fn(&[u8]) -> Option<u32> + Send + 'static) -> Self {
+        Self { first, second, seen: HashMap::new(), sender_of: Box::new(sender_of) }
     }
 
     /// The first end.
@@ -84,13 +75,13 @@ impl<A: BrokerLink, B: BrokerLink> DualBroker<A, B> {
     }
 
     fn take(&mut self, wait: Duration, on_keyframe: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
-        let (seen, keyring) = (&mut self.seen, self.keyring.as_ref());
+        let (seen, sender_of) = (&mut self.seen, &self.sender_of);
         let n = self.first.receive_keyframes(wait, &mut |m| {
-            note(seen, keyring, m, true);
+            note(seen, sender_of, m, true);
             on_keyframe(m)
         })?;
         let m = self.second.receive_keyframes(wait, &mut |m| {
-            note(seen, keyring, m, false);
+            note(seen, sender_of, m, false);
             on_keyframe(m)
         })?;
         Ok(n + m)
@@ -144,8 +135,21 @@ impl<A: BrokerLink, B: BrokerLink> BrokerLink for DualBroker<A, B> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::AgentLink;
-    use crate::link::ipc::{IpcAgent, IpcBroker, IpcSettings};
+    use crate::AgentLink;
+    use crate::ipc::{IpcAgent, IpcBroker, IpcSettings};
+
+    /// The sender of this test's messages: `S` then the agent's number as 4 bytes (a message
+    /// that "verifies"); anything else cannot be attributed.
+    fn test_sender(m: &[u8]) -> Option<u32> {
+        let (&tag, rest) = m.split_first()?;
+        (tag == b'S' && rest.len() == 4).then(|| u32::from_le_bytes(rest.try_into().unwrap()))
+    }
+
+    fn from_agent(agent: u32) -> Vec<u8> {
+        let mut m = vec![b'S'];
+        m.extend(agent.to_le_bytes());
+        m
+    }
 
     /// Two shared-memory ends of this test's own (the broker's `a` and `b`), and their broker.
     fn two_ends(test: &str) -> (IpcSettings, IpcSettings, DualBroker<IpcBroker, IpcBroker>) {
@@ -154,7 +158,7 @@ mod tests {
             ..IpcSettings::default()
         };
         let (a, b) = (settings("a"), settings("b"));
-        let broker = DualBroker::new(IpcBroker::connect(&a).unwrap(), IpcBroker::connect(&b).unwrap());
+        let broker = DualBroker::new(IpcBroker::connect(&a).unwrap(), IpcBroker::connect(&b).unwrap(), test_sender);
         (a, b, broker)
     }
 
@@ -166,10 +170,8 @@ mod tests {
         let mut rogue = IpcAgent::connect(0, &a).unwrap();
         let mut got = 0;
         for agent in 0..(MAX_ROUTED as u32 + 500) {
-            // A keyframe header naming `agent` (FNKF, version, agent as a varint).
-            let mut header = vec![b'F', b'N', b'K', b'F', crate::codec::WIRE_VERSION];
-            header.extend(postcard::to_allocvec(&agent).unwrap());
-            rogue.send_keyframe(header.len(), &mut |out| out.copy_from_slice(&header)).unwrap();
+            let m = from_agent(agent);
+            rogue.send_keyframe(m.len(), &mut |out| out.copy_from_slice(&m)).unwrap();
             got += broker.receive_keyframes(Duration::from_millis(100), &mut |_| {}).unwrap();
         }
         assert_eq!(got, MAX_ROUTED + 500, "every message handed over");
@@ -183,26 +185,22 @@ mod tests {
         assert_eq!(replies, vec![b"still reached".to_vec()]);
     }
 
-    /// With a keyring, only a message its agent signed says where the agent is: a forged
-    /// message naming agent 1 on the other end does not send agent 1's replies there.
+    /// Only a message its sender can be told from says where the agent is: messages that
+    /// cannot be attributed, sent on the other end, do not send agent 1's replies there.
     #[test]
-    fn only_signed_messages_route_replies() {
-        use crate::codec::seal::{AgentKey, Direction, SEAL_BYTES};
-        let key = AgentKey::generate(1);
-        let (a, b, broker) = two_ends("signed_route");
-        let mut broker = broker.routing_by(Keyring::new([key.clone()]));
+    fn only_attributed_messages_route_replies() {
+        let (a, b, mut broker) = two_ends("signed_route");
         let mut agent = IpcAgent::connect(1, &a).unwrap();
         let mut eavesdropper = IpcAgent::connect(1, &b).unwrap();
         let mut rogue = IpcAgent::connect(9, &b).unwrap();
 
-        let mut header = vec![b'F', b'N', b'K', b'F', crate::codec::WIRE_VERSION];
-        header.extend(postcard::to_allocvec(&1u32).unwrap());
-        let signed = key.seal(Direction::ToBroker, &header);
-        agent.send_keyframe(signed.len(), &mut |out| out.copy_from_slice(&signed)).unwrap();
-        // Unsigned, and signed with another key: both name agent 1.
-        let forged = AgentKey::generate(1).seal(Direction::ToBroker, &header);
-        assert_eq!(forged.len(), header.len() + SEAL_BYTES);
-        for m in [&header, &forged] {
+        let genuine = from_agent(1);
+        agent.send_keyframe(genuine.len(), &mut |out| out.copy_from_slice(&genuine)).unwrap();
+        // Both name agent 1, neither can be attributed to it.
+        let mut forged = genuine.clone();
+        forged[0] = b'F';
+        let truncated = genuine[..3].to_vec();
+        for m in [&forged, &truncated] {
             rogue.send_keyframe(m.len(), &mut |out| out.copy_from_slice(m)).unwrap();
         }
         let mut got = 0;
@@ -213,11 +211,12 @@ mod tests {
             }
         }
         assert_eq!(got, 3, "every message handed over (the broker judges them)");
+        assert_eq!(broker.routed_agents(), 1);
         broker.send_reply(1, b"for agent 1").unwrap();
         let mut replies = Vec::new();
         agent.receive_replies(Duration::from_secs(1), &mut |m| replies.push(m.to_vec())).unwrap();
         assert_eq!(replies, vec![b"for agent 1".to_vec()]);
         let overheard = eavesdropper.receive_replies(Duration::from_millis(200), &mut |_| {}).unwrap();
-        assert_eq!(overheard, 0, "a forged message drew agent 1's reply to the other end");
+        assert_eq!(overheard, 0, "an unattributed message drew agent 1's reply to the other end");
     }
 }

@@ -1,15 +1,20 @@
-//! Transport of keyframes (agents to broker) and loop replies (broker to agents).
+//! findernet-link: transport of keyframes (agents to broker) and loop replies (broker to
+//! agents), the stop signal both links obey, and the process usage the services report.
+//!
+//! This crate knows nothing of keyframes, DEMs or models (it does not depend on the
+//! `findernet` science crate), and the science crate knows no transport.
 //!
 //! The two ends are traits, so the agent and the broker do not care how bytes travel:
 //! [`ipc`] implements them over iceoryx2 shared memory on one machine, [`zenoh`] over TCP
 //! between machines, and [`dual`] joins two broker ends (the broker listens on both at
 //! once). Messages are opaque
-//! byte strings here; [`crate::codec`] gives them meaning. Nothing may be lost silently:
+//! byte strings here; `findernet::codec` gives them meaning. Nothing may be lost silently:
 //! a send that reaches no receiver is an error the caller can retry, and queues are sized
 //! so a fast sender waits instead of overwriting.
 
 pub mod dual;
 pub mod ipc;
+pub mod procstats;
 mod stop;
 pub mod zenoh;
 
@@ -18,6 +23,11 @@ use std::time::Duration;
 /// Most messages one receive call hands over: a sender as fast as its receiver cannot keep
 /// the receiver in one call (the rest wait for the next).
 pub const MAX_BATCH: usize = 4096;
+
+/// The largest message either link carries by default: the wire format's largest keyframe
+/// (64 KiB) with room for its signature envelope. The broker's tests check that
+/// `findernet::codec::MAX_MESSAGE_BYTES` plus the envelope fits.
+pub const DEFAULT_MAX_MESSAGE: usize = 64 * 1024 + 64;
 
 /// Why a message could not be sent or received.
 #[derive(Debug, thiserror::Error)]

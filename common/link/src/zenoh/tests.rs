@@ -2,8 +2,8 @@
 //! the broker listening on shared memory and zenoh at once.
 
 use super::*;
-use crate::link::dual::DualBroker;
-use crate::link::ipc::{IpcAgent, IpcBroker, IpcSettings};
+use crate::dual::DualBroker;
+use crate::ipc::{IpcAgent, IpcBroker, IpcSettings};
 
 /// Settings on a free loopback port under a prefix of this test alone.
 fn isolated(tag: &str) -> ZenohSettings {
@@ -98,11 +98,12 @@ fn missing_peers_and_oversized_messages_are_reported() {
 fn dual_broker_serves_both_links() {
     let z = isolated("dual");
     let ipc = IpcSettings { prefix: format!("fnt_{}_dual_", std::process::id()), ..IpcSettings::default() };
-    let mut broker = DualBroker::new(IpcBroker::connect(&ipc).unwrap(), ZenohBroker::listen(&z).unwrap());
+    // Messages name their agents in the last byte here.
+    let sender_of = |m: &[u8]| m.last().map(|&a| u32::from(a));
+    let mut broker = DualBroker::new(IpcBroker::connect(&ipc).unwrap(), ZenohBroker::listen(&z).unwrap(), sender_of);
     let mut near = IpcAgent::connect(1, &ipc).unwrap();
     let mut far = ZenohAgent::connect(2, &z).unwrap();
-    // Keyframe headers name their agents (FNKF, version, agent as a varint).
-    let from = |agent: u8| vec![b'F', b'N', b'K', b'F', crate::codec::WIRE_VERSION, agent, 0, 0];
+    let from = |agent: u8| vec![b'F', b'N', b'K', b'F', 0, 0, 0, agent];
     near.send_keyframe(8, &mut |out| out.copy_from_slice(&from(1))).unwrap();
     send_when_matched(&mut far, &from(2));
     let mut got = collect(2, Duration::from_secs(5), &mut |t, f| {

@@ -10,7 +10,7 @@
 //! the network cannot take waits instead of dropping them. A send while no broker subscribes
 //! is [`LinkError::NoReceiver`]. Replies use `Drop`: the broker never waits for a slow
 //! agent (which resends what is not acknowledged). zenoh authenticates nobody here: the
-//! messages carry their own signatures ([`crate::codec::seal`]), checked by the broker.
+//! messages carry their own signatures (`findernet::codec::seal`), checked by the broker.
 //! Received messages are bounded by the settings' largest message at zenoh's own receiver
 //! (zenoh drops a larger one).
 
@@ -24,9 +24,7 @@ use zenoh::sample::Sample;
 use zenoh::{Config, Session, Wait};
 
 use super::stop::StopFlag;
-use super::{AgentLink, BrokerLink, LinkError, MAX_BATCH, Traffic};
-use crate::codec::MAX_MESSAGE_BYTES;
-use crate::codec::seal::SEAL_BYTES;
+use super::{AgentLink, BrokerLink, DEFAULT_MAX_MESSAGE, LinkError, MAX_BATCH, Traffic};
 
 /// Where the zenoh link listens or connects, and its limits.
 #[derive(Clone, Debug, PartialEq)]
@@ -37,7 +35,7 @@ pub struct ZenohSettings {
     pub prefix: String,
     /// Messages received and not yet handed over before zenoh's receiver waits.
     pub queue: usize,
-    /// Largest message (bytes); by default the largest keyframe with its signature envelope.
+    /// Largest message (bytes); [`DEFAULT_MAX_MESSAGE`] by default.
     pub max_message: usize,
     /// How long an agent tries to reach the broker at start (then the link fails).
     pub connect_timeout: Duration,
@@ -49,7 +47,7 @@ impl Default for ZenohSettings {
             endpoints: vec!["tcp/127.0.0.1:7447".into()],
             prefix: "findernet".into(),
             queue: 1024,
-            max_message: MAX_MESSAGE_BYTES + SEAL_BYTES,
+            max_message: DEFAULT_MAX_MESSAGE,
             connect_timeout: Duration::from_secs(30),
         }
     }

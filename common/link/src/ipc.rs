@@ -20,9 +20,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use super::stop::StopFlag;
-use super::{AgentLink, BrokerLink, LinkError, MAX_BATCH, Traffic};
-use crate::codec::MAX_MESSAGE_BYTES;
-use crate::codec::seal::SEAL_BYTES;
+use super::{AgentLink, BrokerLink, DEFAULT_MAX_MESSAGE, LinkError, MAX_BATCH, Traffic};
 
 /// Sizes and names of the shared-memory link.
 #[derive(Clone, Debug, PartialEq)]
@@ -33,13 +31,13 @@ pub struct IpcSettings {
     pub max_agents: usize,
     /// Messages a subscriber queue holds before its publisher waits.
     pub queue: usize,
-    /// Largest message (bytes); by default the largest keyframe with its signature envelope.
+    /// Largest message (bytes); [`DEFAULT_MAX_MESSAGE`] by default.
     pub max_message: usize,
 }
 
 impl Default for IpcSettings {
     fn default() -> Self {
-        Self { prefix: "findernet_".into(), max_agents: 64, queue: 64, max_message: MAX_MESSAGE_BYTES + SEAL_BYTES }
+        Self { prefix: "findernet_".into(), max_agents: 64, queue: 64, max_message: DEFAULT_MAX_MESSAGE }
     }
 }
 

@@ -10,9 +10,8 @@
 //! Prints p50 / p99 in microseconds and keyframes per second. Between network namespaces
 //! the swarm report gives the end-to-end figures (`findernet-sim swarm --link zenoh`).
 //!
-//! Run: `cargo bench --workspace --bench link`.
-
-mod support;
+//! Run: `cargo bench -p findernet-broker --bench link` (the real scan is read from
+//! `$FINDERNET_REAL_DATA`, by default `../shared/data/real`).
 
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
@@ -25,10 +24,17 @@ use findernet::cloud::read_cloud;
 use findernet::codec::reply::KeyframeId;
 use findernet::codec::seal::{AgentKey, Direction};
 use findernet::codec::{Ack, AckStatus};
-use findernet::link::ipc::{IpcAgent, IpcBroker, IpcSettings};
-use findernet::link::zenoh::{ZenohAgent, ZenohBroker, ZenohSettings};
-use findernet::link::{AgentLink, BrokerLink, LinkError};
 use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
+use findernet_link::ipc::{IpcAgent, IpcBroker, IpcSettings};
+use findernet_link::zenoh::{ZenohAgent, ZenohBroker, ZenohSettings};
+use findernet_link::{AgentLink, BrokerLink, LinkError};
+
+/// KITTI 00 frame 94 of the real samples.
+fn real_scan() -> std::path::PathBuf {
+    let root = std::env::var_os("FINDERNET_REAL_DATA").map(std::path::PathBuf::from);
+    root.unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into())
+        .join("kitti00_samples/000094.bin")
+}
 
 const DELIVERIES: usize = 20_000;
 const ROUND_TRIPS: usize = 5_000;
@@ -152,7 +158,7 @@ fn ipc_settings(tag: &str) -> IpcSettings {
 fn main() {
     let device = Device::flex();
     let model = findernet::model::weights::embedded(&device).expect("shipped model");
-    let cloud = read_cloud(&support::kitti_sample("000094.bin")).expect("real scan").cloud;
+    let cloud = read_cloud(&real_scan()).expect("real scan").cloud;
     let encoded = keyframe_of(&model, &cloud, DEFAULT_BITS, &device).expect("ground plane").0.encoded();
     let signed = AgentKey::generate(0).seal(Direction::ToBroker, &encoded.to_vec());
     let len = encoded.len();
