@@ -242,10 +242,7 @@ fn run_plan(args: &Args, started: Instant) -> RunPlan {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    findernet::logging::init("info");
     let args = Args::parse();
     let started = Instant::now();
     let source = scans(&args, Device::flex())?;

@@ -98,17 +98,8 @@ mod tests {
     use super::*;
 
     fn message() -> EncodedKeyframe {
-        findernet::codec::Keyframe {
-            agent: 1,
-            seq: 0,
-            stamp_ns: 0,
-            odometry: None,
-            roll: 0.0,
-            pitch: 0.0,
-            ground_height: 1.0,
-            latent: findernet::codec::QuantisedLatent::quantise(&[0.0; 4], [1, 2, 2]),
-        }
-        .encoded()
+        let latent = findernet::codec::QuantisedLatent::quantise(&[0.0; 4], [1, 2, 2]);
+        findernet::codec::Keyframe { agent: 1, ..findernet::codec::Keyframe::of_latent(latent) }.encoded()
     }
 
     /// New keyframes are due at once, sent ones again only after the timeout, and an

@@ -79,10 +79,7 @@ struct Args {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    findernet::logging::init("info");
     let args = Args::parse();
     let device = Device::flex();
     let model = findernet::model::weights::load_or_embedded(args.model.as_deref(), &device)?;

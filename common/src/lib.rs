@@ -21,6 +21,7 @@ pub mod eval;
 pub mod geom;
 pub mod index;
 pub mod keynet;
+pub mod logging;
 pub mod model;
 pub mod pipeline;
 pub mod register;

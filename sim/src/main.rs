@@ -61,106 +61,12 @@ enum Command {
     /// process per quadrotor, over iceoryx2 shared memory on this machine or over zenoh
     /// (signed messages) between network namespaces, and report bytes on the wire, loops
     /// found against ground truth, pose errors, latency, CPU and memory.
-    Swarm {
-        /// Quadrotors (agent processes), 1-4.
-        #[arg(long, default_value_t = 4)]
-        agents: usize,
-        /// LUF-like world (sequence number 1-5; 4 is the test world, 5 the development world).
-        #[arg(long, default_value_t = 4)]
-        seq: u32,
-        /// Seconds of keyframes each agent publishes.
-        #[arg(long, default_value_t = 60.0)]
-        duration: f64,
-        /// Keyframes per second per agent.
-        #[arg(long, default_value_t = 2.0)]
-        rate: f64,
-        /// A keyframe every n-th scan (scans are 0.2 s of flight apart).
-        #[arg(long, default_value_t = 2)]
-        keyframe_every: usize,
-        /// Sensor preset instead of the world's own (os0-64, os1-64, hdl64 = KITTI geometry).
-        #[arg(long)]
-        sensor: Option<String>,
-        /// Output folder: datasets (reused when complete), database, logs, report.json, report.svg.
-        #[arg(long, default_value = "runs/swarm")]
-        out: PathBuf,
-        /// Folder of findernet-agent and findernet-broker (default: next to this program).
-        #[arg(long)]
-        bin_dir: Option<PathBuf>,
-        /// Extra argument for the broker (repeatable), e.g. --broker-arg=--min-inliers=15.
-        #[arg(long = "broker-arg", allow_hyphen_values = true)]
-        broker_args: Vec<String>,
-        /// How agents reach the broker: `ipc` (shared memory) or `zenoh` (TCP, every message
-        /// signed with the agent's key, fresh keys per run).
-        #[arg(long, default_value = "ipc", value_parser = ["ipc", "zenoh"])]
-        link: String,
-        /// With `--link zenoh`: run the broker and the agents on these hosts (the file
-        /// `scripts/netns.sh up` writes: network namespaces joined by veth); without it,
-        /// zenoh runs on loopback.
-        #[arg(long)]
-        hosts: Option<PathBuf>,
-        /// A found loop is correct, and a keyframe a loop opportunity, when the keyframes are at
-        /// most this far apart (m; LCDNet's 4 m by default).
-        #[arg(long, default_value_t = findernet::eval::loops::LoopProtocol::default().positive_radius)]
-        radius: f64,
-        /// Print the report as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Swarm(SwarmArgs),
     /// Replay recorded sequences in a loop through real agent processes and one broker for a
     /// long time; with --chaos, kill and restart them at random. Reports keyframes
     /// published / stored / refused / lost, throughput, latency over time, memory of every
     /// process over time, kills and reconnection times.
-    Soak {
-        /// Agent processes.
-        #[arg(long, default_value_t = 8)]
-        agents: usize,
-        /// Seconds of keyframes.
-        #[arg(long, default_value_t = 1800.0)]
-        duration: f64,
-        /// Sequence folders (KITTI layout) to replay; agent k replays folder k modulo their
-        /// number.
-        #[arg(long, num_args = 1.., required = true)]
-        replay: Vec<PathBuf>,
-        /// Keyframes per second per agent.
-        #[arg(long, default_value_t = 2.0)]
-        rate: f64,
-        /// A keyframe every n-th scan.
-        #[arg(long, default_value_t = 2)]
-        keyframe_every: usize,
-        /// Kill agents and the broker at random (SIGKILL) and restart them.
-        #[arg(long)]
-        chaos: bool,
-        /// With --chaos: mean seconds between agent kills.
-        #[arg(long, default_value_t = 60.0)]
-        agent_kill_every: f64,
-        /// With --chaos: mean seconds between broker kills.
-        #[arg(long, default_value_t = 300.0)]
-        broker_kill_every: f64,
-        /// With --chaos: no kill in the last seconds of the run.
-        #[arg(long, default_value_t = 10.0)]
-        quiet_end: f64,
-        /// Seed of the kill schedule.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Also run a rogue publisher of damaged messages.
-        #[arg(long)]
-        rogue: bool,
-        /// Seconds between memory samples.
-        #[arg(long, default_value_t = 1.0)]
-        sample_every: f64,
-        /// Output folder: database, journals, logs, report.json, report.svg.
-        #[arg(long, default_value = "runs/soak")]
-        out: PathBuf,
-        /// Folder of findernet-agent and findernet-broker (default: next to this program).
-        #[arg(long)]
-        bin_dir: Option<PathBuf>,
-        /// Extra argument for the broker (repeatable).
-        #[arg(long = "broker-arg", allow_hyphen_values = true)]
-        broker_args: Vec<String>,
-        /// Print the report as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Soak(SoakArgs),
     /// Send damaged keyframe messages to a running broker (what `soak --rogue` starts).
     Rogue {
         /// Shared-memory prefix of the broker.
@@ -178,7 +84,7 @@ enum Command {
     },
     /// Draw a LUF-like world from above with the routes of its quadrotors.
     World {
-        /// LUF-like sequence number (1-4).
+        /// LUF-like sequence number (1-5).
         #[arg(long)]
         seq: u32,
         /// Output PNG.
@@ -319,107 +225,194 @@ fn sim2real(real: &[String], sim: &[String], frames: &[usize], sensor: &str, jso
     Ok(())
 }
 
+/// Run a swarm: generate one world with N quadrotors, start the broker and one agent
+/// process per quadrotor, over iceoryx2 shared memory on this machine or over zenoh
+/// (signed messages) between network namespaces, and report bytes on the wire, loops
+/// found against ground truth, pose errors, latency, CPU and memory.
+#[derive(clap::Args)]
+struct SwarmArgs {
+    /// Quadrotors (agent processes), 1-4.
+    #[arg(long, default_value_t = 4)]
+    agents: usize,
+    /// LUF-like world (sequence number 1-5; 4 is the test world, 5 the development world).
+    #[arg(long, default_value_t = 4)]
+    seq: u32,
+    /// Seconds of keyframes each agent publishes.
+    #[arg(long, default_value_t = 60.0)]
+    duration: f64,
+    /// Keyframes per second per agent.
+    #[arg(long, default_value_t = 2.0)]
+    rate: f64,
+    /// A keyframe every n-th scan (scans are 0.2 s of flight apart).
+    #[arg(long, default_value_t = 2)]
+    keyframe_every: usize,
+    /// Sensor preset instead of the world's own (os0-64, os1-64, hdl64 = KITTI geometry).
+    #[arg(long)]
+    sensor: Option<String>,
+    /// Output folder: datasets (reused when complete), database, logs, report.json, report.svg.
+    #[arg(long, default_value = "runs/swarm")]
+    out: PathBuf,
+    /// Folder of findernet-agent and findernet-broker (default: next to this program).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// Extra argument for the broker (repeatable), e.g. --broker-arg=--min-inliers=15.
+    #[arg(long = "broker-arg", allow_hyphen_values = true)]
+    broker_args: Vec<String>,
+    /// How agents reach the broker: `ipc` (shared memory) or `zenoh` (TCP, every message
+    /// signed with the agent's key, fresh keys per run).
+    #[arg(long, default_value = "ipc", value_parser = ["ipc", "zenoh"])]
+    link: String,
+    /// With `--link zenoh`: run the broker and the agents on these hosts (the file
+    /// `scripts/netns.sh up` writes: network namespaces joined by veth); without it,
+    /// zenoh runs on loopback.
+    #[arg(long)]
+    hosts: Option<PathBuf>,
+    /// A found loop is correct, and a keyframe a loop opportunity, when the keyframes are at
+    /// most this far apart (m; LCDNet's 4 m by default).
+    #[arg(long, default_value_t = findernet::eval::loops::LoopProtocol::default().positive_radius)]
+    radius: f64,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Replay recorded sequences in a loop through real agent processes and one broker for a
+/// long time; with --chaos, kill and restart them at random. Reports keyframes
+/// published / stored / refused / lost, throughput, latency over time, memory of every
+/// process over time, kills and reconnection times.
+#[derive(clap::Args)]
+struct SoakArgs {
+    /// Agent processes.
+    #[arg(long, default_value_t = 8)]
+    agents: usize,
+    /// Seconds of keyframes.
+    #[arg(long, default_value_t = 1800.0)]
+    duration: f64,
+    /// Sequence folders (KITTI layout) to replay; agent k replays folder k modulo their
+    /// number.
+    #[arg(long, num_args = 1.., required = true)]
+    replay: Vec<PathBuf>,
+    /// Keyframes per second per agent.
+    #[arg(long, default_value_t = 2.0)]
+    rate: f64,
+    /// A keyframe every n-th scan.
+    #[arg(long, default_value_t = 2)]
+    keyframe_every: usize,
+    /// Kill agents and the broker at random (SIGKILL) and restart them.
+    #[arg(long)]
+    chaos: bool,
+    /// With --chaos: mean seconds between agent kills.
+    #[arg(long, default_value_t = 60.0)]
+    agent_kill_every: f64,
+    /// With --chaos: mean seconds between broker kills.
+    #[arg(long, default_value_t = 300.0)]
+    broker_kill_every: f64,
+    /// With --chaos: no kill in the last seconds of the run.
+    #[arg(long, default_value_t = 10.0)]
+    quiet_end: f64,
+    /// Seed of the kill schedule.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Also run a rogue publisher of damaged messages.
+    #[arg(long)]
+    rogue: bool,
+    /// Seconds between memory samples.
+    #[arg(long, default_value_t = 1.0)]
+    sample_every: f64,
+    /// Output folder: database, journals, logs, report.json, report.svg.
+    #[arg(long, default_value = "runs/soak")]
+    out: PathBuf,
+    /// Folder of findernet-agent and findernet-broker (default: next to this program).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// Extra argument for the broker (repeatable).
+    #[arg(long = "broker-arg", allow_hyphen_values = true)]
+    broker_args: Vec<String>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `swarm`: run it from its arguments.
+fn cmd_swarm(a: SwarmArgs) -> Result<()> {
+    let bin_dir = match a.bin_dir {
+        Some(d) => d,
+        None => std::env::current_exe()?.parent().context("program folder")?.to_path_buf(),
+    };
+    let link = match (a.link.as_str(), a.hosts) {
+        ("ipc", None) => SwarmLink::Ipc,
+        ("ipc", Some(_)) => anyhow::bail!("--hosts needs --link zenoh (shared memory does not cross hosts)"),
+        (_, hosts) => SwarmLink::Zenoh(hosts.as_deref().map(Hosts::load).transpose()?),
+    };
+    let cfg = SwarmConfig {
+        agents: a.agents,
+        seq: a.seq,
+        duration: a.duration,
+        rate: a.rate,
+        keyframe_every: a.keyframe_every,
+        sensor: a.sensor,
+        out: a.out,
+        bin_dir,
+        broker_args: a.broker_args,
+        link,
+    };
+    run_swarm(&cfg, a.radius, a.json)
+}
+
+/// `soak`: run it from its arguments.
+fn cmd_soak(a: SoakArgs) -> Result<()> {
+    let chaos = a.chaos.then_some(Chaos {
+        agent_every: a.agent_kill_every,
+        broker_every: a.broker_kill_every,
+        quiet_end: a.quiet_end,
+        seed: a.seed,
+    });
+    let cfg = SoakConfig {
+        agents: a.agents,
+        duration: a.duration,
+        replay: a.replay,
+        rate: a.rate,
+        keyframe_every: a.keyframe_every,
+        chaos,
+        rogue: a.rogue,
+        sample_every: a.sample_every,
+        out: a.out,
+        bin_dir: a.bin_dir.map_or_else(soak::default_bin_dir, Ok)?,
+        broker_args: a.broker_args,
+    };
+    run_soak(&cfg, a.json)
+}
+
+/// `world`: draw a LUF-like world from above with its quadrotor routes.
+fn world(seq: u32, output: &std::path::Path, mpp: f32) -> Result<()> {
+    let spec = luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 5"))?;
+    let world = build_world(&spec)?;
+    let routes: Vec<Vec<[f32; 2]>> = (0..LUF_AGENTS)
+        .map(|a| {
+            agent_poses(&spec, &world, a, None)
+                .iter()
+                .map(|p| [p.pose.translation.x as f32, p.pose.translation.y as f32])
+                .collect()
+        })
+        .collect();
+    render_world(&world, &routes, mpp, output).with_context(|| format!("writing {}", output.display()))?;
+    eprintln!("wrote {} ({} objects, {} quadrotor routes)", output.display(), world.objects.len(), routes.len());
+    Ok(())
+}
+
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    findernet::logging::init("info");
     match Cli::parse().command {
         Command::Sim2real { real, sim, frames, sensor, json } => sim2real(&real, &sim, &frames, &sensor, json),
         Command::Generate(args) => generate_cmd(args),
-        Command::Swarm {
-            agents,
-            seq,
-            duration,
-            rate,
-            keyframe_every,
-            sensor,
-            out,
-            bin_dir,
-            broker_args,
-            link,
-            hosts,
-            radius,
-            json,
-        } => {
-            let bin_dir = match bin_dir {
-                Some(d) => d,
-                None => std::env::current_exe()?.parent().context("program folder")?.to_path_buf(),
-            };
-            let link = match (link.as_str(), hosts) {
-                ("ipc", None) => SwarmLink::Ipc,
-                ("ipc", Some(_)) => anyhow::bail!("--hosts needs --link zenoh (shared memory does not cross hosts)"),
-                (_, hosts) => SwarmLink::Zenoh(hosts.as_deref().map(Hosts::load).transpose()?),
-            };
-            let cfg =
-                SwarmConfig { agents, seq, duration, rate, keyframe_every, sensor, out, bin_dir, broker_args, link };
-            run_swarm(&cfg, radius, json)
-        }
-        Command::Soak {
-            agents,
-            duration,
-            replay,
-            rate,
-            keyframe_every,
-            chaos,
-            agent_kill_every,
-            broker_kill_every,
-            quiet_end,
-            seed,
-            rogue,
-            sample_every,
-            out,
-            bin_dir,
-            broker_args,
-            json,
-        } => {
-            let chaos = chaos.then_some(Chaos {
-                agent_every: agent_kill_every,
-                broker_every: broker_kill_every,
-                quiet_end,
-                seed,
-            });
-            let bin_dir = bin_dir.map_or_else(soak::default_bin_dir, Ok)?;
-            let cfg = SoakConfig {
-                agents,
-                duration,
-                replay,
-                rate,
-                keyframe_every,
-                chaos,
-                rogue,
-                sample_every,
-                out,
-                bin_dir,
-                broker_args,
-            };
-            run_soak(&cfg, json)
-        }
+        Command::Swarm(args) => cmd_swarm(args),
+        Command::Soak(args) => cmd_soak(args),
         Command::Rogue { prefix, rate, until_unix_ms, stats } => {
             let c: findernet::model::ModelConfig = serde_json::from_slice(findernet::model::weights::EMBEDDED_CONFIG)?;
             let shape = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
             soak::rogue::run(&prefix, rate, until_unix_ms, shape, stats.as_deref())
         }
-        Command::World { seq, output, mpp } => {
-            let spec = luf(seq).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 5"))?;
-            let world = build_world(&spec)?;
-            let routes: Vec<Vec<[f32; 2]>> = (0..LUF_AGENTS)
-                .map(|a| {
-                    agent_poses(&spec, &world, a, None)
-                        .iter()
-                        .map(|p| [p.pose.translation.x as f32, p.pose.translation.y as f32])
-                        .collect()
-                })
-                .collect();
-            render_world(&world, &routes, mpp, &output).with_context(|| format!("writing {}", output.display()))?;
-            eprintln!(
-                "wrote {} ({} objects, {} quadrotor routes)",
-                output.display(),
-                world.objects.len(),
-                routes.len()
-            );
-            Ok(())
-        }
+        Command::World { seq, output, mpp } => world(seq, &output, mpp),
     }
 }
 

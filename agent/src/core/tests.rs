@@ -88,8 +88,7 @@ impl KeyframeSource for TestScans {
             return Err("no_ground_plane");
         }
         let latent = QuantisedLatent::quantise(&[0.5; 4], [1, 2, 2]);
-        let kf =
-            Keyframe { agent: 1, seq, stamp_ns: 0, odometry: None, roll: 0.0, pitch: 0.0, ground_height: 1.0, latent };
+        let kf = Keyframe { agent: 1, seq, ..Keyframe::of_latent(latent) };
         Ok((kf.encoded(), 100))
     }
 }

@@ -225,6 +225,12 @@ pub fn peek_agent(bytes: &[u8]) -> Option<u32> {
 }
 
 impl Keyframe {
+    /// A keyframe of `latent` for agent 0, number 0, level (roll and pitch 0), ground height
+    /// 0, no time stamp and no odometry: set the fields that matter after.
+    pub fn of_latent(latent: QuantisedLatent) -> Self {
+        Self { agent: 0, seq: 0, stamp_ns: 0, odometry: None, roll: 0.0, pitch: 0.0, ground_height: 0.0, latent }
+    }
+
     /// Encode to wire bytes (the smaller of the unfiltered and row-delta payloads).
     pub fn encode(&self) -> Vec<u8> {
         self.encoded().to_vec()

@@ -108,16 +108,8 @@ mod tests {
     /// non-rotation or a NaN is refused with the reason.
     #[test]
     fn bad_replies_are_rejected() {
-        let kf = crate::codec::Keyframe {
-            agent: 0,
-            seq: 0,
-            stamp_ns: 0,
-            odometry: None,
-            roll: 0.0,
-            pitch: 0.0,
-            ground_height: 1.0,
-            latent: crate::codec::QuantisedLatent::quantise(&[0.0; 4], [1, 2, 2]),
-        };
+        let latent = crate::codec::QuantisedLatent::quantise(&[0.0; 4], [1, 2, 2]);
+        let kf = crate::codec::Keyframe { ground_height: 1.0, ..crate::codec::Keyframe::of_latent(latent) };
         assert_eq!(LoopReply::decode(&kf.encode()), Err(CodecError::BadMagic));
         let mut bytes = sample().encode();
         bytes[10] ^= 1;

@@ -221,6 +221,60 @@ fn jitter(rng: &mut ChaCha8Rng, mean: f64) -> Duration {
     Duration::from_secs_f64(mean * rng.random_range(0.5..1.5))
 }
 
+/// The chaos of a soak: when the next agent and the next broker are killed.
+struct Killer {
+    chaos: Chaos,
+    rng: ChaCha8Rng,
+    next_agent: Instant,
+    next_broker: Instant,
+}
+
+impl Killer {
+    fn new(chaos: Chaos, t0: Instant) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(chaos.seed);
+        let next_agent = t0 + jitter(&mut rng, chaos.agent_every);
+        let next_broker = t0 + jitter(&mut rng, chaos.broker_every);
+        Self { chaos, rng, next_agent, next_broker }
+    }
+
+    /// Kill (SIGKILL) and restart a random agent and the broker when their times come.
+    fn kill_due(&mut self, run: &mut Run, now: Instant, agents: &mut [Proc], broker: &mut Proc) -> Result<()> {
+        if now >= self.next_agent {
+            let a = self.rng.random_range(0..agents.len());
+            if agents[a].running() {
+                agents[a].kill()?;
+                tracing::info!(agent = a, "killed agent");
+                agents[a] = run.agent(a)?;
+                let at_s = run.t0.elapsed().as_secs_f64();
+                run.record.kills.push(Kill { at_s, process: format!("agent_{a}"), restarted_ms: unix_ms() });
+            }
+            self.next_agent = now + jitter(&mut self.rng, self.chaos.agent_every);
+        }
+        if now >= self.next_broker {
+            broker.kill()?;
+            tracing::info!("killed broker");
+            let at_s = run.t0.elapsed().as_secs_f64();
+            *broker = run.broker()?;
+            run.record.kills.push(Kill { at_s, process: "broker".into(), restarted_ms: unix_ms() });
+            self.next_broker = Instant::now() + jitter(&mut self.rng, self.chaos.broker_every);
+        }
+        Ok(())
+    }
+}
+
+/// Whether every agent has ended; an agent that failed is an error naming its logs.
+fn all_ended(agents: &mut [Proc], out: &std::path::Path) -> Result<bool> {
+    let mut done = true;
+    for p in agents {
+        match p.child.try_wait()? {
+            None => done = false,
+            Some(s) if !s.success() => bail!("{} failed ({s}); see its log in {}", p.name, out.display()),
+            Some(_) => {}
+        }
+    }
+    Ok(done)
+}
+
 /// Run the soak: start the broker and the agents, sample memory, kill and restart
 /// processes if asked, wait for every agent to drain, stop the broker. `progress` gets the
 /// seconds elapsed.
@@ -248,9 +302,7 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
     let mut agents: Vec<Proc> = (0..cfg.agents).map(|a| run.agent(a)).collect::<Result<_>>()?;
     let mut rogue = if cfg.rogue { Some(run.rogue()?) } else { None };
     let end = run.t0 + Duration::from_secs_f64(cfg.duration);
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.chaos.map_or(0, |c| c.seed));
-    let mut next_agent_kill = cfg.chaos.map(|c| run.t0 + jitter(&mut rng, c.agent_every));
-    let mut next_broker_kill = cfg.chaos.map(|c| run.t0 + jitter(&mut rng, c.broker_every));
+    let mut kills = cfg.chaos.map(|c| Killer::new(c, run.t0));
     let mut next_sample = run.t0;
     loop {
         let now = Instant::now();
@@ -262,39 +314,13 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
             progress(run.t0.elapsed().as_secs_f64());
             next_sample += Duration::from_secs_f64(cfg.sample_every.max(0.1));
         }
-        if let Some(c) = cfg.chaos.filter(|c| now + Duration::from_secs_f64(c.quiet_end) < end) {
-            if next_agent_kill.is_some_and(|t| now >= t) {
-                let a = rng.random_range(0..cfg.agents);
-                if agents[a].running() {
-                    agents[a].kill()?;
-                    tracing::info!(agent = a, "killed agent");
-                    agents[a] = run.agent(a)?;
-                    let at_s = run.t0.elapsed().as_secs_f64();
-                    run.record.kills.push(Kill { at_s, process: format!("agent_{a}"), restarted_ms: unix_ms() });
-                }
-                next_agent_kill = Some(now + jitter(&mut rng, c.agent_every));
-            }
-            if next_broker_kill.is_some_and(|t| now >= t) {
-                broker.kill()?;
-                tracing::info!("killed broker");
-                let at_s = run.t0.elapsed().as_secs_f64();
-                broker = run.broker()?;
-                run.record.kills.push(Kill { at_s, process: "broker".into(), restarted_ms: unix_ms() });
-                next_broker_kill = Some(Instant::now() + jitter(&mut rng, c.broker_every));
-            }
+        if let Some(k) = kills.as_mut().filter(|k| now + Duration::from_secs_f64(k.chaos.quiet_end) < end) {
+            k.kill_due(&mut run, now, &mut agents, &mut broker)?;
         }
         if !broker.running() {
             bail!("the broker died on its own; see {}", cfg.out.join("broker.log").display());
         }
-        let mut done = true;
-        for p in &mut agents {
-            match p.child.try_wait()? {
-                None => done = false,
-                Some(s) if !s.success() => bail!("{} failed ({s}); see its log in {}", p.name, cfg.out.display()),
-                Some(_) => {}
-            }
-        }
-        if done {
+        if all_ended(&mut agents, &cfg.out)? {
             break;
         }
         if now > end + Duration::from_secs(180) {

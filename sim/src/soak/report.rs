@@ -91,11 +91,6 @@ pub struct SoakReport {
     pub loops_found: usize,
 }
 
-#[derive(serde::Deserialize, Default)]
-struct BrokerFile {
-    rejected: BTreeMap<String, u64>,
-}
-
 /// Whether a broker ready line reports an undamaged database (`damaged=0`).
 pub fn ready_line_consistent(line: &str) -> bool {
     line.split_whitespace().any(|w| w == "damaged=0")
@@ -155,7 +150,7 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
         r.rogue_sent = serde_json::from_str::<RogueStats>(&text).map(|s| s.sent).unwrap_or_default();
     }
     if let Ok(text) = std::fs::read_to_string(&files.broker_stats) {
-        r.rejected_by_reason = serde_json::from_str::<BrokerFile>(&text).map(|b| b.rejected).unwrap_or_default();
+        r.rejected_by_reason = serde_json::from_str::<crate::swarm::report::BrokerFile>(&text).map(|b| b.rejected).unwrap_or_default();
     }
     r.messages_rejected = r.rejected_by_reason.values().sum();
     r.loops_found = std::fs::read_to_string(&files.loops).map_or(0, |t| t.lines().count());

@@ -97,6 +97,98 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
     Ok(dirs)
 }
 
+/// How a zenoh swarm is wired: the hosts (none: loopback), the broker's port and the key
+/// expressions' prefix.
+struct ZenohWiring<'a> {
+    hosts: Option<&'a Hosts>,
+    port: u16,
+    prefix: String,
+}
+
+/// The broker's arguments; with zenoh, fresh credentials for the run are written first
+/// (only agents of the swarm may talk to the broker).
+fn broker_args(
+    cfg: &SwarmConfig,
+    files: &report::RunFiles,
+    prefix: &str,
+    agents: usize,
+    zenoh: Option<&ZenohWiring>,
+) -> Result<Vec<String>> {
+    let mut args: Vec<String> = [
+        "--db",
+        &files.db.display().to_string(),
+        "--prefix",
+        prefix,
+        "--stats",
+        &files.broker_stats.display().to_string(),
+        "--loops",
+        &files.loops.display().to_string(),
+        "--tick",
+        "1",
+    ]
+    .map(String::from)
+    .into();
+    args.extend(cfg.broker_args.iter().cloned());
+    if let Some(z) = zenoh {
+        let keys = cfg.out.join("keys");
+        std::fs::create_dir_all(&keys)?;
+        let ring = Keyring::generate(0..agents as u32);
+        ring.save(&keys.join("swarm.keys"))?;
+        for k in ring.keys() {
+            Keyring::new([k.clone()]).save(&keys.join(format!("agent-{}.key", k.agent())))?;
+        }
+        let listen = if z.hosts.is_some() { "0.0.0.0" } else { "127.0.0.1" };
+        args.extend([
+            "--zenoh-listen".into(),
+            format!("tcp/{listen}:{}", z.port),
+            "--zenoh-prefix".into(),
+            z.prefix.clone(),
+            "--keys".into(),
+            keys.join("swarm.keys").display().to_string(),
+        ]);
+    }
+    Ok(args)
+}
+
+/// Agent `a`'s arguments, and the network namespace it runs in (with hosts).
+fn agent_args<'a>(
+    cfg: &SwarmConfig,
+    files: &report::RunFiles,
+    (a, dir): (usize, &std::path::Path),
+    prefix: &str,
+    zenoh: Option<&ZenohWiring<'a>>,
+) -> (Vec<String>, Option<&'a str>) {
+    let mut args: Vec<String> = vec![
+        "--agent".into(),
+        a.to_string(),
+        "--replay".into(),
+        dir.display().to_string(),
+        "--rate".into(),
+        cfg.rate.to_string(),
+        "--keyframe-every".into(),
+        cfg.keyframe_every.to_string(),
+        "--prefix".into(),
+        prefix.into(),
+        "--stats".into(),
+        files.agent_stats[a].display().to_string(),
+        "--journal".into(),
+        files.journals[a].display().to_string(),
+    ];
+    let Some(z) = zenoh else { return (args, None) };
+    let addr = z.hosts.map_or("127.0.0.1", |h| h.broker.addr.as_str());
+    args.extend([
+        "--link".into(),
+        "zenoh".into(),
+        "--connect".into(),
+        format!("tcp/{addr}:{}", z.port),
+        "--zenoh-prefix".into(),
+        z.prefix.clone(),
+        "--key".into(),
+        cfg.out.join(format!("keys/agent-{a}.key")).display().to_string(),
+    ]);
+    (args, z.hosts.map(|h| h.agent(a).ns.as_str()))
+}
+
 /// Start the broker and the agents, wait for the agents, let the broker drain, stop it.
 /// Returns the run's files for the report.
 pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::RunFiles> {
@@ -106,84 +198,26 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
     for f in [&files.db, &files.loops, &files.broker_stats].into_iter().chain(&files.journals) {
         let _ = std::fs::remove_file(f);
     }
-    let mut broker_args: Vec<String> = vec![
-        "--db".into(),
-        files.db.display().to_string(),
-        "--prefix".into(),
-        prefix.clone(),
-        "--stats".into(),
-        files.broker_stats.display().to_string(),
-        "--loops".into(),
-        files.loops.display().to_string(),
-        "--tick".into(),
-        "1".into(),
-    ];
-    broker_args.extend(cfg.broker_args.iter().cloned());
     let zenoh = match &cfg.link {
         SwarmLink::Ipc => None,
-        SwarmLink::Zenoh(hosts) => Some(hosts.as_ref()),
+        SwarmLink::Zenoh(hosts) => Some(ZenohWiring {
+            hosts: hosts.as_ref(),
+            port: zenoh_port(),
+            prefix: format!("fnsw/{}", std::process::id()),
+        }),
     };
-    let port = zenoh_port();
-    let zprefix = format!("fnsw/{}", std::process::id());
-    if let Some(hosts) = zenoh {
-        // Only agents of the swarm may talk to the broker: fresh credentials for every run.
-        let keys = out.join("keys");
-        std::fs::create_dir_all(&keys)?;
-        let ring = Keyring::generate(0..datasets.len() as u32);
-        ring.save(&keys.join("swarm.keys"))?;
-        for k in ring.keys() {
-            Keyring::new([k.clone()]).save(&keys.join(format!("agent-{}.key", k.agent())))?;
-        }
-        let listen = if hosts.is_some() { "0.0.0.0" } else { "127.0.0.1" };
-        broker_args.extend([
-            "--zenoh-listen".into(),
-            format!("tcp/{listen}:{port}"),
-            "--zenoh-prefix".into(),
-            zprefix.clone(),
-            "--keys".into(),
-            keys.join("swarm.keys").display().to_string(),
-        ]);
-    }
+    let hosts = zenoh.as_ref().and_then(|z| z.hosts);
+    let broker_args = broker_args(cfg, &files, &prefix, datasets.len(), zenoh.as_ref())?;
     let broker_log = out.join("broker.log");
     let _ = std::fs::remove_file(&broker_log);
-    let broker_ns = zenoh.flatten().map(|h| h.broker.ns.as_str());
+    let broker_ns = hosts.map(|h| h.broker.ns.as_str());
     let mut broker =
         Proc::spawn_in(broker_ns, "broker", &cfg.bin_dir.join("findernet-broker"), &broker_args, &broker_log, true)?;
     broker.ready_line(&broker_log)?;
-    let before = wire_counters(zenoh.flatten())?;
+    let before = wire_counters(hosts)?;
     let mut agents = Vec::new();
     for (a, dir) in datasets.iter().enumerate() {
-        let mut args: Vec<String> = vec![
-            "--agent".into(),
-            a.to_string(),
-            "--replay".into(),
-            dir.display().to_string(),
-            "--rate".into(),
-            cfg.rate.to_string(),
-            "--keyframe-every".into(),
-            cfg.keyframe_every.to_string(),
-            "--prefix".into(),
-            prefix.clone(),
-            "--stats".into(),
-            files.agent_stats[a].display().to_string(),
-            "--journal".into(),
-            files.journals[a].display().to_string(),
-        ];
-        let mut ns = None;
-        if let Some(hosts) = zenoh {
-            let addr = hosts.map_or("127.0.0.1", |h| h.broker.addr.as_str());
-            ns = hosts.map(|h| h.agent(a).ns.as_str());
-            args.extend([
-                "--link".into(),
-                "zenoh".into(),
-                "--connect".into(),
-                format!("tcp/{addr}:{port}"),
-                "--zenoh-prefix".into(),
-                zprefix.clone(),
-                "--key".into(),
-                out.join(format!("keys/agent-{a}.key")).display().to_string(),
-            ]);
-        }
+        let (args, ns) = agent_args(cfg, &files, (a, dir), &prefix, zenoh.as_ref());
         let log = out.join(format!("agent_{a}.log"));
         let _ = std::fs::remove_file(&log);
         let program = cfg.bin_dir.join("findernet-agent");
@@ -195,13 +229,13 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
             bail!("{} failed ({status}); see its log in {}", p.name, out.display());
         }
     }
-    let after = wire_counters(zenoh.flatten())?;
+    let after = wire_counters(hosts)?;
     let status = broker.stop(Duration::from_secs(20))?;
     if !status.success() {
         bail!("the broker failed ({status}); see {}", out.join("broker.log").display());
     }
     let _ = std::fs::remove_file(&files.wire);
-    if let Some(hosts) = zenoh {
+    if zenoh.is_some() {
         let sum = |f: fn(&Counters) -> u64| -> Option<u64> {
             Some(after.iter().zip(&before).map(|(a, b)| f(a).saturating_sub(f(b))).sum())
         };

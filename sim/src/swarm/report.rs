@@ -266,6 +266,33 @@ fn score_loops(
     LoopScores { correct, opportunities, hits }
 }
 
+/// Sizes, compression and what the links and the network carried.
+fn traffic_figures(
+    r: &mut SwarmReport,
+    files: &RunFiles,
+    agents: &[AgentFile],
+    broker: &BrokerFile,
+    accounting: &Accounting,
+) -> Result<()> {
+    let keyframes: usize = agents.iter().map(|a| a.keyframe_frames.len()).sum();
+    r.bytes_per_keyframe =
+        agents.iter().map(|a| a.bytes_total).sum::<u64>() as f64 / accounting.published.max(1) as f64;
+    r.raw_bytes_per_scan = agents.iter().map(|a| a.raw_bytes_total).sum::<u64>() as f64 / keyframes.max(1) as f64;
+    r.ratio = r.raw_bytes_per_scan / r.bytes_per_keyframe.max(1.0);
+    r.link = agents.first().map(|a| a.link.clone()).unwrap_or_default();
+    r.authenticated = broker.authenticated;
+    r.link_payload_bytes = broker.traffic.iter().map(|(k, t)| (k.clone(), t.bytes_sent + t.bytes_received)).collect();
+    let wire: Option<WireRecord> = files.wire.is_file().then(|| read_json(&files.wire)).transpose()?;
+    r.hosts = wire.as_ref().map_or_else(|| "one machine".into(), |w| w.hosts.clone());
+    if let Some(w) = &wire {
+        r.wire_bytes_sent = w.tx_bytes;
+        r.wire_bytes_received = w.rx_bytes;
+        let raw: u64 = agents.iter().map(|a| a.raw_bytes_total).sum();
+        r.wire_ratio = w.tx_bytes.map(|tx| raw as f64 / tx.max(1) as f64);
+    }
+    Ok(())
+}
+
 /// Build the report of a finished run.
 pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmReport> {
     let agents = files.read_agents()?;
@@ -287,6 +314,7 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
         .map(|(a, p)| Ok((a.agent, JournalState::read(p).with_context(|| p.display().to_string())?)))
         .collect::<Result<_>>()?;
     let accounting = account(&journals, &stored_ids(&files.db)?);
+    traffic_figures(&mut r, files, &agents, &broker, &accounting)?;
     r.keyframes_made = accounting.made;
     r.keyframes_published = accounting.published;
     r.keyframes_stored = accounting.stored;
@@ -295,22 +323,6 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
     r.keyframes_unacknowledged = accounting.unacknowledged;
     r.accounting = accounting;
     r.messages_rejected = broker.rejected.values().sum();
-    let keyframes: usize = agents.iter().map(|a| a.keyframe_frames.len()).sum();
-    r.bytes_per_keyframe =
-        agents.iter().map(|a| a.bytes_total).sum::<u64>() as f64 / r.keyframes_published.max(1) as f64;
-    r.raw_bytes_per_scan = agents.iter().map(|a| a.raw_bytes_total).sum::<u64>() as f64 / keyframes.max(1) as f64;
-    r.ratio = r.raw_bytes_per_scan / r.bytes_per_keyframe.max(1.0);
-    r.link = agents.first().map(|a| a.link.clone()).unwrap_or_default();
-    r.authenticated = broker.authenticated;
-    r.link_payload_bytes = broker.traffic.iter().map(|(k, t)| (k.clone(), t.bytes_sent + t.bytes_received)).collect();
-    let wire: Option<WireRecord> = files.wire.is_file().then(|| read_json(&files.wire)).transpose()?;
-    r.hosts = wire.as_ref().map_or_else(|| "one machine".into(), |w| w.hosts.clone());
-    if let Some(w) = &wire {
-        r.wire_bytes_sent = w.tx_bytes;
-        r.wire_bytes_received = w.rx_bytes;
-        let raw: u64 = agents.iter().map(|a| a.raw_bytes_total).sum();
-        r.wire_ratio = w.tx_bytes.map(|tx| raw as f64 / tx.max(1) as f64);
-    }
     // Loops, each once (both agents of a loop get the reply).
     let mut seen = HashSet::new();
     let replies: Vec<&ReplyFile> =

@@ -15,7 +15,7 @@ use findernet::eval::place::{
     LatentScorer, MethodResult, PlaceEvalConfig, Reference, Truth, evaluate_learned, evaluate_reference,
     evaluate_scancontext,
 };
-use findernet::eval::pr::write_pr_svg;
+use findernet::eval::pr::{PrCurve, write_pr_svg};
 use findernet::keynet::net::KeyNet;
 use findernet::model::{FinderNet, latents_to_vecs};
 
@@ -184,6 +184,76 @@ fn merge(report: &mut Value, mut extra: Value) {
     }
 }
 
+/// Scan Context as published, Scan Context on the canonical frame, unlevelled DEMs.
+type BaselineInputs = (Vec<ScanContext>, Vec<ScanContext>, Vec<Vec<f32>>);
+
+/// What the baselines need from the points, in one pass over the scans: Scan Context as
+/// published (sensor frame + 2 m), Scan Context on our canonical frame, and the unlevelled
+/// DEMs (for the ablation without canonicalisation).
+fn baseline_inputs(data: &EvalData<'_>) -> Result<BaselineInputs> {
+    let EvalData { model, seq, dems, .. } = *data;
+    let b = bar(seq.len(), "scans for the baselines");
+    let per_frame: Vec<(ScanContext, ScanContext, Vec<f32>)> = (0..seq.len())
+        .into_par_iter()
+        .map(|i| {
+            let scan = seq.read_scan(i)?.cloud;
+            let c = dems.canon[i];
+            let sc = ScanContext::from_sensor(&scan, REFERENCE_LIDAR_HEIGHT, MAX_RADIUS);
+            let sc_canon = ScanContext::from_canonical(&scan, &c.canonical(), MAX_RADIUS);
+            let flat = Dem::from_scan(&scan, &c.unlevelled(), model.config.dem).data;
+            b.inc(1);
+            Ok((sc, sc_canon, flat))
+        })
+        .collect::<Result<_, findernet::cloud::CloudError>>()?;
+    b.finish_and_clear();
+    let mut out = (Vec::with_capacity(per_frame.len()), Vec::with_capacity(per_frame.len()), Vec::new());
+    for (sc, sc_canon, dem) in per_frame {
+        out.0.push(sc);
+        out.1.push(sc_canon);
+        out.2.push(dem);
+    }
+    Ok(out)
+}
+
+/// Each method's precision-recall curves, and their AP-FN curves in one figure.
+fn write_place_figures(out: &Path, methods: &[(&str, &str, &MethodResult)]) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
+    for (file, _, r) in methods {
+        r.report.write_svg(&out.join(format!("pr_{file}.svg")))?;
+    }
+    let curves: Vec<(&str, &PrCurve)> = methods.iter().map(|(_, legend, r)| (*legend, &r.report.curve_fn)).collect();
+    write_pr_svg(&out.join("pr_ap_fn.svg"), &curves, "AP-FN (LCDNet protocol 2)")?;
+    Ok(())
+}
+
+/// The terminal lines of loop detection: the protocol, then each method's figures.
+fn place_lines(
+    lines: &mut Vec<String>,
+    seq: &Sequence,
+    cfg: &PlaceEvalConfig,
+    methods: &[(&str, &str, &MethodResult)],
+) {
+    let dir = &seq.root;
+    lines.push(format!(
+        "{} frames of {}; top-1 protocols: queries >= {}, database < i - {}, loop within {} m; top-{} pre-filter",
+        seq.len(),
+        dir.display(),
+        cfg.protocol.min_query,
+        cfg.protocol.exclude_recent,
+        cfg.protocol.positive_radius,
+        cfg.k
+    ));
+    for (_, _, r) in methods {
+        lines.push(r.report.summary());
+        if let Some(y) = r.yaw_err_deg {
+            lines.push(format!("    yaw error on true loops: median {:.2} deg, p95 {:.2} deg", y.median, y.p95));
+        }
+        if let Some(k) = r.recall_at_k {
+            lines.push(format!("    pre-filter recall@{}: {:.3}", cfg.k, k));
+        }
+    }
+}
+
 /// Loop detection: the model, Scan Context (as published and on our canonical frame) and
 /// the two ablations; returns the JSON part and pushes the terminal lines.
 fn run_place(
@@ -193,9 +263,8 @@ fn run_place(
     tasks: EvalTasks,
     lines: &mut Vec<String>,
 ) -> Result<Value> {
-    let EvalData { model, seq, dems, latents, .. } = *data;
+    let EvalData { model, seq, latents, .. } = *data;
     let device = Device::flex();
-    let dir = &seq.root;
     let poses = seq.poses.as_ref().expect("checked by run_eval");
     let positions: Vec<_> = poses.iter().map(|p| p.translation.vector).collect();
     let yaws: Vec<f64> = poses.iter().map(|p| p.rotation.euler_angles().2).collect();
@@ -219,31 +288,7 @@ fn run_place(
         return Ok(report);
     }
 
-    // One pass over the scans for what needs points: Scan Context as published (sensor
-    // frame + 2 m), Scan Context on our canonical frame, and the unlevelled DEMs.
-    let b = bar(seq.len(), "scans for the baselines");
-    let per_frame: Vec<(ScanContext, ScanContext, Vec<f32>)> = (0..seq.len())
-        .into_par_iter()
-        .map(|i| {
-            let scan = seq.read_scan(i)?.cloud;
-            let c = dems.canon[i];
-            let sc = ScanContext::from_sensor(&scan, REFERENCE_LIDAR_HEIGHT, MAX_RADIUS);
-            let sc_canon = ScanContext::from_canonical(&scan, &c.canonical(), MAX_RADIUS);
-            let flat = Dem::from_scan(&scan, &c.unlevelled(), model.config.dem).data;
-            b.inc(1);
-            Ok((sc, sc_canon, flat))
-        })
-        .collect::<Result<_, findernet::cloud::CloudError>>()?;
-    b.finish_and_clear();
-    let mut scs = Vec::with_capacity(per_frame.len());
-    let mut scs_canon = Vec::with_capacity(per_frame.len());
-    let mut flat = Vec::with_capacity(per_frame.len());
-    for (sc, sc_canon, dem) in per_frame {
-        scs.push(sc);
-        scs_canon.push(sc_canon);
-        flat.push(dem);
-    }
-
+    let (scs, scs_canon, flat) = baseline_inputs(data)?;
     let b = bar(seq.len(), "encoding unlevelled DEMs");
     let flat_refs: Vec<&[f32]> = flat.iter().map(Vec::as_slice).collect();
     let flat_latents = wire(model, encode_all(model, &flat_refs, &device, &b), tasks.bits);
@@ -275,43 +320,17 @@ fn run_place(
         "no_canonicalisation": method_json(&no_canon),
         "no_dyt": method_json(&no_dyt),
     });
+    // (file name, legend, result)
+    let methods = [
+        ("findernet", "findernet", &ours),
+        ("scancontext", "Scan Context", &sc),
+        ("scancontext_canonical", "Scan Context, canonical frame", &sc_canon),
+        ("no_canon", "no canonicalisation", &no_canon),
+        ("no_dyt", "no DYT", &no_dyt),
+    ];
     if let Some(out) = out {
-        std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
-        for (file, r) in [
-            ("findernet", &ours),
-            ("no_dyt", &no_dyt),
-            ("no_canon", &no_canon),
-            ("scancontext", &sc),
-            ("scancontext_canonical", &sc_canon),
-        ] {
-            r.report.write_svg(&out.join(format!("pr_{file}.svg")))?;
-        }
-        let curves = [
-            ("findernet", &ours.report.curve_fn),
-            ("Scan Context", &sc.report.curve_fn),
-            ("Scan Context, canonical frame", &sc_canon.report.curve_fn),
-            ("no canonicalisation", &no_canon.report.curve_fn),
-            ("no DYT", &no_dyt.report.curve_fn),
-        ];
-        write_pr_svg(&out.join("pr_ap_fn.svg"), &curves, "AP-FN (LCDNet protocol 2)")?;
+        write_place_figures(out, &methods)?;
     }
-    lines.push(format!(
-        "{} frames of {}; top-1 protocols: queries >= {}, database < i - {}, loop within {} m; top-{} pre-filter",
-        seq.len(),
-        dir.display(),
-        cfg.protocol.min_query,
-        cfg.protocol.exclude_recent,
-        cfg.protocol.positive_radius,
-        cfg.k
-    ));
-    for r in [&ours, &sc, &sc_canon, &no_canon, &no_dyt] {
-        lines.push(r.report.summary());
-        if let Some(y) = r.yaw_err_deg {
-            lines.push(format!("    yaw error on true loops: median {:.2} deg, p95 {:.2} deg", y.median, y.p95));
-        }
-        if let Some(k) = r.recall_at_k {
-            lines.push(format!("    pre-filter recall@{}: {:.3}", cfg.k, k));
-        }
-    }
+    place_lines(lines, seq, &cfg, &methods);
     Ok(report)
 }

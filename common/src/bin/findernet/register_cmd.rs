@@ -9,7 +9,7 @@ use burn::prelude::*;
 use nalgebra::Isometry3;
 use serde_json::json;
 
-use findernet::baseline::icp::{IcpConfig, icp};
+use findernet::baseline::icp::{IcpConfig, IcpResult, icp};
 use findernet::cloud::CloudFormat;
 use findernet::cloud::poses::read_transform;
 use findernet::codec::Keyframe;
@@ -18,7 +18,7 @@ use findernet::keynet::net::KeyNet;
 use findernet::model::{FinderNet, latent_tensor};
 use findernet::pipeline::keyframe_of;
 use findernet::register::se3::errors;
-use findernet::register::{Keypoints, RegisterConfig, decode_dems, register_keyframes};
+use findernet::register::{Keypoints, RegisterConfig, Registration, Timings, decode_dems, register_keyframes};
 
 use crate::scan_cmds::load;
 
@@ -49,6 +49,81 @@ fn row_major(t: &Isometry3<f64>) -> Vec<f64> {
     (0..4).flat_map(|r| (0..4).map(move |c| m[(r, c)])).collect()
 }
 
+/// The two scans as the broker would get them: keyframes after a trip through the wire
+/// format (with their sizes), and the DEMs and clouds they were made of.
+struct Encoded {
+    keyframes: Vec<(Keyframe, usize)>,
+    dems: Vec<Dem>,
+    clouds: Vec<findernet::cloud::PointCloud>,
+    encode_ms: f64,
+}
+
+fn encode_both(model: &FinderNet, args: &RegisterArgs, device: &Device) -> Result<Encoded> {
+    let started = Instant::now();
+    let (mut keyframes, mut dems, mut clouds) = (Vec::new(), Vec::new(), Vec::new());
+    for path in [&args.a, &args.b] {
+        let cloud = load(path, args.format)?.cloud;
+        let (kf, dem) = keyframe_of(model, &cloud, args.bits, device).with_context(|| path.display().to_string())?;
+        let wire = kf.encode();
+        keyframes.push((Keyframe::decode(&wire).context("keyframe round trip")?, wire.len()));
+        dems.push(dem);
+        clouds.push(cloud);
+    }
+    Ok(Encoded { keyframes, dems, clouds, encode_ms: started.elapsed().as_secs_f64() * 1e3 })
+}
+
+/// Register b onto a `repeat` times; the first result with the median timings.
+fn register_repeated(
+    model: &FinderNet,
+    keypoints: Keypoints,
+    args: &RegisterArgs,
+    cfg: &RegisterConfig,
+    (ka, kb): (&Keyframe, &Keyframe),
+    device: &Device,
+) -> Result<(Registration, usize)> {
+    let mut runs = Vec::with_capacity(args.repeat.max(1));
+    for _ in 0..args.repeat.max(1) {
+        let r = register_keyframes(model, ka, kb, cfg, keypoints, device)
+            .with_context(|| format!("registering {} onto {}", args.b.display(), args.a.display()))?;
+        runs.push(r);
+    }
+    let median = |f: fn(&Timings) -> f64| {
+        let mut v: Vec<f64> = runs.iter().map(|r| f(&r.timings)).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut reg = runs[0];
+    reg.timings = Timings {
+        decode: median(|t| t.decode),
+        dyt: median(|t| t.dyt),
+        planar: median(|t| t.planar),
+        total: median(|t| t.total),
+    };
+    Ok((reg, runs.len()))
+}
+
+/// Point-to-plane ICP on the raw clouds, started from `start`, and its time (ms).
+fn refine(enc: &Encoded, start: Isometry3<f64>) -> Result<(IcpResult, f64)> {
+    let t = Instant::now();
+    let r = icp(&enc.clouds[1], &enc.clouds[0], start, &IcpConfig::default())
+        .with_context(|| "ICP refinement: too few points or a degenerate scene")?;
+    Ok((r, t.elapsed().as_secs_f64() * 1e3))
+}
+
+/// TE (m), RE about z only and RE (degrees) against a known transform.
+type Errors = (f64, f64, f64);
+
+/// Everything `findernet register` reports.
+struct Outcome<'a> {
+    reg: Registration,
+    runs: usize,
+    distance: f32,
+    enc: &'a Encoded,
+    err: Option<Errors>,
+    refined: Option<(IcpResult, f64)>,
+    refined_err: Option<Errors>,
+}
+
 /// `findernet register`.
 pub fn run_register(
     model: &FinderNet,
@@ -58,138 +133,114 @@ pub fn run_register(
 ) -> Result<()> {
     let device = Device::flex();
     let keypoints = keynet.map_or(Keypoints::Classical, Keypoints::Learned);
-    let started = Instant::now();
-    let mut keyframes = Vec::new();
-    let mut dems = Vec::new();
-    let mut clouds = Vec::new();
-    for path in [&args.a, &args.b] {
-        let cloud = load(path, args.format)?.cloud;
-        let (kf, dem) = keyframe_of(model, &cloud, args.bits, &device).with_context(|| path.display().to_string())?;
-        // What the broker receives: the keyframe after its trip through the wire format.
-        let wire = kf.encode();
-        keyframes.push((Keyframe::decode(&wire).context("keyframe round trip")?, wire.len()));
-        dems.push(dem);
-        clouds.push(cloud);
-    }
-    let encode_ms = started.elapsed().as_secs_f64() * 1e3;
-    let (ka, kb) = (&keyframes[0].0, &keyframes[1].0);
-    let mut runs = Vec::with_capacity(args.repeat.max(1));
-    for _ in 0..args.repeat.max(1) {
-        let r = register_keyframes(model, ka, kb, cfg, keypoints, &device)
-            .with_context(|| format!("registering {} onto {}", args.b.display(), args.a.display()))?;
-        runs.push(r);
-    }
-    let median = |f: fn(&findernet::register::Timings) -> f64| {
-        let mut v: Vec<f64> = runs.iter().map(|r| f(&r.timings)).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let mut reg = runs[0];
-    reg.timings = findernet::register::Timings {
-        decode: median(|t| t.decode),
-        dyt: median(|t| t.dyt),
-        planar: median(|t| t.planar),
-        total: median(|t| t.total),
-    };
+    let enc = encode_both(model, args, &device)?;
+    let (ka, kb) = (&enc.keyframes[0].0, &enc.keyframes[1].0);
+    let (reg, runs) = register_repeated(model, keypoints, args, cfg, (ka, kb), &device)?;
     let (la, lb) = (ka.latent.dequantise(), kb.latent.dequantise());
     let c = &model.config;
     let distance = model.pair(latent_tensor(c, &[&la], &device), latent_tensor(c, &[&lb], &device)).distance;
     let distance = distance.into_data().try_into_vec::<f32>().expect("f32 distance")[0];
     if let Some(dir) = &args.dump {
-        dump(dir, model, &dems, &[&la, &lb], &device)?;
+        dump(dir, model, &enc.dems, &[&la, &lb], &device)?;
     }
     let truth = args.truth.as_deref().map(read_transform).transpose()?;
-    let err = truth.map(|t| errors(&reg.transform, &t));
     // The swarm case has no raw clouds; here they are at hand, so ICP may polish the result.
-    let refined = if args.refine {
-        let t = Instant::now();
-        let r = icp(&clouds[1], &clouds[0], reg.transform, &IcpConfig::default())
-            .with_context(|| "ICP refinement: too few points or a degenerate scene")?;
-        Some((r, t.elapsed().as_secs_f64() * 1e3))
-    } else {
-        None
+    let refined = if args.refine { Some(refine(&enc, reg.transform)?) } else { None };
+    let out = Outcome {
+        err: truth.map(|t| errors(&reg.transform, &t)),
+        refined_err: refined.as_ref().and_then(|(r, _)| truth.map(|t| errors(&r.transform, &t))),
+        reg,
+        runs,
+        distance,
+        enc: &enc,
+        refined,
     };
-    let refined_err = refined.as_ref().and_then(|(r, _)| truth.map(|t| errors(&r.transform, &t)));
-    let p = &reg.planar;
     if args.json {
-        let mut out = json!({
-            "transform": row_major(&reg.transform),
-            "yaw_deg": p.motion.yaw.to_degrees(),
-            "dyt_yaw_deg": reg.dyt_yaw.to_degrees(),
-            "translation_2d_m": p.motion.t,
-            "inliers": p.inliers,
-            "keypoint_method": p.method,
-            "matches": p.matches,
-            "keypoints": p.keypoints,
-            "distance": distance,
-            "keyframe_bytes": [keyframes[0].1, keyframes[1].1],
-            "timings_ms": {
-                "encode_both_scans": encode_ms,
-                "decode": reg.timings.decode,
-                "dyt": reg.timings.dyt,
-                "keypoints_ransac_refine": reg.timings.planar,
-                "register_total": reg.timings.total,
-                "runs": runs.len(),
-            },
-        });
-        if let Some((te, re_yaw, re)) = err {
-            out["te_m"] = json!(te);
-            out["re_yaw_deg"] = json!(re_yaw);
-            out["re_deg"] = json!(re);
-        }
-        if let Some((r, ms)) = &refined {
-            out["refined"] = json!({
-                "transform": row_major(&r.transform),
-                "icp_iterations": r.iterations,
-                "icp_correspondences": r.correspondences,
-                "icp_ms": ms,
-            });
-            if let Some((te, re_yaw, re)) = refined_err {
-                out["refined"]["te_m"] = json!(te);
-                out["refined"]["re_yaw_deg"] = json!(re_yaw);
-                out["refined"]["re_deg"] = json!(re);
-            }
-        }
-        println!("{out}");
-        return Ok(());
+        println!("{}", json_report(&out));
+    } else {
+        print_text(&out, args);
     }
-    println!("T_ab (maps points of {} into {}):", args.b.display(), args.a.display());
-    for row in row_major(&reg.transform).chunks(4) {
+    Ok(())
+}
+
+fn with_errors(v: &mut serde_json::Value, err: Option<Errors>) {
+    if let Some((te, re_yaw, re)) = err {
+        v["te_m"] = json!(te);
+        v["re_yaw_deg"] = json!(re_yaw);
+        v["re_deg"] = json!(re);
+    }
+}
+
+fn json_report(o: &Outcome) -> serde_json::Value {
+    let (reg, p) = (&o.reg, &o.reg.planar);
+    let mut out = json!({
+        "transform": row_major(&reg.transform),
+        "yaw_deg": p.motion.yaw.to_degrees(),
+        "dyt_yaw_deg": reg.dyt_yaw.to_degrees(),
+        "translation_2d_m": p.motion.t,
+        "inliers": p.inliers,
+        "keypoint_method": p.method,
+        "matches": p.matches,
+        "keypoints": p.keypoints,
+        "distance": o.distance,
+        "keyframe_bytes": [o.enc.keyframes[0].1, o.enc.keyframes[1].1],
+        "timings_ms": {
+            "encode_both_scans": o.enc.encode_ms,
+            "decode": reg.timings.decode,
+            "dyt": reg.timings.dyt,
+            "keypoints_ransac_refine": reg.timings.planar,
+            "register_total": reg.timings.total,
+            "runs": o.runs,
+        },
+    });
+    with_errors(&mut out, o.err);
+    if let Some((r, ms)) = &o.refined {
+        out["refined"] = json!({
+            "transform": row_major(&r.transform),
+            "icp_iterations": r.iterations,
+            "icp_correspondences": r.correspondences,
+            "icp_ms": ms,
+        });
+        with_errors(&mut out["refined"], o.refined_err);
+    }
+    out
+}
+
+fn print_matrix(t: &Isometry3<f64>) {
+    for row in row_major(t).chunks(4) {
         println!("  {:>10.5} {:>10.5} {:>10.5} {:>10.5}", row[0], row[1], row[2], row[3]);
     }
+}
+
+fn print_text(o: &Outcome, args: &RegisterArgs) {
+    let (reg, p) = (&o.reg, &o.reg.planar);
+    println!("T_ab (maps points of {} into {}):", args.b.display(), args.a.display());
+    print_matrix(&reg.transform);
     println!(
-        "planar yaw {:.2} deg (DYT {:.2} deg), {} inliers of {} matches ({} / {} keypoints), loop distance {distance:.3}",
+        "planar yaw {:.2} deg (DYT {:.2} deg), {} inliers of {} matches ({} / {} keypoints), loop distance {:.3}",
         p.motion.yaw.to_degrees(),
         reg.dyt_yaw.to_degrees(),
         p.inliers,
         p.matches,
         p.keypoints[0],
-        p.keypoints[1]
+        p.keypoints[1],
+        o.distance
     );
     let t = &reg.timings;
     println!(
         "registration from the keyframes: {:.1} ms (decode {:.1}, DYT {:.1}, keypoints + RANSAC + refinement {:.1}; median of {} runs); keyframes {} and {} bytes",
-        t.total,
-        t.decode,
-        t.dyt,
-        t.planar,
-        runs.len(),
-        keyframes[0].1,
-        keyframes[1].1
+        t.total, t.decode, t.dyt, t.planar, o.runs, o.enc.keyframes[0].1, o.enc.keyframes[1].1
     );
-    if let Some((te, re_yaw, re)) = err {
+    if let Some((te, re_yaw, re)) = o.err {
         println!("against the given transform: TE {te:.3} m, RE {re:.3} deg (yaw only {re_yaw:.3} deg)");
     }
-    if let Some((r, ms)) = &refined {
+    if let Some((r, ms)) = &o.refined {
         println!("refined by ICP on the raw clouds ({} iterations, {ms:.1} ms):", r.iterations);
-        for row in row_major(&r.transform).chunks(4) {
-            println!("  {:>10.5} {:>10.5} {:>10.5} {:>10.5}", row[0], row[1], row[2], row[3]);
-        }
-        if let Some((te, re_yaw, re)) = refined_err {
+        print_matrix(&r.transform);
+        if let Some((te, re_yaw, re)) = o.refined_err {
             println!("refined, against the given transform: TE {te:.3} m, RE {re:.3} deg (yaw only {re_yaw:.3} deg)");
         }
     }
-    Ok(())
 }
 
 /// DEM, decoded DEM (what the broker sees) for both scans, 10 m full scale.

@@ -86,19 +86,7 @@ pub fn keyframes_of(model: &FinderNet, slots: &[Vec<f32>], bits: u8, device: &De
     let latents = latents_to_vecs(model.encode(model.dem_tensor(&refs, device)));
     let c = &model.config;
     let shape = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
-    latents
-        .iter()
-        .map(|l| Keyframe {
-            agent: 0,
-            seq: 0,
-            stamp_ns: 0,
-            odometry: None,
-            roll: 0.0,
-            pitch: 0.0,
-            ground_height: 0.0,
-            latent: QuantisedLatent::quantise_bits(l, shape, bits),
-        })
-        .collect()
+    latents.iter().map(|l| Keyframe::of_latent(QuantisedLatent::quantise_bits(l, shape, bits))).collect()
 }
 
 /// Prepare keyframes as the broker does on arrival: dequantise, key, polar spectrum,
