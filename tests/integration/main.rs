@@ -2,7 +2,8 @@
 //! `findernet-broker` executables.
 //!
 //! The executables must be built first (`cargo build --workspace --bins`, which `.ci/run`
-//! does); the tests look for them beside the test binary's target folder.
+//! does); the tests look for them beside the test binary's target folder, and refuse one
+//! that is older than a source file it is built from (a stale build).
 
 mod bev_cli;
 mod cli_scan;

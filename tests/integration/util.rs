@@ -1,9 +1,13 @@
 //! Helpers: locate the executables and the real data, run commands.
 
-use std::path::PathBuf;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::{Mutex, OnceLock, PoisonError};
+use std::time::SystemTime;
 
-/// Path of a workspace executable in the same target profile folder as this test.
+/// Path of a workspace executable in the same target profile folder as this test. It must
+/// be newer than every source file of the workspace: a test never runs a stale build.
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/integration-HASH -> target/<profile>/<name>
@@ -15,7 +19,64 @@ pub fn bin(name: &str) -> PathBuf {
         name,
         path.display()
     );
+    let built = modified(&path).expect("executable time");
+    if let Some((changed, source)) = newest_source(name) {
+        assert!(
+            built >= changed,
+            "{} is older than {}: run `cargo build --workspace --bins` first",
+            path.display(),
+            source.display()
+        );
+    }
     path
+}
+
+fn modified(path: &Path) -> Option<SystemTime> {
+    std::fs::metadata(path).and_then(|m| m.modified()).ok()
+}
+
+/// The folders an executable is built from (its crate and the workspace crates it uses).
+fn crates_of(name: &str) -> &'static [&'static str] {
+    match name {
+        "findernet" => &["common"],
+        "findernet-agent" => &["common", "agent"],
+        "findernet-broker" => &["common", "broker"],
+        _ => &["common", "agent", "broker", "sim"],
+    }
+}
+
+/// Newest source time and file, by executable.
+type Newest = HashMap<String, Option<(SystemTime, PathBuf)>>;
+
+/// The most recently changed Rust source or manifest an executable is built from, and when.
+fn newest_source(exe: &str) -> Option<(SystemTime, PathBuf)> {
+    static NEWEST: OnceLock<Mutex<Newest>> = OnceLock::new();
+    let mut cache = NEWEST.get_or_init(Default::default).lock().unwrap_or_else(PoisonError::into_inner);
+    cache
+        .entry(exe.to_owned())
+        .or_insert_with(|| {
+            let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent()?;
+            let mut newest: Option<(SystemTime, PathBuf)> = None;
+            let mut stack: Vec<PathBuf> = crates_of(exe).iter().map(|c| root.join(c)).collect();
+            while let Some(d) = stack.pop() {
+                for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                    let p = e.path();
+                    let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+                    // The science crate's executable is not built from the transport crate.
+                    let transport = p == root.join("common/link") && crates_of(exe) == ["common"];
+                    if p.is_dir() && !transport && !matches!(name, "target" | "tests" | "benches" | "weights") {
+                        stack.push(p);
+                    } else if (name.ends_with(".rs") || name == "Cargo.toml")
+                        && let Some(t) = modified(&p)
+                        && newest.as_ref().is_none_or(|(n, _)| t > *n)
+                    {
+                        newest = Some((t, p));
+                    }
+                }
+            }
+            newest
+        })
+        .clone()
 }
 
 /// The shared real-data folder (`$FINDERNET_REAL_DATA` or `../shared/data/real`).

@@ -150,7 +150,8 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
         r.rogue_sent = serde_json::from_str::<RogueStats>(&text).map(|s| s.sent).unwrap_or_default();
     }
     if let Ok(text) = std::fs::read_to_string(&files.broker_stats) {
-        r.rejected_by_reason = serde_json::from_str::<crate::swarm::report::BrokerFile>(&text).map(|b| b.rejected).unwrap_or_default();
+        r.rejected_by_reason =
+            serde_json::from_str::<crate::swarm::report::BrokerFile>(&text).map(|b| b.rejected).unwrap_or_default();
     }
     r.messages_rejected = r.rejected_by_reason.values().sum();
     r.loops_found = std::fs::read_to_string(&files.loops).map_or(0, |t| t.lines().count());
