@@ -24,6 +24,7 @@ use findernet::cloud::read_cloud;
 use findernet::codec::reply::KeyframeId;
 use findernet::codec::seal::{AgentKey, Direction};
 use findernet::codec::{Ack, AckStatus};
+use findernet::eval::stats::quantile;
 use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
 use findernet_link::ipc::{IpcAgent, IpcBroker, IpcSettings};
 use findernet_link::zenoh::{ZenohAgent, ZenohBroker, ZenohSettings};
@@ -41,8 +42,7 @@ const ROUND_TRIPS: usize = 5_000;
 const BURST: usize = 20_000;
 
 fn percentiles(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    (v[v.len() / 2], v[(v.len() as f64 * 0.99) as usize])
+    (quantile(&mut v, 0.5), quantile(&mut v, 0.99))
 }
 
 /// A broker end on its own thread that acknowledges every keyframe until told to stop;

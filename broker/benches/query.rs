@@ -15,6 +15,7 @@ use burn::prelude::*;
 use findernet::cloud::read_cloud;
 use findernet::codec::reply::KeyframeId;
 use findernet::codec::{Keyframe, QuantisedLatent};
+use findernet::eval::stats::quantile;
 use findernet::model::dyt::rotate;
 use findernet::model::{latent_tensor, latents_to_vecs};
 use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
@@ -89,8 +90,7 @@ fn main() {
             found += usize::from(places.search(KeyframeId { agent: 1, seq: kf.seq }, &prepared, &fetch).is_some());
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        times.sort_by(f64::total_cmp);
-        let (p50, p99) = (times[QUERIES / 2], times[((QUERIES - 1) as f64 * 0.99).round() as usize]);
+        let (p50, p99) = (quantile(&mut times, 0.5), quantile(&mut times, 0.99));
         println!("{size:>7} places: query p50 {p50:.1} ms, p99 {p99:.1} ms ({found}/{QUERIES} found their loop)");
     }
 }

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use findernet::codec::reply::KeyframeId;
 use findernet::codec::seal::{Direction, Keyring, is_sealed};
 use findernet::codec::{Ack, AckStatus, CodecError, Keyframe};
+use findernet::eval::stats::quantile;
 use findernet_link::{BrokerLink, LinkError, Traffic};
 use serde::Serialize;
 
@@ -182,8 +183,7 @@ impl<L: BrokerLink> Broker<L> {
     pub fn stats(&self) -> BrokerStats {
         let mut s = self.stats.clone();
         let mut v: Vec<f64> = self.handle_ms.iter().copied().collect();
-        v.sort_by(f64::total_cmp);
-        let q = |p: f64| if v.is_empty() { 0.0 } else { v[((v.len() - 1) as f64 * p).round() as usize] };
+        let mut q = |p: f64| if v.is_empty() { 0.0 } else { quantile(&mut v, p) };
         (s.handle_ms_p50, s.handle_ms_p99) = (q(0.5), q(0.99));
         s.traffic = self.link.traffic().into_iter().map(|(name, t)| (name.to_owned(), t)).collect();
         s.usage = findernet_link::procstats::self_usage();

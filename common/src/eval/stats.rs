@@ -31,6 +31,13 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
+/// The `q`-quantile (0..=1) of `values`, linearly interpolated; sorts them. NaN when
+/// empty. The one quantile every report and benchmark uses.
+pub fn quantile(values: &mut [f64], q: f64) -> f64 {
+    values.sort_by(f64::total_cmp);
+    quantile_sorted(values, q)
+}
+
 /// Summarise a sample (NaN fields when empty).
 pub fn summarise(values: &[f64]) -> Summary {
     let mut v = values.to_vec();

@@ -203,14 +203,7 @@ pub struct SwarmReport {
     pub processes: BTreeMap<String, ProcessUsage>,
 }
 
-/// Nearest-rank `q`-quantile (sorts `v`); NaN when empty.
-pub(crate) fn quantile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
-}
+pub(crate) use findernet::eval::stats::quantile;
 
 fn isometry(m: &[f64]) -> Option<Isometry3<f64>> {
     findernet::cloud::poses::isometry_from_row_major(m.get(..12)?).ok()

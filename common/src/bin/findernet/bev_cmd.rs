@@ -238,13 +238,13 @@ pub struct EvalBevArgs {
     pub polar_k: usize,
     /// Yaw hypotheses from the DYT tried by each registration (its estimate, then the
     /// other peaks of its shift probabilities).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = BevEvalConfig::default().register.yaw_hypotheses)]
     pub yaw_hypotheses: usize,
     /// Also try the DYT yaw turned by +-k times `--yaw-fan-deg`, k = 1..=this.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = BevEvalConfig::default().register.yaw_fan_steps)]
     pub yaw_fan_steps: usize,
     /// Spacing of those hypotheses (degrees).
-    #[arg(long, default_value_t = 12.0)]
+    #[arg(long, default_value_t = BevEvalConfig::default().register.yaw_fan_deg)]
     pub yaw_fan_deg: f32,
     /// Register every n-th positive pair (0: skip the registration).
     #[arg(long, default_value_t = 1)]

@@ -89,8 +89,7 @@ fn register_repeated(
     }
     let median = |f: fn(&Timings) -> f64| {
         let mut v: Vec<f64> = runs.iter().map(|r| f(&r.timings)).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
+        findernet::eval::stats::quantile(&mut v, 0.5)
     };
     let mut reg = runs[0];
     reg.timings = Timings {

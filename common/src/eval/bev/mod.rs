@@ -266,8 +266,6 @@ fn evaluate_variant(
     }
     let n = queries.len() as f64;
     let t = summarise(&times);
-    let mut times_sorted = times.clone();
-    times_sorted.sort_by(f64::total_cmp);
     let mut report = VariantReport {
         recall_at_1: hits[0] as f64 / n,
         recall_at_5: hits[1] as f64 / n,
@@ -275,7 +273,7 @@ fn evaluate_variant(
         key_recall_at_1: key_hits[0] as f64 / n,
         key_recall_at_k: key_hits[1] as f64 / n,
         query_ms_median: t.median,
-        query_ms_p99: crate::eval::stats::quantile_sorted(&times_sorted, 0.99),
+        query_ms_p99: crate::eval::stats::quantile(&mut times.clone(), 0.99),
         keyframe_bytes_mean: frames.iter().map(|f| f.bytes as f64).sum::<f64>() / frames.len() as f64,
         misses,
         ..VariantReport::default()
