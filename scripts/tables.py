@@ -106,7 +106,26 @@ def bev_ap():
     return head + "\n".join(rows)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap}
+def bev_val_sweep():
+    path = RESULTS / "bev_val_sweep.json"
+    if not path.is_file():
+        return None
+    rows = json.loads(path.read_text())["validation_sweep"]
+    head = ("| yaw hypotheses | fan | tries per registration | success, plain | success, rotated | Recall@1 plain / rotated |\n"
+            "|---|---|---|---|---|---|\n")
+    body = []
+    for r in rows:
+        fan = "none" if r["yaw_fan_steps"] == 0 else f"{r['yaw_fan_steps']} x {r['yaw_fan_deg']:g} deg"
+        body.append(f"| {r['yaw_hypotheses']} | {fan} | {r['tries_per_registration']} | {pct(r['plain']['success_rate'])} % | "
+                    f"{pct(r['rotated']['success_rate'])} % | {pct(r['plain']['recall_at_1'])} / {pct(r['rotated']['recall_at_1'])} |")
+    p = rows[0]["provenance"][0] if rows else {}
+    n = rows[0]["plain"] if rows else {}
+    note = (f"\n\n{n.get('queries', '?')} validation queries, {n.get('pairs', '?')} positive pairs. `bev_val_sweep.json`: "
+            f"{p.get('commit', '?')}, {p.get('machine', '?')}: `scripts/bev_registration_sweep.sh`")
+    return head + "\n".join(body) + note
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep}
 
 
 def main():

@@ -171,3 +171,31 @@ fn register_rejects_a_scan_without_ground() {
     let err = crate::util::run_err("findernet", &["register", a.to_str().unwrap(), empty.to_str().unwrap()]);
     assert!(err.contains("wall.bin"), "{err}");
 }
+
+/// `register` on two scans that cannot be registered (flat ground, nothing on it: no
+/// keypoints) still reports the learned distance and the DYT yaw, with `registered: false`
+/// and the reason, writes its pictures, and exits non-zero.
+#[test]
+fn register_reports_a_failed_registration() {
+    let dir = tempfile::tempdir().unwrap();
+    let flat = dir.path().join("flat.bin");
+    let mut bytes = Vec::new();
+    for i in 0..120 {
+        for j in 0..120 {
+            let (x, y) = (i as f32 * 0.3 - 18.0, j as f32 * 0.3 - 18.0);
+            for v in [x, y, -1.73, 0.5] {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+    }
+    std::fs::write(&flat, bytes).unwrap();
+    let dump = dir.path().join("dump");
+    let f = flat.to_str().unwrap();
+    let out = crate::util::run("findernet", &["register", f, f, "--json", "--dump", dump.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    assert_eq!(v["registered"], false, "{v}");
+    assert!(v["reason"].as_str().unwrap().contains("no consensus"), "{v}");
+    assert!(v["distance"].as_f64().is_some() && v["dyt_yaw_deg"].as_f64().is_some(), "{v}");
+    assert!(std::fs::read_dir(&dump).unwrap().count() >= 2, "the pictures are written");
+}

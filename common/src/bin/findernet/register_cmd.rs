@@ -134,14 +134,31 @@ pub fn run_register(
     let keypoints = keynet.map_or(Keypoints::Classical, Keypoints::Learned);
     let enc = encode_both(model, args, &device)?;
     let (ka, kb) = (&enc.keyframes[0].0, &enc.keyframes[1].0);
-    let (reg, runs) = register_repeated(model, keypoints, args, cfg, (ka, kb), &device)?;
     let (la, lb) = (ka.latent.dequantise(), kb.latent.dequantise());
     let c = &model.config;
-    let distance = model.pair(latent_tensor(c, &[&la], &device), latent_tensor(c, &[&lb], &device)).distance;
-    let distance = distance.into_data().try_into_vec::<f32>().expect("f32 distance")[0];
+    let (qa, qb) = (latent_tensor(c, &[&la], &device), latent_tensor(c, &[&lb], &device));
+    let dyt_yaw_deg = model.yaw(qa.clone(), qb.clone()).radians()[0].to_degrees();
+    let distance = model.pair(qa, qb).distance.into_data().try_into_vec::<f32>().expect("f32 distance")[0];
+    // The pictures are written whether or not the registration succeeds.
     if let Some(dir) = &args.dump {
         dump(dir, model, &enc.dems, &[&la, &lb], &device)?;
     }
+    let (reg, runs) = match register_repeated(model, keypoints, args, cfg, (ka, kb), &device) {
+        Ok(r) => r,
+        Err(e) => {
+            let reason = e.root_cause().to_string();
+            if args.json {
+                let bytes = [enc.keyframes[0].1, enc.keyframes[1].1];
+                println!(
+                    "{}",
+                    json!({"registered": false, "reason": reason, "distance": distance, "dyt_yaw_deg": dyt_yaw_deg, "keyframe_bytes": bytes})
+                );
+            } else {
+                println!("not registered: {reason}; DYT yaw {dyt_yaw_deg:.2} deg, loop distance {distance:.3}");
+            }
+            return Err(e);
+        }
+    };
     let truth = args.truth.as_deref().map(read_transform).transpose()?;
     // The swarm case has no raw clouds; here they are at hand, so ICP may polish the result.
     let refined = if args.refine { Some(refine(&enc, reg.transform)?) } else { None };
@@ -173,6 +190,7 @@ fn with_errors(v: &mut serde_json::Value, err: Option<Errors>) {
 fn json_report(o: &Outcome) -> serde_json::Value {
     let (reg, p) = (&o.reg, &o.reg.planar);
     let mut out = json!({
+        "registered": true,
         "transform": row_major(&reg.transform),
         "yaw_deg": p.motion.yaw.to_degrees(),
         "dyt_yaw_deg": reg.dyt_yaw.to_degrees(),
