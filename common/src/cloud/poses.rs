@@ -111,6 +111,8 @@ pub fn isometry_from_row_major(m: &[f64]) -> Result<Isometry3<f64>, String> {
 /// last row `0 0 0 1`) whitespace-separated numbers, as `T_target_source.txt`.
 pub fn read_transform(path: &Path) -> Result<Isometry3<f64>, CloudError> {
     let text = std::fs::read_to_string(path).map_err(|e| CloudError::Io { path: path.to_path_buf(), source: e })?;
+    // `#` starts a comment that runs to the end of its line.
+    let text: String = text.lines().map(|l| l.split('#').next().unwrap_or("")).collect::<Vec<_>>().join("\n");
     let m = parse_numbers(&text, path, 1)?;
     let m = match m.len() {
         16 if m[12..] == [0.0, 0.0, 0.0, 1.0] => &m[..12],

@@ -86,6 +86,19 @@ fn write_read_round_trip() {
     assert!(err.to_string().contains("1 timestamps for 2 poses"), "{err}");
 }
 
+/// A transform file may hold `#` comments; a word that is not a number is still refused.
+#[test]
+fn transform_files_take_comments() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("T.txt");
+    std::fs::write(&path, "# refined\n0 -1 0 1.5 # yaw 90 deg\n1 0 0 -2\n0 0 1 0\n0 0 0 1\n").unwrap();
+    let t = read_transform(&path).unwrap();
+    assert!((t.translation.vector - Vector3::new(1.5, -2.0, 0.0)).norm() < 1e-12);
+    assert!((t.rotation.euler_angles().2 - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    std::fs::write(&path, "0 -1 0 x\n1 0 0 -2\n0 0 1 0\n").unwrap();
+    assert!(read_transform(&path).unwrap_err().to_string().contains("'x' is not a number"));
+}
+
 /// `Tr:` lines of a KITTI calib.txt are found among the `P0:`..`P3:` lines.
 #[test]
 fn calib_txt_tr_line() {

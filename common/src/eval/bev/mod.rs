@@ -66,7 +66,14 @@ impl Default for BevEvalConfig {
             lcdnet_ap: true,
             baselines: true,
             rotated: true,
-            register: RegisterConfig { yaw_hypotheses: 3, ..RegisterConfig::default() },
+            // Chosen on the validation split (docs/results/bev_val_sweep.json): the DYT's 3
+            // most likely yaws, each also turned by +-6 and +-12 degrees.
+            register: RegisterConfig {
+                yaw_hypotheses: 3,
+                yaw_fan_steps: 2,
+                yaw_fan_deg: 6.0,
+                ..RegisterConfig::default()
+            },
         }
     }
 }
