@@ -147,11 +147,6 @@ impl<S: KeyframeSource, C: Clock> Agent<S, C> {
         &self.source
     }
 
-    /// The counters so far.
-    pub fn stats(&self) -> &AgentStats {
-        &self.stats
-    }
-
     /// Run the schedule: one keyframe per period until the plan's end or the schedule's,
     /// listening in between; then wait for the acknowledgements and linger for replies.
     pub fn run(&mut self, plan: &RunPlan) -> Result<(), Stopped> {

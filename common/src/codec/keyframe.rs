@@ -346,8 +346,8 @@ mod tests {
             assert_eq!(peek_agent(&bytes), Some(agent));
             let sealed =
                 crate::codec::seal::AgentKey::generate(agent).seal(crate::codec::seal::Direction::ToBroker, &bytes);
-            assert_eq!(crate::codec::message_agent(&sealed), Some(agent));
-            assert_eq!(crate::codec::message_agent(&bytes), Some(agent));
+            assert_eq!(crate::codec::seal::envelope_agent(&sealed), Some(agent));
+            assert_eq!(peek_agent(&bytes), Some(agent));
         }
         assert_eq!(peek_agent(b"FNLR\x01\x05"), None, "a reply is not a keyframe");
     }

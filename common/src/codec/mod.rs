@@ -21,9 +21,3 @@ pub use ack::{Ack, AckStatus, BrokerMessage};
 pub use keyframe::{CodecError, EncodedKeyframe, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
 pub use quantise::QuantisedLatent;
 pub use reply::{KeyframeId, LoopReply, MAX_REPLY_BYTES};
-
-/// The agent a message names: a sealed message's envelope, or a keyframe's header. Nothing
-/// is verified (for routing replies, never for trust).
-pub fn message_agent(bytes: &[u8]) -> Option<u32> {
-    seal::envelope_agent(bytes).or_else(|| keyframe::peek_agent(bytes))
-}
