@@ -2,10 +2,12 @@
 //! loop search (retrieval, DYT + learned distance, registration) and replies to both agents
 //! of each loop.
 //!
+//! - [`config`]: the settings file and the flags over it;
 //! - [`db`]: the redb place database;
 //! - [`places`]: the in-memory index and the loop search;
 //! - [`service`]: the receive / store / search / reply loop and its counters.
 
+pub mod config;
 pub mod db;
 pub mod places;
 pub mod service;

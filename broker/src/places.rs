@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 /// How loops are searched and accepted.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PlaceConfig {
     /// Candidates from the retrieval pre-filter, re-ranked by the learned distance.
     pub candidates: usize,

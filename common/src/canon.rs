@@ -19,7 +19,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::cloud::{Point, PointCloud};
-use crate::geom::{level_rotation, roll_pitch_from_up};
+use crate::geom::{GroundFrame, level_rotation, roll_pitch_from_up};
 
 /// Parameters of the canonicaliser. The defaults suit spinning LiDARs on cars and quadrotors.
 #[derive(Clone, Debug, PartialEq)]
@@ -78,12 +78,9 @@ pub struct Canonical {
     /// Rotation from the sensor frame to the canonical frame (`Ry(pitch) * Rx(roll)`).
     #[serde(skip)]
     pub rotation: Rotation3<f64>,
-    /// Sensor roll relative to the ground plane (radians).
-    pub roll: f64,
-    /// Sensor pitch relative to the ground plane (radians).
-    pub pitch: f64,
-    /// Height of the sensor above the ground plane (metres).
-    pub ground_height: f64,
+    /// Roll, pitch and height of the sensor relative to the ground plane.
+    #[serde(flatten)]
+    pub ground: GroundFrame,
     /// Ground inliers of the refined plane among the refinement points.
     pub inliers: usize,
     /// Roll from the closed form on the RANSAC plane, before refinement (radians).
@@ -93,11 +90,23 @@ pub struct Canonical {
 }
 
 impl Canonical {
+    /// The canonical frame of `ground` (no inlier counts; the closed form is the frame itself).
+    pub fn of(ground: GroundFrame) -> Self {
+        let GroundFrame { roll, pitch, .. } = ground;
+        Self { rotation: ground.rotation(), ground, inliers: 0, coarse_roll: roll, coarse_pitch: pitch }
+    }
+
+    /// The "no roll/pitch canonicalisation" ablation: the sensor frame as it is, shifted by
+    /// the ground height of `ground`.
+    pub fn unlevelled(ground: GroundFrame) -> Self {
+        Self::of(GroundFrame { roll: 0.0, pitch: 0.0, ..ground })
+    }
+
     /// Map a sensor-frame point into the canonical frame with the ground at `z = 0`
     /// (so `z` is the height above the ground plane).
     pub fn to_ground_frame(&self, p: &Point) -> [f32; 3] {
         let v = self.rotation * Vector3::new(p.x as f64, p.y as f64, p.z as f64);
-        [v.x as f32, v.y as f32, (v.z + self.ground_height) as f32]
+        [v.x as f32, v.y as f32, (v.z + self.ground.height) as f32]
     }
 
     /// The rotation as an f32 row-major 3x3 matrix (for tight loops).
@@ -176,7 +185,7 @@ pub fn canonicalise_with(cloud: &PointCloud, cfg: &CanonConfig) -> Result<Canoni
     let row = rotation.matrix().row(2).transpose();
     let thr = cfg.ransac_threshold as f64;
     let inliers = ground.iter().filter(|p| (row.dot(p) + h).abs() < thr).count();
-    Ok(Canonical { rotation, roll, pitch, ground_height: h, inliers, coarse_roll, coarse_pitch })
+    Ok(Canonical { rotation, ground: GroundFrame { roll, pitch, height: h }, inliers, coarse_roll, coarse_pitch })
 }
 
 /// A plane `normal . p + offset = 0` with a unit normal pointing towards the sensor side.
@@ -333,9 +342,9 @@ pub(crate) mod tests {
         fn recovers_tilt_and_height(roll in -0.78f64..0.78, pitch in -0.78f64..0.78, h in 1.0f32..12.0) {
             let cloud = tilt(&level_scene(h), roll, pitch);
             let c = canonicalise(&cloud).unwrap();
-            prop_assert!((c.roll - roll).abs() < 0.2f64.to_radians(), "roll {} vs {}", c.roll, roll);
-            prop_assert!((c.pitch - pitch).abs() < 0.2f64.to_radians(), "pitch {} vs {}", c.pitch, pitch);
-            prop_assert!((c.ground_height - h as f64).abs() < 0.02, "height {} vs {}", c.ground_height, h);
+            prop_assert!((c.ground.roll - roll).abs() < 0.2f64.to_radians(), "roll {} vs {}", c.ground.roll, roll);
+            prop_assert!((c.ground.pitch - pitch).abs() < 0.2f64.to_radians(), "pitch {} vs {}", c.ground.pitch, pitch);
+            prop_assert!((c.ground.height - h as f64).abs() < 0.02, "height {} vs {}", c.ground.height, h);
         }
     }
 
@@ -351,9 +360,9 @@ pub(crate) mod tests {
             for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "bin")) {
                 let scan = crate::cloud::read_cloud(f).unwrap();
                 let c = canonicalise(&scan.cloud).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
-                let tilt = (c.roll.to_degrees().abs()).max(c.pitch.to_degrees().abs());
+                let tilt = (c.ground.roll.to_degrees().abs()).max(c.ground.pitch.to_degrees().abs());
                 assert!(tilt < 3.0, "{}: tilt {tilt} deg", f.display());
-                assert!((1.5..=2.0).contains(&c.ground_height), "{}: height {}", f.display(), c.ground_height);
+                assert!((1.5..=2.0).contains(&c.ground.height), "{}: height {}", f.display(), c.ground.height);
                 assert!(c.inliers > 1000, "{}: {} inliers", f.display(), c.inliers);
                 checked += 1;
             }
@@ -382,7 +391,7 @@ pub(crate) mod tests {
             p.z = f32::NAN;
         }
         let c = canonicalise(&PointCloud::from_points(pts)).unwrap();
-        assert!((c.ground_height - 1.7).abs() < 0.02);
+        assert!((c.ground.height - 1.7).abs() < 0.02);
     }
 
     #[test]

@@ -83,7 +83,7 @@ impl Dem {
     /// Build the DEM of a scan given its canonical frame. Non-finite points are skipped.
     pub fn from_scan(cloud: &PointCloud, canon: &Canonical, config: DemConfig) -> Self {
         let m = canon.rotation_f32();
-        let h = canon.ground_height as f32;
+        let h = canon.ground.height as f32;
         let pts = cloud.points.iter().filter(|p| p.is_finite()).map(|p| {
             let x = m[0][0] * p.x + m[0][1] * p.y + m[0][2] * p.z;
             let y = m[1][0] * p.x + m[1][1] * p.y + m[1][2] * p.z;

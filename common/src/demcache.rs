@@ -4,7 +4,8 @@
 //! Cache file: `<sequence>/cache/dem_<cells>x<resolution mm>_v1.bin`: magic `FNDEM1\0\0`,
 //! then u32 cells, u32 resolution in mm, u32 max height in cm, u32 frames, and per frame:
 //! u8 ok, f32 roll, f32 pitch, f32 ground height, then `cells^2` u16 heights in centimetres.
-//! A frame whose scan could not be canonicalised has `ok = 0` and an empty DEM.
+//! A frame whose scan could not be canonicalised has no ground frame (`ok = 0` in the file)
+//! and an empty DEM.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -14,58 +15,20 @@ use rayon::prelude::*;
 use crate::canon::{CanonConfig, canonicalise_with};
 use crate::dataset::Sequence;
 use crate::dem::{Dem, DemConfig};
+use crate::geom::GroundFrame;
 
 const MAGIC: &[u8; 8] = b"FNDEM1\0\0";
 
-/// Canonical frame of one cached frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FrameCanon {
-    /// Whether canonicalisation succeeded (otherwise the DEM is empty).
-    pub ok: bool,
-    /// Roll (radians).
-    pub roll: f32,
-    /// Pitch (radians).
-    pub pitch: f32,
-    /// Sensor height above the ground (metres).
-    pub ground_height: f32,
-}
-
-impl FrameCanon {
-    /// The canonical frame this describes (sensor to levelled frame), with no inlier counts.
-    pub fn canonical(&self) -> crate::canon::Canonical {
-        let (roll, pitch) = (self.roll as f64, self.pitch as f64);
-        crate::canon::Canonical {
-            rotation: crate::geom::level_rotation(roll, pitch),
-            roll,
-            pitch,
-            ground_height: self.ground_height as f64,
-            inliers: 0,
-            coarse_roll: roll,
-            coarse_pitch: pitch,
-        }
-    }
-
-    /// The "no roll/pitch canonicalisation" ablation: the sensor frame as is, shifted by the
-    /// estimated ground height.
-    pub fn unlevelled(&self) -> crate::canon::Canonical {
-        crate::canon::Canonical {
-            rotation: nalgebra::Rotation3::identity(),
-            roll: 0.0,
-            pitch: 0.0,
-            coarse_roll: 0.0,
-            coarse_pitch: 0.0,
-            ..self.canonical()
-        }
-    }
-}
+/// One computed frame: its ground frame (none without one) and its DEM.
+type Frame = (Option<GroundFrame>, Vec<f32>);
 
 /// All DEMs of a sequence.
 #[derive(Clone, Debug)]
 pub struct DemSet {
     /// Grid geometry.
     pub config: DemConfig,
-    /// Canonical frame per scan.
-    pub canon: Vec<FrameCanon>,
+    /// The ground frame of each scan; none where canonicalisation failed.
+    pub ground: Vec<Option<GroundFrame>>,
     /// Heights, `frames * cells * cells`, row-major per frame (metres).
     pub heights: Vec<f32>,
 }
@@ -97,12 +60,12 @@ pub enum CacheError {
 impl DemSet {
     /// Number of frames.
     pub fn len(&self) -> usize {
-        self.canon.len()
+        self.ground.len()
     }
 
     /// True when there are no frames.
     pub fn is_empty(&self) -> bool {
-        self.canon.is_empty()
+        self.ground.is_empty()
     }
 
     /// The heights of frame `i`.
@@ -118,24 +81,18 @@ impl DemSet {
         canon_cfg: &CanonConfig,
         progress: &(dyn Fn() + Sync),
     ) -> Result<Self, CacheError> {
-        let frames: Vec<Result<(FrameCanon, Vec<f32>), CacheError>> = (0..seq.len())
+        let frames: Vec<Result<Frame, CacheError>> = (0..seq.len())
             .into_par_iter()
             .map(|i| {
                 let scan = seq.read_scan(i)?;
                 let out = match canonicalise_with(&scan.cloud, canon_cfg) {
                     Ok(c) => {
-                        let dem = Dem::from_scan(&scan.cloud, &c, config);
-                        let fc = FrameCanon {
-                            ok: true,
-                            roll: c.roll as f32,
-                            pitch: c.pitch as f32,
-                            ground_height: c.ground_height as f32,
-                        };
-                        (fc, dem.data)
+                        // As precise as the cache keeps it, so a computed set equals a read one.
+                        (Some(c.ground.f32_rounded()), Dem::from_scan(&scan.cloud, &c, config).data)
                     }
                     Err(e) => {
                         tracing::warn!(frame = i, error = %e, "frame left out: no canonical frame");
-                        (FrameCanon { ok: false, roll: 0.0, pitch: 0.0, ground_height: 0.0 }, Dem::empty(config).data)
+                        (None, Dem::empty(config).data)
                     }
                 };
                 progress();
@@ -144,12 +101,12 @@ impl DemSet {
             .collect();
         let mut set = DemSet {
             config,
-            canon: Vec::with_capacity(seq.len()),
+            ground: Vec::with_capacity(seq.len()),
             heights: Vec::with_capacity(seq.len() * config.cells * config.cells),
         };
         for f in frames {
             let (c, h) = f?;
-            set.canon.push(c);
+            set.ground.push(c);
             set.heights.extend(h);
         }
         Ok(set)
@@ -196,10 +153,11 @@ impl DemSet {
         ] {
             buf.extend_from_slice(&v.to_le_bytes());
         }
-        for (i, c) in self.canon.iter().enumerate() {
-            buf.push(u8::from(c.ok));
-            for v in [c.roll, c.pitch, c.ground_height] {
-                buf.extend_from_slice(&v.to_le_bytes());
+        for (i, g) in self.ground.iter().enumerate() {
+            buf.push(u8::from(g.is_some()));
+            let g = g.unwrap_or_default();
+            for v in [g.roll, g.pitch, g.height] {
+                buf.extend_from_slice(&(v as f32).to_le_bytes());
             }
             for h in self.dem(i) {
                 buf.extend_from_slice(&((h * 100.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes());
@@ -238,10 +196,10 @@ impl DemSet {
         if bytes.len() != 24 + count * rec {
             return Err(bad(format!("{} bytes, expected {}", bytes.len(), 24 + count * rec)));
         }
-        let mut set = DemSet { config, canon: Vec::with_capacity(count), heights: Vec::with_capacity(count * n) };
+        let mut set = DemSet { config, ground: Vec::with_capacity(count), heights: Vec::with_capacity(count * n) };
         for r in bytes[24..].chunks_exact(rec) {
-            let f = |o: usize| f32::from_le_bytes(r[o..o + 4].try_into().expect("4 bytes"));
-            set.canon.push(FrameCanon { ok: r[0] == 1, roll: f(1), pitch: f(5), ground_height: f(9) });
+            let f = |o: usize| f32::from_le_bytes(r[o..o + 4].try_into().expect("4 bytes")) as f64;
+            set.ground.push((r[0] == 1).then(|| GroundFrame { roll: f(1), pitch: f(5), height: f(9) }));
             set.heights.extend(r[13..].chunks_exact(2).map(|h| u16::from_le_bytes([h[0], h[1]]) as f32 / 100.0));
         }
         Ok(set)
@@ -259,17 +217,14 @@ mod tests {
         let config = DemConfig { cells: 4, resolution: 0.5, max_height: 25.5 };
         let set = DemSet {
             config,
-            canon: vec![
-                FrameCanon { ok: true, roll: 0.1, pitch: -0.2, ground_height: 1.7 },
-                FrameCanon { ok: false, roll: 0.0, pitch: 0.0, ground_height: 0.0 },
-            ],
+            ground: vec![Some(GroundFrame { roll: 0.1, pitch: -0.2, height: 1.7 }.f32_rounded()), None],
             heights: (0..32).map(|i| i as f32 * 0.37).collect(),
         };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.bin");
         set.write(&path).unwrap();
         let back = DemSet::read(&path, config, 2).unwrap();
-        assert_eq!(back.canon, set.canon);
+        assert_eq!(back.ground, set.ground);
         for (a, b) in back.heights.iter().zip(&set.heights) {
             assert!((a - b).abs() <= 0.005 + 1e-6, "{a} vs {b}");
         }

@@ -5,7 +5,44 @@
 //! scan removes roll and pitch but keeps the yaw: `R_c = Ry(pitch) * Rx(roll)` maps sensor
 //! coordinates into a frame whose +z is the ground normal.
 
-use nalgebra::{Rotation3, Vector3};
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Where a scan's canonical ("ground") frame sits relative to its sensor: the levelling
+/// roll and pitch and the sensor's height above the ground plane. The one description of a
+/// ground frame: the canonicaliser finds it, the DEM cache and the keyframe carry it (on the
+/// wire as f32), and registration lifts planar motions with it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GroundFrame {
+    /// Roll of the levelling (radians).
+    pub roll: f64,
+    /// Pitch of the levelling (radians).
+    pub pitch: f64,
+    /// Sensor height above the ground plane (metres).
+    pub height: f64,
+}
+
+impl GroundFrame {
+    /// The levelling rotation `Ry(pitch) * Rx(roll)`.
+    pub fn rotation(&self) -> Rotation3<f64> {
+        level_rotation(self.roll, self.pitch)
+    }
+
+    /// The same frame at the f32 precision the DEM cache and the keyframe carry it in (a
+    /// frame read back from either equals the one written).
+    pub fn f32_rounded(&self) -> Self {
+        let r = |v: f64| v as f32 as f64;
+        Self { roll: r(self.roll), pitch: r(self.pitch), height: r(self.height) }
+    }
+
+    /// `G`: sensor frame to canonical frame with the ground at `z = 0`.
+    pub fn sensor_to_ground(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, self.height),
+            UnitQuaternion::from_rotation_matrix(&self.rotation()),
+        )
+    }
+}
 
 /// Roll and pitch (radians) of a sensor whose world "up" direction, expressed in the sensor
 /// frame, is `up` (need not be unit length).

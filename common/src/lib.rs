@@ -24,4 +24,5 @@ pub mod keynet;
 pub mod logging;
 pub mod model;
 pub mod pipeline;
+pub mod progress;
 pub mod register;

@@ -25,15 +25,11 @@ pub fn keyframe_of(
     let dem = Dem::from_scan(cloud, &c, model.config.dem);
     let latent = latents_to_vecs(model.encode(model.dem_tensor(&[&dem.data], device))).swap_remove(0);
     let side = model.config.latent_side() as u16;
+    let shape = [model.config.latent_channels as u16, side, side];
+    // The ground frame as the wire carries it, so the keyframe equals what the broker decodes.
     let keyframe = Keyframe {
-        agent: 0,
-        seq: 0,
-        stamp_ns: 0,
-        odometry: None,
-        roll: c.roll as f32,
-        pitch: c.pitch as f32,
-        ground_height: c.ground_height as f32,
-        latent: QuantisedLatent::quantise_bits(&latent, [model.config.latent_channels as u16, side, side], bits),
+        ground: c.ground.f32_rounded(),
+        ..Keyframe::of_latent(QuantisedLatent::quantise_bits(&latent, shape, bits))
     };
     Ok((keyframe, dem))
 }

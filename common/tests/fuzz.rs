@@ -118,9 +118,7 @@ fn keyframe(shape: [u16; 3], bits: u8, odometry: bool) -> Keyframe {
         seq: 77,
         stamp_ns: 1_234_567_890,
         odometry: odometry.then_some([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0]),
-        roll: 0.01,
-        pitch: -0.02,
-        ground_height: 1.7,
+        ground: findernet::geom::GroundFrame { roll: 0.01, pitch: -0.02, height: 1.7 }.f32_rounded(),
         latent: QuantisedLatent::quantise_bits(&latent, shape, bits),
     }
 }

@@ -4,7 +4,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use findernet::cloud::{PoseFile, read_kitti_calib_tr, read_kitti_poses, velo_poses_from_cam};
 use findernet_sim::hosts::Hosts;
@@ -439,11 +438,11 @@ fn generate(
         frames = poses.len(),
         "world built"
     );
-    let bar = ProgressBar::new(poses.len() as u64).with_style(
-        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} scans [{elapsed_precise} < {eta_precise}]")
-            .expect("valid template"),
+    let bar = findernet::progress::bar(
+        poses.len() as u64,
+        format!("{} seq {} agent {agent}", spec.preset, spec.seq),
+        "scans",
     );
-    bar.set_message(format!("{} seq {} agent {agent}", spec.preset, spec.seq));
     let stats = write_kitti_layout(out, spec, &world, agent, &poses, &|k| bar.set_position(k as u64))?;
     bar.finish();
     let summary = serde_json::json!({
@@ -473,10 +472,7 @@ fn generate(
 
 fn run_swarm(cfg: &SwarmConfig, radius: f64, json: bool) -> Result<()> {
     std::fs::create_dir_all(&cfg.out).with_context(|| cfg.out.display().to_string())?;
-    let bar = ProgressBar::new(0).with_style(
-        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} scans [{elapsed_precise} < {eta_precise}]")
-            .expect("valid template"),
-    );
+    let bar = findernet::progress::bar(0, "", "scans");
     let datasets = generate_datasets(cfg, &|a, k, n| {
         bar.set_length(n as u64);
         bar.set_message(format!("scans of quadrotor {a}"));
@@ -510,10 +506,7 @@ fn run_soak(cfg: &SoakConfig, json: bool) -> Result<()> {
         if cfg.chaos.is_some() { ", with chaos" } else { "" },
         if cfg.rogue { ", with a rogue publisher" } else { "" }
     );
-    let bar = ProgressBar::new(cfg.duration.ceil() as u64).with_style(
-        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} s [{elapsed_precise}]").expect("valid template"),
-    );
-    bar.set_message("soak");
+    let bar = findernet::progress::bar(cfg.duration.ceil() as u64, "soak", "s");
     let (files, record) = soak::run(cfg, &|t| bar.set_position(t as u64))?;
     bar.finish_and_clear();
     let r = soak::report::build(&files, &record, cfg.duration)?;

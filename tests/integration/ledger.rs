@@ -29,12 +29,12 @@ fn keyframes_held_by_a_killed_agent_are_lost_until_resent() {
     let mut agent = start_agent(d, 0, &data, &prefix, "0.5", &["--journal", j]);
     let start = Instant::now();
     while JournalState::read(&journal).unwrap().made.len() < 4 {
-        assert!(agent.try_wait().unwrap().is_none(), "the agent ended without a broker");
+        assert!(agent.running(), "the agent ended without a broker");
         assert!(start.elapsed() < Duration::from_secs(60), "the agent made no four keyframes");
         std::thread::sleep(Duration::from_millis(50));
     }
+    // SIGKILL, and reaped.
     agent.kill().unwrap();
-    agent.wait().unwrap();
     // Against the (new, empty) database of a broker that never saw them.
     let lost = accounting(d, &journal);
     assert_eq!((lost.made, lost.published, lost.stored, lost.lost), (4, 0, 0, 4), "{lost:?}");

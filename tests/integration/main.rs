@@ -10,6 +10,7 @@ mod cli_scan;
 mod ledger;
 mod model_cli;
 mod service;
+mod settings;
 mod sim_cli;
 mod soak;
 mod util;

@@ -1,13 +1,13 @@
 //! The multi-agent service with real processes: a broker and agents over iceoryx2, on real
 //! KITTI scans (two places, each seen by two agents).
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use findernet::cloud::poses::{read_kitti_calib_tr, read_kitti_poses, relative_velo};
 use findernet::register::se3::errors;
+use findernet_sim::procs::Proc;
 
 use crate::util::{bin, real_data};
 
@@ -22,62 +22,69 @@ pub(crate) fn dataset(dir: &Path, frames: &[usize]) -> PathBuf {
     dir.to_path_buf()
 }
 
-/// A broker process that is stopped (SIGTERM) when dropped.
+/// A broker process (the orchestrator's harness), stopped when dropped.
 pub(crate) struct Broker {
-    child: Child,
+    pub(crate) proc: Proc,
 }
 
 impl Broker {
     /// Start a broker on `dir/places.redb` and wait for its ready line.
     pub(crate) fn start(dir: &Path, prefix: &str) -> Self {
-        let mut child = Command::new(bin("findernet-broker"))
-            .args(["--db", dir.join("places.redb").to_str().unwrap(), "--prefix", prefix])
-            .args(["--stats", dir.join("broker.json").to_str().unwrap(), "--tick", "0.2"])
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(dir.join("broker.log")).unwrap())
-            .spawn()
-            .expect("broker starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        assert!(line.contains("ready"), "broker did not start: {line}");
-        Self { child }
+        Self::start_with(dir, None, &["--prefix", prefix])
     }
 
-    /// Stop it and return its final counters.
-    pub(crate) fn stop(mut self, dir: &Path) -> serde_json::Value {
-        let pid = self.child.id().to_string();
-        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-        let start = Instant::now();
-        while self.child.try_wait().unwrap().is_none() {
-            assert!(start.elapsed() < Duration::from_secs(20), "broker ignores SIGTERM");
-            std::thread::sleep(Duration::from_millis(50));
+    /// Start a broker on `dir/places.redb` with `args` (in network namespace `ns` if
+    /// given), its counters in `dir/broker.json` every 0.2 s, and wait for its ready line.
+    pub(crate) fn start_with(dir: &Path, ns: Option<&str>, args: &[&str]) -> Self {
+        let mut all: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        for a in ["--db", path(&dir.join("places.redb")), "--stats", path(&dir.join("broker.json")), "--tick", "0.2"] {
+            all.push(a.to_owned());
         }
-        assert!(self.child.wait().unwrap().success(), "broker exit status");
+        let log = dir.join("broker.log");
+        let mut proc = Proc::spawn_in(ns, "broker", &bin("findernet-broker"), &all, &log, true).unwrap();
+        if let Err(e) = proc.ready_line(&log) {
+            panic!("{e}: {}", std::fs::read_to_string(&log).unwrap_or_default());
+        }
+        Self { proc }
+    }
+
+    /// Stop it (SIGTERM) and return its final counters.
+    pub(crate) fn stop(mut self, dir: &Path) -> serde_json::Value {
+        let status = self.proc.stop(Duration::from_secs(20)).unwrap();
+        assert!(status.success(), "broker exit status {status} (killed: it ignored SIGTERM for 20 s)");
         serde_json::from_str(&std::fs::read_to_string(dir.join("broker.json")).unwrap()).unwrap()
     }
 }
 
-impl Drop for Broker {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// A path as a flag value.
+pub(crate) fn path(p: &Path) -> &str {
+    p.to_str().expect("test paths are UTF-8")
 }
 
-/// Start an agent; it listens `linger` seconds for replies after its last keyframe.
-pub(crate) fn start_agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, extra: &[&str]) -> Child {
-    Command::new(bin("findernet-agent"))
-        .args(["--agent", &id.to_string(), "--replay", data.to_str().unwrap(), "--prefix", prefix])
-        .args(["--rate", "5", "--linger", linger, "--stats", dir.join(format!("agent{id}.json")).to_str().unwrap()])
-        .args(extra)
-        .stderr(std::fs::File::create(dir.join(format!("agent{id}.log"))).unwrap())
-        .spawn()
-        .expect("agent starts")
+/// Start agent `id` replaying `data` with `args` (in network namespace `ns` if given), its
+/// log in `dir/agent<id>.log` and its stats in `dir/agent<id>.json`.
+pub(crate) fn spawn_agent(dir: &Path, ns: Option<&str>, id: u32, data: &Path, args: &[&str]) -> Proc {
+    let stats = dir.join(format!("agent{id}.json"));
+    let mut all: Vec<String> = ["--agent", &id.to_string(), "--replay", path(data), "--stats", path(&stats)]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+    all.extend(args.iter().map(|a| a.to_string()));
+    let log = dir.join(format!("agent{id}.log"));
+    Proc::spawn_in(ns, &format!("agent {id}"), &bin("findernet-agent"), &all, &log, false).unwrap()
+}
+
+/// Start an agent on shared memory; it listens `linger` seconds for replies after its last
+/// keyframe.
+pub(crate) fn start_agent(dir: &Path, id: u32, data: &Path, prefix: &str, linger: &str, extra: &[&str]) -> Proc {
+    let mut args = vec!["--prefix", prefix, "--rate", "5", "--linger", linger];
+    args.extend(extra);
+    spawn_agent(dir, None, id, data, &args)
 }
 
 /// Wait for an agent to end and return its stats.
-pub(crate) fn finish_agent(dir: &Path, id: u32, mut child: Child) -> serde_json::Value {
-    let status = child.wait().unwrap();
+pub(crate) fn finish_agent(dir: &Path, id: u32, mut agent: Proc) -> serde_json::Value {
+    let status = agent.child.wait().unwrap();
     let log = std::fs::read_to_string(dir.join(format!("agent{id}.log"))).unwrap_or_default();
     assert!(status.success(), "agent {id}: {log}");
     serde_json::from_str(&std::fs::read_to_string(dir.join(format!("agent{id}.json"))).unwrap()).unwrap()
@@ -185,14 +192,14 @@ fn harmless_signals_do_not_stop_the_broker() {
     let prefix = format!("fnsg_{}_", std::process::id());
     let data = dataset(&d.join("a0"), &[94]);
     let mut broker = Broker::start(d, &prefix);
-    let pid = broker.child.id().to_string();
+    let pid = broker.proc.child.id().to_string();
     for _ in 0..3 {
         for signal in ["-CONT", "-TSTP", "-USR1"] {
             Command::new("kill").args([signal, &pid]).status().unwrap();
             std::thread::sleep(Duration::from_millis(100));
         }
     }
-    assert!(broker.child.try_wait().unwrap().is_none(), "a harmless signal stopped the broker");
+    assert!(broker.proc.running(), "a harmless signal stopped the broker");
     let s = agent(d, 0, &data, &prefix, "0.5", &[]);
     assert_eq!(s["acknowledged"]["stored"], 1, "{s}");
     assert_eq!(broker.stop(d)["stored"], 1);

@@ -2,14 +2,14 @@
 //! when `.ci/run` made them (`$FINDERNET_HOSTS`, the file `scripts/netns.sh up` writes),
 //! else loopback, which each test says on its output.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
 
 use findernet::register::se3::errors;
 
-use crate::service::{dataset, finish_agent, truth, wait_stored};
+use findernet_sim::procs::Proc;
+
+use crate::service::{Broker, dataset, finish_agent, path, spawn_agent, truth, wait_stored};
 use crate::util::{bin, run_ok};
 
 /// The test hosts, if made: (broker namespace, broker address, agent namespaces).
@@ -24,60 +24,11 @@ fn hosts() -> Option<(String, String, Vec<String>)> {
     Some((v["broker"]["ns"].as_str().unwrap().into(), v["broker"]["addr"].as_str().unwrap().into(), agents))
 }
 
-/// `program` with `args`, in network namespace `ns` if given.
-fn command_in(ns: Option<&str>, program: &Path) -> Command {
-    match ns {
-        Some(ns) => {
-            let mut c = Command::new("ip");
-            c.args(["netns", "exec", ns]).arg(program);
-            c
-        }
-        None => Command::new(program),
-    }
-}
-
-/// A broker listening on zenoh (and shared memory), stopped when dropped.
-struct ZenohBroker {
-    child: Child,
-}
-
-impl ZenohBroker {
-    fn start(dir: &Path, ns: Option<&str>, listen: &str, keys: &Path) -> Self {
-        let mut child = command_in(ns, &bin("findernet-broker"))
-            .args(["--db", dir.join("places.redb").to_str().unwrap()])
-            .args(["--prefix", &format!("fnz_{}_", std::process::id())])
-            .args(["--zenoh-listen", listen, "--zenoh-prefix", &format!("fnz/{}", std::process::id())])
-            .args(["--keys", keys.to_str().unwrap()])
-            .args(["--stats", dir.join("broker.json").to_str().unwrap(), "--tick", "0.2"])
-            .stdout(Stdio::piped())
-            .stderr(std::fs::OpenOptions::new().create(true).append(true).open(dir.join("broker.log")).unwrap())
-            .spawn()
-            .expect("broker starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let log = std::fs::read_to_string(dir.join("broker.log")).unwrap_or_default();
-        assert!(line.contains("ready"), "broker did not start: {line} {log}");
-        Self { child }
-    }
-
-    /// Stop it (SIGTERM); its final counters and its ready line's database check.
-    fn stop(mut self, dir: &Path) -> serde_json::Value {
-        Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status().unwrap();
-        let start = Instant::now();
-        while self.child.try_wait().unwrap().is_none() {
-            assert!(start.elapsed() < Duration::from_secs(20), "broker ignores SIGTERM");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        assert!(self.child.wait().unwrap().success(), "broker exit status");
-        serde_json::from_str(&std::fs::read_to_string(dir.join("broker.json")).unwrap()).unwrap()
-    }
-}
-
-impl Drop for ZenohBroker {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// A broker listening on zenoh (and shared memory) with the keyring `keys`.
+fn zenoh_broker(dir: &Path, ns: Option<&str>, listen: &str, keys: &Path) -> Broker {
+    let (prefix, zenoh_prefix) = (format!("fnz_{}_", std::process::id()), format!("fnz/{}", std::process::id()));
+    let args = ["--prefix", &prefix, "--zenoh-listen", listen, "--zenoh-prefix", &zenoh_prefix, "--keys", path(keys)];
+    Broker::start_with(dir, ns, &args)
 }
 
 /// Start agent `id` on zenoh towards `connect`, signing with `key` if given; it listens
@@ -90,16 +41,14 @@ fn zenoh_agent(
     connect: &str,
     key: Option<&Path>,
     linger: &str,
-) -> Child {
-    let mut c = command_in(ns, &bin("findernet-agent"));
-    c.args(["--agent", &id.to_string(), "--replay", data.to_str().unwrap(), "--rate", "5"])
-        .args(["--link", "zenoh", "--connect", connect, "--zenoh-prefix", &format!("fnz/{}", std::process::id())])
-        .args(["--ack-timeout", "0.5", "--drain-timeout", "3", "--linger", linger])
-        .args(["--stats", dir.join(format!("agent{id}.json")).to_str().unwrap()]);
+) -> Proc {
+    let zenoh_prefix = format!("fnz/{}", std::process::id());
+    let mut args = vec!["--rate", "5", "--link", "zenoh", "--connect", connect, "--zenoh-prefix", &zenoh_prefix];
+    args.extend(["--ack-timeout", "0.5", "--drain-timeout", "3", "--linger", linger]);
     if let Some(k) = key {
-        c.args(["--key", k.to_str().unwrap()]);
+        args.extend(["--key", path(k)]);
     }
-    c.stderr(std::fs::File::create(dir.join(format!("agent{id}.log"))).unwrap()).spawn().expect("agent starts")
+    spawn_agent(dir, ns, id, data, &args)
 }
 
 /// Only agents holding a credential of the broker's keyring are heard: an unsigned agent,
@@ -123,7 +72,7 @@ fn agents_without_the_credential_never_reach_the_database() {
     run_ok("findernet", &["keygen", "7", "--out", d.join("stranger").to_str().unwrap()]);
     run_ok("findernet", &["keygen", "2", "--out", d.join("forged").to_str().unwrap()]);
     let data = dataset(&d.join("seq"), &[94, 95]);
-    let broker = ZenohBroker::start(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
+    let broker = zenoh_broker(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
     let good = zenoh_agent(d, agent_ns(0), 1, &data, &connect, Some(&d.join("keys/agent-1.key")), "0.5");
     let good = finish_agent(d, 1, good);
     let unsigned = zenoh_agent(d, agent_ns(1), 5, &data, &connect, None, "0.5");
@@ -148,7 +97,7 @@ fn agents_without_the_credential_never_reach_the_database() {
     let log = std::fs::read_to_string(d.join("broker.log")).unwrap();
     assert!(log.contains("message rejected") && log.contains("bad_signature"), "rejections are logged: {log}");
     // What is in the database: a restarted broker checks it at start.
-    let again = ZenohBroker::start(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
+    let again = zenoh_broker(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
     let b2 = again.stop(d);
     assert_eq!(b2["db_check"]["keyframes"], 2, "{b2}");
 }
@@ -184,7 +133,7 @@ fn agents_on_two_hosts_find_the_loops_between_them() {
     let (a1, a2) = (dataset(&d.join("a1"), &[94, 198]), dataset(&d.join("a2"), &[95, 199]));
     let used: Vec<String> = (0..2).filter_map(|k| agent_ns(k).map(str::to_owned)).collect();
     let before = agent_wire_bytes(&used);
-    let broker = ZenohBroker::start(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
+    let broker = zenoh_broker(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
     // Agent 1 keeps listening while agent 2 revisits its places.
     let first = zenoh_agent(d, agent_ns(0), 1, &a1, &connect, Some(&d.join("keys/agent-1.key")), "8");
     wait_stored(d, 2);

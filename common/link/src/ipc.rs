@@ -220,12 +220,52 @@ fn take_all(
     Ok(n)
 }
 
-/// An agent's end of the shared-memory link.
-pub struct IpcAgent {
+/// What both ends hold: the node, the settings, the stop request and the traffic counters.
+struct End {
     stop: StopFlag,
     traffic: Traffic,
-    _node: Node<ipc::Service>,
+    node: Node<ipc::Service>,
     settings: IpcSettings,
+}
+
+impl End {
+    fn open(settings: &IpcSettings, name: &str) -> Result<Self, LinkError> {
+        let node = node(settings, name)?;
+        Ok(Self { stop: StopFlag::new(), traffic: Traffic::default(), node, settings: settings.clone() })
+    }
+
+    /// Publish `len` bytes written by `write` on `service`; no subscriber is an error.
+    fn publish(
+        &mut self,
+        (publisher, notifier): (&BytesPublisher, &Notifier<ipc::Service>),
+        service: &str,
+        len: usize,
+        write: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), LinkError> {
+        match publish(publisher, notifier, self.settings.max_message, len, write)? {
+            0 => Err(LinkError::NoReceiver(service.into())),
+            _ => {
+                self.traffic.sent(len);
+                Ok(())
+            }
+        }
+    }
+
+    /// Hand over what `subscriber` holds, waiting up to `timeout` for the first message.
+    fn drain(
+        &mut self,
+        subscriber: &BytesSubscriber,
+        ready: &Listener<ipc::Service>,
+        timeout: Duration,
+        on_message: &mut dyn FnMut(&[u8]),
+    ) -> Result<usize, LinkError> {
+        drain(&mut self.stop, subscriber, ready, timeout, &mut self.traffic, on_message)
+    }
+}
+
+/// An agent's end of the shared-memory link.
+pub struct IpcAgent {
+    end: End,
     keyframes: BytesPublisher,
     keyframes_ready: Notifier<ipc::Service>,
     replies: BytesSubscriber,
@@ -235,50 +275,32 @@ pub struct IpcAgent {
 impl IpcAgent {
     /// Connect agent `agent`: its keyframe publisher and its reply subscriber.
     pub fn connect(agent: u32, settings: &IpcSettings) -> Result<Self, LinkError> {
-        let node = node(settings, &format!("findernet-agent-{agent}"))?;
-        let kf = Channel::open(&node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
+        let end = End::open(settings, &format!("findernet-agent-{agent}"))?;
+        let kf = Channel::open(&end.node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
         let (keyframes, keyframes_ready) = kf.publisher(settings, true)?;
-        let rp = Channel::open(&node, &replies(agent), &replies_ready(agent), 2, settings)?;
+        let rp = Channel::open(&end.node, &replies(agent), &replies_ready(agent), 2, settings)?;
         let (replies, replies_ready) = rp.subscriber(settings)?;
-        Ok(Self {
-            stop: StopFlag::new(),
-            traffic: Traffic::default(),
-            _node: node,
-            settings: settings.clone(),
-            keyframes,
-            keyframes_ready,
-            replies,
-            replies_ready,
-        })
+        Ok(Self { end, keyframes, keyframes_ready, replies, replies_ready })
     }
 }
 
 impl AgentLink for IpcAgent {
     fn send_keyframe(&mut self, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<(), LinkError> {
-        match publish(&self.keyframes, &self.keyframes_ready, self.settings.max_message, len, write)? {
-            0 => Err(LinkError::NoReceiver(KEYFRAMES.into())),
-            _ => {
-                self.traffic.sent(len);
-                Ok(())
-            }
-        }
+        self.end.publish((&self.keyframes, &self.keyframes_ready), KEYFRAMES, len, write)
     }
 
     fn receive_replies(&mut self, timeout: Duration, on_reply: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
-        drain(&mut self.stop, &self.replies, &self.replies_ready, timeout, &mut self.traffic, on_reply)
+        self.end.drain(&self.replies, &self.replies_ready, timeout, on_reply)
     }
 
     fn traffic(&self) -> Traffic {
-        self.traffic
+        self.end.traffic
     }
 }
 
 /// The broker's end of the shared-memory link.
 pub struct IpcBroker {
-    stop: StopFlag,
-    traffic: Traffic,
-    node: Node<ipc::Service>,
-    settings: IpcSettings,
+    end: End,
     keyframes: BytesSubscriber,
     keyframes_ready: Listener<ipc::Service>,
     replies: HashMap<u32, (BytesPublisher, Notifier<ipc::Service>)>,
@@ -287,46 +309,31 @@ pub struct IpcBroker {
 impl IpcBroker {
     /// Open the keyframe service as its subscriber (reply publishers open on first use).
     pub fn connect(settings: &IpcSettings) -> Result<Self, LinkError> {
-        let node = node(settings, "findernet-broker")?;
-        let kf = Channel::open(&node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
+        let end = End::open(settings, "findernet-broker")?;
+        let kf = Channel::open(&end.node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
         let (keyframes, keyframes_ready) = kf.subscriber(settings)?;
-        Ok(Self {
-            stop: StopFlag::new(),
-            traffic: Traffic::default(),
-            node,
-            settings: settings.clone(),
-            keyframes,
-            keyframes_ready,
-            replies: HashMap::new(),
-        })
+        Ok(Self { end, keyframes, keyframes_ready, replies: HashMap::new() })
     }
 }
 
 impl BrokerLink for IpcBroker {
     fn receive_keyframes(&mut self, timeout: Duration, on_keyframe: &mut dyn FnMut(&[u8])) -> Result<usize, LinkError> {
-        drain(&mut self.stop, &self.keyframes, &self.keyframes_ready, timeout, &mut self.traffic, on_keyframe)
+        self.end.drain(&self.keyframes, &self.keyframes_ready, timeout, on_keyframe)
     }
 
     fn send_reply(&mut self, agent: u32, bytes: &[u8]) -> Result<(), LinkError> {
         if !self.replies.contains_key(&agent) {
-            let ch = Channel::open(&self.node, &replies(agent), &replies_ready(agent), 2, &self.settings)?;
+            let s = &self.end.settings;
+            let ch = Channel::open(&self.end.node, &replies(agent), &replies_ready(agent), 2, s)?;
             // A reply never blocks the broker: an agent that stopped reading loses its own.
-            self.replies.insert(agent, ch.publisher(&self.settings, false)?);
+            self.replies.insert(agent, ch.publisher(s, false)?);
         }
         let (publisher, notifier) = &self.replies[&agent];
-        match publish(publisher, notifier, self.settings.max_message, bytes.len(), &mut |out| {
-            out.copy_from_slice(bytes)
-        })? {
-            0 => Err(LinkError::NoReceiver(replies(agent))),
-            _ => {
-                self.traffic.sent(bytes.len());
-                Ok(())
-            }
-        }
+        self.end.publish((publisher, notifier), &replies(agent), bytes.len(), &mut |out| out.copy_from_slice(bytes))
     }
 
     fn traffic(&self) -> Vec<(&'static str, Traffic)> {
-        vec![("iceoryx2", self.traffic)]
+        vec![("iceoryx2", self.end.traffic)]
     }
 }
 

@@ -12,6 +12,7 @@
 //! a send that reaches no receiver is an error the caller can retry, and queues are sized
 //! so a fast sender waits instead of overwriting.
 
+pub mod config;
 pub mod dual;
 pub mod ipc;
 pub mod procstats;

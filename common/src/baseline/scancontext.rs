@@ -301,7 +301,6 @@ impl ScanContextDb {
 mod tests {
     use super::*;
     use crate::cloud::Point;
-    use nalgebra::Rotation3;
     use rand::{Rng, SeedableRng, rngs::StdRng};
 
     /// Points at sector centres (several per occupied cell), rotated by `rot` sectors.
@@ -366,15 +365,7 @@ mod tests {
     fn canonical_and_sensor_frames() {
         let cloud =
             PointCloud::from_points(scene(3, 0).into_iter().map(|[x, y, z]| Point::new(x, y, z - 1.73, 0.0)).collect());
-        let canon = Canonical {
-            rotation: Rotation3::identity(),
-            roll: 0.0,
-            pitch: 0.0,
-            ground_height: 1.73,
-            inliers: 0,
-            coarse_roll: 0.0,
-            coarse_pitch: 0.0,
-        };
+        let canon = Canonical::of(crate::geom::GroundFrame { height: 1.73, ..Default::default() });
         let a = ScanContext::from_canonical(&cloud, &canon, MAX_RADIUS);
         let b = ScanContext::from_sensor(&cloud, 1.73, MAX_RADIUS);
         assert!(pair_distance(&a, &b).0 < 1e-6);

@@ -219,7 +219,7 @@ impl BevImage {
 /// without the ground, 0.18 with it; see `docs/EVALUATION.md`).
 pub fn density_from_scan(cloud: &PointCloud, canon: &Canonical, cfg: &DensityConfig) -> BevImage {
     let points = cloud.iter().filter(|p| p.is_finite()).map(|p| canon.to_ground_frame(p));
-    let h = canon.ground_height as f32;
+    let h = canon.ground.height as f32;
     // The crop in z is the sensor's (|z| < crop around the sensor height).
     density_image(points.filter(|q| q[2] >= cfg.ground_clearance).map(|q| [q[0], q[1], q[2] - h]), cfg)
 }

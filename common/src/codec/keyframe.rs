@@ -9,6 +9,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::quantise::QuantisedLatent;
+use crate::geom::GroundFrame;
 
 /// Version of the wire format written by this build.
 pub const WIRE_VERSION: u8 = 2;
@@ -30,12 +31,8 @@ pub struct Keyframe {
     pub stamp_ns: u64,
     /// Optional odometry pose: translation (m) then unit quaternion (x, y, z, w).
     pub odometry: Option<[f32; 7]>,
-    /// Roll of the canonicalisation (radians).
-    pub roll: f32,
-    /// Pitch of the canonicalisation (radians).
-    pub pitch: f32,
-    /// Sensor height above the ground plane (metres).
-    pub ground_height: f32,
+    /// The scan's ground frame (roll, pitch, sensor height), carried as f32.
+    pub ground: GroundFrame,
     /// The quantised latent.
     pub latent: QuantisedLatent,
 }
@@ -228,7 +225,7 @@ impl Keyframe {
     /// A keyframe of `latent` for agent 0, number 0, level (roll and pitch 0), ground height
     /// 0, no time stamp and no odometry: set the fields that matter after.
     pub fn of_latent(latent: QuantisedLatent) -> Self {
-        Self { agent: 0, seq: 0, stamp_ns: 0, odometry: None, roll: 0.0, pitch: 0.0, ground_height: 0.0, latent }
+        Self { agent: 0, seq: 0, stamp_ns: 0, odometry: None, ground: GroundFrame::default(), latent }
     }
 
     /// Encode to wire bytes (the smaller of the unfiltered and row-delta payloads).
@@ -249,9 +246,9 @@ impl Keyframe {
             seq: self.seq,
             stamp_ns: self.stamp_ns,
             odometry: self.odometry,
-            roll: self.roll,
-            pitch: self.pitch,
-            ground_height: self.ground_height,
+            roll: self.ground.roll as f32,
+            pitch: self.ground.pitch as f32,
+            ground_height: self.ground.height as f32,
             shape: self.latent.shape,
             ranges: self.latent.ranges.clone(),
             bits: self.latent.bits,
@@ -301,9 +298,7 @@ impl Keyframe {
             seq: body.seq,
             stamp_ns: body.stamp_ns,
             odometry: body.odometry,
-            roll: body.roll,
-            pitch: body.pitch,
-            ground_height: body.ground_height,
+            ground: GroundFrame { roll: body.roll as f64, pitch: body.pitch as f64, height: body.ground_height as f64 },
             latent: QuantisedLatent { shape: body.shape, ranges: body.ranges, bits: body.bits, codes },
         })
     }
@@ -321,9 +316,7 @@ mod tests {
             seq: 42,
             stamp_ns: 1_000_000_007,
             odometry: Some([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0]),
-            roll: 0.1,
-            pitch: -0.2,
-            ground_height: 4.5,
+            ground: GroundFrame { roll: 0.125, pitch: -0.25, height: 4.5 },
             latent: QuantisedLatent::quantise(&latent, [4, 8, 8]),
         }
     }

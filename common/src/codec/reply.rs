@@ -109,7 +109,8 @@ mod tests {
     #[test]
     fn bad_replies_are_rejected() {
         let latent = crate::codec::QuantisedLatent::quantise(&[0.0; 4], [1, 2, 2]);
-        let kf = crate::codec::Keyframe { ground_height: 1.0, ..crate::codec::Keyframe::of_latent(latent) };
+        let ground = crate::geom::GroundFrame { height: 1.0, ..Default::default() };
+        let kf = crate::codec::Keyframe { ground, ..crate::codec::Keyframe::of_latent(latent) };
         assert_eq!(LoopReply::decode(&kf.encode()), Err(CodecError::BadMagic));
         let mut bytes = sample().encode();
         bytes[10] ^= 1;

@@ -82,8 +82,8 @@ pub fn evaluate_canon(
                 frame: i,
                 roll_true_deg: roll.to_degrees(),
                 pitch_true_deg: pitch.to_degrees(),
-                roll_err_deg: deg(c.roll, roll),
-                pitch_err_deg: deg(c.pitch, pitch),
+                roll_err_deg: deg(c.ground.roll, roll),
+                pitch_err_deg: deg(c.ground.pitch, pitch),
                 coarse_roll_err_deg: deg(c.coarse_roll, roll),
                 coarse_pitch_err_deg: deg(c.coarse_pitch, pitch),
             })

@@ -19,7 +19,7 @@ use crate::eval::pr::{Count, PrCurve, Scored, write_pr_svg};
 pub const REPORT_CURVE_POINTS: usize = 1000;
 
 /// LCDNet's query/database split and loop radius.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct LoopProtocol {
     /// First query frame (LCDNet: `range(100, last)`).
     pub min_query: usize,
@@ -181,7 +181,7 @@ pub struct TopOneCurves {
 /// within `gate_radius` of its TRUE position, so most wrong places are removed before the
 /// method is asked anything. Its AP is optimistic and not comparable with LCDNet's protocols;
 /// report it only next to them, under this name.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct GatedProtocol {
     /// First query (`range(dont_consider_past + 1, ...)` = 52).
     pub first_query: usize,

@@ -9,4 +9,5 @@ pub mod loops;
 pub mod place;
 pub mod pr;
 pub mod provenance;
+pub mod sequence;
 pub mod stats;

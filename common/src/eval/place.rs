@@ -18,7 +18,7 @@ use crate::index::{KEY_DIM, KeyIndex, ring_key};
 use crate::model::{FinderNet, latent_tensor};
 
 /// Settings shared by every method.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct PlaceEvalConfig {
     /// Top-1 protocols.
     pub protocol: LoopProtocol,

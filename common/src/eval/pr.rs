@@ -17,10 +17,11 @@
 //! - with no positive item at all (nothing that could be a TP or FN) the curve is empty and
 //!   its average precision is NaN: "no loops to find" is not a score of 0 or 1.
 
-use std::fmt::Write as _;
 use std::path::Path;
 
 use serde::Serialize;
+
+use crate::eval::chart::{Chart, Panel, Series};
 
 /// What one item counts as at a given threshold.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -190,85 +191,26 @@ pub fn average_precision(curve: &PrCurve) -> f64 {
     curve.average_precision()
 }
 
-const COLOURS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
-
-fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
 /// An SVG document plotting precision (y) against recall (x), both on `0..1`, with a grid,
 /// a legend and one coloured polyline per `(label, curve)`. Curves are drawn decimated to
 /// 2000 points; points with a non-finite coordinate are skipped.
 pub fn pr_svg(curves: &[(&str, &PrCurve)], title: &str) -> String {
-    const W: f64 = 640.0;
-    const H: f64 = 560.0;
-    const LEFT: f64 = 70.0;
-    const TOP: f64 = 50.0;
-    const SIZE: f64 = 460.0;
-    let px = |r: f64| LEFT + r.clamp(0.0, 1.0) * SIZE;
-    let py = |p: f64| TOP + (1.0 - p.clamp(0.0, 1.0)) * SIZE;
-    let mut s = String::new();
-    // Writing into a String cannot fail.
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="13">"#
-    );
-    let _ = writeln!(s, r#"<rect width="{W}" height="{H}" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="30" text-anchor="middle" font-size="16">{}</text>"#,
-        LEFT + SIZE / 2.0,
-        xml_escape(title)
-    );
-    for k in 0..=10 {
-        let v = k as f64 / 10.0;
-        let (x, y) = (px(v), py(v));
-        let _ = writeln!(
-            s,
-            "<line x1=\"{x:.1}\" y1=\"{TOP}\" x2=\"{x:.1}\" y2=\"{b}\" stroke=\"#ddd\"/>\n\
-             <line x1=\"{LEFT}\" y1=\"{y:.1}\" x2=\"{r}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\n\
-             <text x=\"{x:.1}\" y=\"{ty}\" text-anchor=\"middle\">{v:.1}</text>\n\
-             <text x=\"{tx}\" y=\"{yy:.1}\" text-anchor=\"end\">{v:.1}</text>",
-            b = TOP + SIZE,
-            r = LEFT + SIZE,
-            ty = TOP + SIZE + 18.0,
-            tx = LEFT - 6.0,
-            yy = y + 4.0,
-        );
-    }
-    let _ = writeln!(
-        s,
-        "<rect x=\"{LEFT}\" y=\"{TOP}\" width=\"{SIZE}\" height=\"{SIZE}\" fill=\"none\" stroke=\"black\"/>\n\
-         <text x=\"{cx}\" y=\"{by}\" text-anchor=\"middle\">Recall</text>\n\
-         <text x=\"20\" y=\"{cy}\" text-anchor=\"middle\" transform=\"rotate(-90 20 {cy})\">Precision</text>",
-        cx = LEFT + SIZE / 2.0,
-        by = TOP + SIZE + 40.0,
-        cy = TOP + SIZE / 2.0,
-    );
-    for (k, (label, curve)) in curves.iter().enumerate() {
-        let colour = COLOURS[k % COLOURS.len()];
-        let pts: Vec<String> = curve
-            .decimated(2000)
-            .points
-            .iter()
-            .filter(|p| p.recall.is_finite() && p.precision.is_finite())
-            .map(|p| format!("{:.2},{:.2}", px(p.recall), py(p.precision)))
-            .collect();
-        let _ = writeln!(s, r#"<polyline fill="none" stroke="{colour}" stroke-width="2" points="{}"/>"#, pts.join(" "));
-        let ly = TOP + SIZE - 20.0 - 20.0 * (curves.len() - 1 - k) as f64;
-        let _ = writeln!(
-            s,
-            "<line x1=\"{x1}\" y1=\"{ly}\" x2=\"{x2}\" y2=\"{ly}\" stroke=\"{colour}\" stroke-width=\"3\"/>\n\
-             <text x=\"{tx}\" y=\"{t}\">{}</text>",
-            xml_escape(label),
-            x1 = LEFT + 12.0,
-            x2 = LEFT + 36.0,
-            tx = LEFT + 42.0,
-            t = ly + 4.0,
-        );
-    }
-    s.push_str("</svg>\n");
-    s
+    let series = curves
+        .iter()
+        .map(|(label, c)| {
+            Series::new(*label, c.decimated(2000).points.iter().map(|p| (p.recall, p.precision)).collect())
+        })
+        .collect();
+    let panel = Panel {
+        title: title.into(),
+        x_label: "Recall".into(),
+        y_label: "Precision".into(),
+        x_range: Some((0.0, 1.0)),
+        y_range: Some((0.0, 1.0)),
+        series,
+        ..Panel::default()
+    };
+    Chart::new(600.0, 560.0, vec![panel]).svg()
 }
 
 /// Write [`pr_svg`] to `path`.

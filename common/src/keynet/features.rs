@@ -9,6 +9,7 @@ use crate::register::matching::mutual_matches;
 
 /// Extraction and matching settings of the learned keypoints.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct LearnedConfig {
     /// Keep heatmap peaks above this probability.
     pub min_score: f32,

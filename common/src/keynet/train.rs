@@ -115,6 +115,37 @@ pub struct KeyTrainRecord {
     pub seconds: f64,
 }
 
+impl KeyTrainRecord {
+    /// Names of the [`KeyTrainRecord::values`], the columns of `keynet_metrics.csv`.
+    pub const COLUMNS: [&str; 9] = [
+        "step",
+        "loss",
+        "detector",
+        "descriptor",
+        "val_keypoints",
+        "val_matches",
+        "val_correct",
+        "val_precision",
+        "seconds",
+    ];
+
+    /// The record as one row of numbers, in the order of [`KeyTrainRecord::COLUMNS`].
+    pub fn values(&self) -> [f64; 9] {
+        let v = &self.val;
+        [
+            self.step as f64,
+            self.loss,
+            self.detector,
+            self.descriptor,
+            v.keypoints,
+            v.matches,
+            v.correct,
+            v.precision,
+            self.seconds,
+        ]
+    }
+}
+
 /// A DEM and a warped, noisy copy: `b = warp(a)`.
 #[derive(Clone, Debug)]
 pub struct WarpedPair {
@@ -450,21 +481,12 @@ fn write_metrics(out: &Path, history: &[KeyTrainRecord]) -> Result<(), TrainErro
     let io = |p: &Path, e: std::io::Error| TrainError::Io { path: p.display().to_string(), message: e.to_string() };
     std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
     let path = out.join("keynet_metrics.csv");
-    let mut csv =
-        String::from("step,loss,detector,descriptor,val_keypoints,val_matches,val_correct,val_precision,seconds\n");
+    let mut csv = KeyTrainRecord::COLUMNS.join(",") + "\n";
     for r in history {
-        csv += &format!(
-            "{},{:.5},{:.5},{:.5},{:.1},{:.1},{:.1},{:.4},{:.0}\n",
-            r.step,
-            r.loss,
-            r.detector,
-            r.descriptor,
-            r.val.keypoints,
-            r.val.matches,
-            r.val.correct,
-            r.val.precision,
-            r.seconds
-        );
+        // Counts as integers, losses and rates to five decimals.
+        let cell = |v: &f64| if v.fract() == 0.0 { format!("{v:.0}") } else { format!("{v:.5}") };
+        let row: Vec<String> = r.values().iter().map(cell).collect();
+        csv += &(row.join(",") + "\n");
     }
     std::fs::write(&path, csv).map_err(|e| io(&path, e))
 }

@@ -8,7 +8,8 @@ use super::triplets::Triplet;
 use super::{FinderNet, ModelConfig, weights};
 use crate::canon::canonicalise;
 use crate::dem::{Dem, DemConfig};
-use crate::demcache::{DemSet, FrameCanon};
+use crate::demcache::DemSet;
+use crate::geom::GroundFrame;
 
 /// A freshly initialised model, the same for the same seed whatever other tests run.
 fn seeded_model(cfg: ModelConfig, device: &Device, seed: u64) -> FinderNet {
@@ -161,7 +162,7 @@ fn tiny_training_run_lowers_the_loss() {
     let dems = real_dems(cfg.dem);
     let set = DemSet {
         config: cfg.dem,
-        canon: vec![FrameCanon { ok: true, roll: 0.0, pitch: 0.0, ground_height: 1.7 }; 4],
+        ground: vec![Some(GroundFrame { roll: 0.0, pitch: 0.0, height: 1.7 }.f32_rounded()); 4],
         heights: dems.concat(),
     };
     let t = |a, p, n| Triplet { seq: 0, anchor: a, positive: p, negative: n, yaw: 0.0 };

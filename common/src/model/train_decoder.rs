@@ -126,7 +126,7 @@ pub fn train_decoder(
     let (mut train, mut val) = (Vec::new(), Vec::new());
     for (s, set) in sets.iter().enumerate() {
         let split = set.len() * 9 / 10;
-        for i in (0..set.len()).step_by(cfg.frame_step.max(1)).filter(|&i| set.canon[i].ok) {
+        for i in (0..set.len()).step_by(cfg.frame_step.max(1)).filter(|&i| set.ground[i].is_some()) {
             if i < split { train.push((s, i)) } else { val.push((s, i)) }
         }
     }

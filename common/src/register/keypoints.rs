@@ -14,6 +14,7 @@ use super::matching::mutual_matches;
 
 /// Detector and descriptor settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct KeypointConfig {
     /// Gaussian smoothing of the DEM before anything else (cells).
     pub smooth_sigma: f32,

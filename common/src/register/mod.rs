@@ -37,6 +37,7 @@ use se3::{GroundFrame, lift};
 
 /// All registration settings.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RegisterConfig {
     /// Classical detector, descriptor and matching.
     pub keypoints: KeypointConfig,
@@ -50,19 +51,12 @@ pub struct RegisterConfig {
     pub min_inliers: usize,
     /// Yaw hypotheses tried from the DYT (its estimate, then the other peaks of its shift
     /// probabilities); the one with the most inliers wins.
-    #[serde(default = "one")]
     pub yaw_hypotheses: usize,
     /// Also try the DYT estimate turned by +-k times `yaw_fan_deg`, k = 1..=this (the DYT
     /// errs by more than the RANSAC yaw gate when the two scans are metres apart).
-    #[serde(default)]
     pub yaw_fan_steps: usize,
     /// Spacing of those extra hypotheses (degrees).
-    #[serde(default)]
     pub yaw_fan_deg: f32,
-}
-
-fn one() -> usize {
-    1
 }
 
 impl Default for RegisterConfig {
@@ -219,7 +213,7 @@ impl PreparedDem {
 
     /// As [`PreparedDem::prepare`], with learned features for the first `learned` DEMs only
     /// (a candidate's are computed per pair, on the DEM turned by the yaw).
-    fn prepare_first(
+    pub(crate) fn prepare_first(
         dems: Vec<Grid>,
         cfg: &RegisterConfig,
         keypoints: Keypoints,
@@ -312,7 +306,8 @@ fn matched_points(matches: &[(usize, usize)], a: &[[f32; 2]], b: &[[f32; 2]]) ->
     matches.iter().map(|&(i, j)| (a[i], b[j])).unzip()
 }
 
-/// RANSAC given the yaw on matched points, then the dense refinement.
+/// RANSAC given the yaw on matched points, checked against the required inliers, then the
+/// dense refinement; the motion in metres.
 #[allow(clippy::too_many_arguments)]
 fn planar_motion(
     a: &PreparedDem,
@@ -325,24 +320,9 @@ fn planar_motion(
     keypoints: [usize; 2],
     method: KeypointMethod,
 ) -> Result<PlanarMatch, RegisterError> {
-    let found = ransac_given_yaw(pa, pb, yaw, &cfg.se2, cfg.min_inliers);
-    refined_match(a, b, found, pa.len(), resolution, cfg, keypoints, method)
-}
-
-/// A RANSAC result checked against the required inliers, refined densely, in metres.
-#[allow(clippy::too_many_arguments)]
-fn refined_match(
-    a: &PreparedDem,
-    b: &PreparedDem,
-    found: Option<(Se2, Vec<usize>)>,
-    matches: usize,
-    resolution: f32,
-    cfg: &RegisterConfig,
-    keypoints: [usize; 2],
-    method: KeypointMethod,
-) -> Result<PlanarMatch, RegisterError> {
+    let matches = pa.len();
     let no_consensus = |inliers| RegisterError::NoConsensus { inliers, matches, required: cfg.min_inliers };
-    let (motion, inliers) = found.ok_or_else(|| no_consensus(0))?;
+    let (motion, inliers) = ransac_given_yaw(pa, pb, yaw, &cfg.se2, cfg.min_inliers).ok_or_else(|| no_consensus(0))?;
     if inliers.len() < cfg.min_inliers {
         return Err(no_consensus(inliers.len()));
     }
@@ -382,21 +362,6 @@ pub fn register_hypotheses(
     best.ok_or_else(|| {
         first_error.unwrap_or(RegisterError::NoConsensus { inliers: 0, matches: 0, required: cfg.min_inliers })
     })
-}
-
-/// Planar motion between two DEMs (heights in metres, `cells x cells`, `resolution` metres
-/// per cell), seeded by `yaw`: the rotation that turns DEM b onto DEM a.
-pub fn register_dems(
-    a: &Grid,
-    b: &Grid,
-    yaw: f32,
-    resolution: f32,
-    cfg: &RegisterConfig,
-    keypoints: Keypoints,
-    device: &Device,
-) -> Result<PlanarMatch, RegisterError> {
-    let p = PreparedDem::prepare_first(vec![a.clone(), b.clone()], cfg, keypoints, 0, device);
-    register_prepared_dems(&p[0], &p[1], yaw, resolution, cfg, keypoints, device)
 }
 
 /// A keyframe made ready for registration, as a broker keeps it: its dequantised latent,
@@ -455,7 +420,7 @@ fn prepare_first_keyframes(
         .into_iter()
         .zip(dems)
         .zip(keyframes)
-        .map(|((latent, dem), k)| PreparedKeyframe { latent, dem, ground: ground_frame(k) })
+        .map(|((latent, dem), k)| PreparedKeyframe { latent, dem, ground: k.ground })
         .collect())
 }
 
@@ -493,10 +458,6 @@ pub fn decode_dems(model: &FinderNet, latents: &[&[f32]], device: &Device) -> Ve
     let out = model.decode(latent_tensor(&model.config, latents, device)).mul_scalar(model.config.height_scale);
     let v = out.into_data().try_into_vec::<f32>().expect("f32 DEM");
     v.chunks_exact(n * n).map(|c| Grid { n, data: c.iter().map(|h| h.max(0.0)).collect() }).collect()
-}
-
-fn ground_frame(k: &Keyframe) -> GroundFrame {
-    GroundFrame { roll: k.roll as f64, pitch: k.pitch as f64, height: k.ground_height as f64 }
 }
 
 fn ms(since: Instant) -> f64 {

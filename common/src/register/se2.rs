@@ -22,6 +22,7 @@ impl Se2 {
 
 /// RANSAC and refinement settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct Se2Config {
     /// Inlier distance (cells).
     pub inlier_cells: f32,

@@ -10,26 +10,7 @@
 
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use crate::geom::level_rotation;
-
-/// Where a scan's canonical frame sits relative to its sensor.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct GroundFrame {
-    /// Roll of the levelling (radians).
-    pub roll: f64,
-    /// Pitch of the levelling (radians).
-    pub pitch: f64,
-    /// Sensor height above the ground plane (metres).
-    pub height: f64,
-}
-
-impl GroundFrame {
-    /// `G`: sensor frame to canonical frame with the ground at `z = 0`.
-    pub fn sensor_to_ground(&self) -> Isometry3<f64> {
-        let r = level_rotation(self.roll, self.pitch);
-        Isometry3::from_parts(Translation3::new(0.0, 0.0, self.height), UnitQuaternion::from_rotation_matrix(&r))
-    }
-}
+pub use crate::geom::GroundFrame;
 
 /// `T_ab`, mapping points of scan b into scan a, from the planar motion between their
 /// canonical frames (`yaw` radians, `t` metres).
@@ -55,6 +36,7 @@ pub fn errors(estimate: &Isometry3<f64>, truth: &Isometry3<f64>) -> (f64, f64, f
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geom::level_rotation;
     use proptest::prelude::*;
 
     /// A sensor pose in a world whose ground is the plane z = 0.

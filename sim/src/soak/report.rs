@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use anyhow::{Context, Result};
+use findernet::eval::chart::{Chart, Panel, Series};
 use findernet_agent::journal::JournalState;
 use serde::Serialize;
 
@@ -212,16 +213,10 @@ pub fn text(r: &SoakReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "soak: {} agents, {:.0} s", r.agents, r.duration_s);
     let _ = writeln!(s, "  {} ({:.2} stored/s)", r.accounting.text(), r.throughput_kf_per_s);
-    let _ = writeln!(
-        s,
-        "  latency scan to acknowledgement: p50 {:.1} ms, p99 {:.1} ms; p99 first {:.0} s {:.1} ms, last {:.0} s {:.1} ms",
-        r.latency_p50_ms,
-        r.latency_p99_ms,
-        r.latency_window_s,
-        r.latency_p99_first_ms,
-        r.latency_window_s,
-        r.latency_p99_last_ms
-    );
+    let (p50, p99, window) = (r.latency_p50_ms, r.latency_p99_ms, r.latency_window_s);
+    let (first, last) = (r.latency_p99_first_ms, r.latency_p99_last_ms);
+    let _ = writeln!(s, "  latency scan to acknowledgement: p50 {p50:.1} ms, p99 {p99:.1} ms;");
+    let _ = writeln!(s, "  p99 in the first {window:.0} s {first:.1} ms, in the last {window:.0} s {last:.1} ms");
     let _ = writeln!(
         s,
         "  broker memory: {:.1} MiB after warm-up, {:.1} MiB at the end ({:+.1} %)",
@@ -239,75 +234,49 @@ pub fn text(r: &SoakReport) -> String {
     s
 }
 
-/// Latency per minute and every process's memory over time, as an SVG page.
+/// Latency per minute and every process's memory over time, as an SVG page of two panels;
+/// kills are marked under the time axis (the broker's black, agents' grey).
 pub fn svg(r: &SoakReport, rec: &RunRecord) -> String {
-    let (w, h, pad) = (900.0, 260.0, 50.0);
-    let t_max = r.duration_s.max(1.0) * 1.05;
-    let x = |t: f64| pad + (w - 2.0 * pad) * t / t_max;
-    let mut s = format!(
-        "<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{}' font-family='sans-serif' font-size='12'>\n",
-        2.0 * h + 20.0
-    );
-    // Latency panel.
-    let l_max = r.latency_by_minute.iter().map(|m| m.p99_ms).fold(1.0, f64::max) * 1.1;
-    let y = |v: f64| h - pad + -(h - 2.0 * pad) * v / l_max;
-    let _ = writeln!(
-        s,
-        "<text x='{pad}' y='20'>scan-to-acknowledgement latency per minute (ms): p50 blue, p99 red; kills as ticks</text>"
-    );
-    for (field, colour) in [(0, "steelblue"), (1, "crimson")] {
-        let pts: Vec<String> = r
-            .latency_by_minute
-            .iter()
-            .filter(|m| m.count > 0)
-            .map(|m| {
-                format!(
-                    "{:.1},{:.1}",
-                    x(m.minute as f64 * 60.0 + 30.0),
-                    y(if field == 0 { m.p50_ms } else { m.p99_ms })
-                )
-            })
-            .collect();
-        let _ = writeln!(s, "<polyline fill='none' stroke='{colour}' stroke-width='2' points='{}'/>", pts.join(" "));
-    }
-    let _ =
-        writeln!(s, "<text x='5' y='{:.0}'>{:.0}</text><text x='5' y='{:.0}'>0</text>", y(l_max) + 4.0, l_max, y(0.0));
-    for k in &rec.kills {
-        let c = if k.process == "broker" { "black" } else { "grey" };
-        let _ = writeln!(
-            s,
-            "<line x1='{0:.1}' x2='{0:.1}' y1='{1:.0}' y2='{2:.0}' stroke='{c}'/>",
-            x(k.at_s),
-            h - pad,
-            h - pad + 8.0
-        );
-    }
-    // Memory panel.
-    let m_max = rec.memory.values().flatten().map(|p| p.1).fold(1.0, f64::max) * 1.1;
-    let y2 = |v: f64| 2.0 * h - pad - (h - 2.0 * pad) * v / m_max;
-    let _ = writeln!(s, "<text x='{pad}' y='{}'>resident memory (MiB): broker black, agents grey</text>", h + 20.0);
-    for (name, series) in &rec.memory {
-        let colour = if name == "broker" { "black" } else { "#aaa" };
+    let minutes = r.latency_by_minute.iter().filter(|m| m.count > 0);
+    let at = |m: &MinuteLatency| m.minute as f64 * 60.0 + 30.0;
+    let p50 = minutes.clone().map(|m| (at(m), m.p50_ms)).collect();
+    let p99 = minutes.map(|m| (at(m), m.p99_ms)).collect();
+    let marks = rec
+        .kills
+        .iter()
+        .map(|k| (k.at_s, if k.process == "broker" { "black" } else { "grey" }.to_owned()))
+        .collect::<Vec<_>>();
+    let time = Some((0.0, r.duration_s.max(1.0)));
+    let latency = Panel {
+        title: "scan-to-acknowledgement latency per minute".into(),
+        x_label: "time (s); kills marked below the axis".into(),
+        y_label: "latency (ms)".into(),
+        x_range: time,
+        series: vec![Series::new("p50", p50), Series::new("p99", p99)],
+        marks: marks.clone(),
+        ..Panel::default()
+    };
+    let mut agents_named = false;
+    let memory = rec.memory.iter().map(|(name, series)| {
         let step = (series.len() / 300).max(1);
-        let pts: Vec<String> = series.iter().step_by(step).map(|p| format!("{:.1},{:.1}", x(p.0), y2(p.1))).collect();
-        let _ = writeln!(s, "<polyline fill='none' stroke='{colour}' points='{}'/>", pts.join(" "));
-    }
-    let _ = writeln!(
-        s,
-        "<text x='5' y='{:.0}'>{:.0}</text><text x='5' y='{:.0}'>0</text>",
-        y2(m_max) + 4.0,
-        m_max,
-        y2(0.0)
-    );
-    let _ = writeln!(
-        s,
-        "<text x='{:.0}' y='{:.0}'>{:.0} s</text>",
-        x(r.duration_s) - 20.0,
-        2.0 * h - pad + 16.0,
-        r.duration_s
-    );
-    s.push_str("</svg>\n");
-    s
+        let points = series.iter().step_by(step).copied().collect();
+        if name == "broker" {
+            return Series::new("broker", points).coloured("black");
+        }
+        // One legend entry for all the agents.
+        let label = if std::mem::replace(&mut agents_named, true) { "" } else { "agents" };
+        Series::new(label, points).coloured("#aaa")
+    });
+    let memory = Panel {
+        title: "resident memory of every process (agents grey)".into(),
+        x_label: "time (s)".into(),
+        y_label: "MiB".into(),
+        x_range: time,
+        series: memory.collect(),
+        marks,
+        ..Panel::default()
+    };
+    Chart::new(900.0, 300.0, vec![latency, memory]).svg()
 }
 
 #[cfg(test)]

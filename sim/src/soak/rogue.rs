@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use findernet::codec::{Keyframe, MAX_MESSAGE_BYTES, QuantisedLatent, WIRE_VERSION};
+use findernet::geom::GroundFrame;
 use findernet_link::ipc::{IpcAgent, IpcSettings};
 use findernet_link::{AgentLink, LinkError};
 use rand::{Rng, SeedableRng};
@@ -44,9 +45,7 @@ fn keyframe(rng: &mut ChaCha8Rng, seq: u64, shape: [u16; 3]) -> Keyframe {
         seq,
         stamp_ns: 0,
         odometry: None,
-        roll: 0.0,
-        pitch: 0.0,
-        ground_height: 1.5,
+        ground: GroundFrame { height: 1.5, ..GroundFrame::default() },
         latent: QuantisedLatent::quantise(&latent, shape),
     }
 }
@@ -85,7 +84,10 @@ pub fn damaged(kind: usize, rng: &mut ChaCha8Rng, seq: u64, shape: [u16; 3]) -> 
             b.extend((0..MAX_MESSAGE_BYTES + 1000).map(|_| rng.random::<u8>()));
             b
         }
-        "non_finite" => Keyframe { roll: f32::NAN, ..keyframe(rng, seq, shape) }.encode(),
+        "non_finite" => {
+            let k = keyframe(rng, seq, shape);
+            Keyframe { ground: GroundFrame { roll: f64::NAN, ..k.ground }, ..k }.encode()
+        }
         _ => keyframe(rng, seq, [shape[0], shape[1] / 2, shape[2] / 2]).encode(),
     }
 }

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use findernet::cloud::read_kitti_poses;
+use findernet::eval::chart::{Chart, Panel, Segment, Series};
 use findernet::eval::closure::{SUCCESS_RE_DEG, SUCCESS_TE_M};
 use findernet::register::se3::errors;
 use findernet_agent::journal::JournalState;
@@ -406,68 +407,46 @@ pub fn text(r: &SwarmReport) -> String {
     s
 }
 
-/// An SVG of the trajectories (keyframe positions) and the loops found (green: correct,
-/// red: wrong).
+/// Trajectory colours: none is the green or red of a loop edge.
+const TRACK_COLOURS: [&str; 8] =
+    ["#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#17becf", "#7f7f7f", "#bcbd22", "#e377c2"];
+
+/// An SVG map of the trajectories (keyframe positions) and the loops found (green: within
+/// the positive radius, red: wrong), one metre as long on both axes.
 pub fn svg(files: &RunFiles, r: &SwarmReport) -> Result<String> {
     let agents = files.read_agents()?;
     let mut tracks = Vec::new();
     for a in &agents {
         let poses = read_kitti_poses(&files.datasets[a.agent as usize].join("poses.txt"))?.poses;
         tracks.push(
-            a.keyframe_frames.iter().map(|&f| [poses[f].translation.x, poses[f].translation.y]).collect::<Vec<_>>(),
+            a.keyframe_frames.iter().map(|&f| (poses[f].translation.x, poses[f].translation.y)).collect::<Vec<_>>(),
         );
-    }
-    let all: Vec<[f64; 2]> = tracks.iter().flatten().copied().collect();
-    let (minx, maxx) = all.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[0]), b.max(p[0])));
-    let (miny, maxy) = all.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[1]), b.max(p[1])));
-    let (w, h, m) = (800.0, 800.0, 40.0);
-    let scale = ((w - 2.0 * m) / (maxx - minx).max(1.0)).min((h - 2.0 * m) / (maxy - miny).max(1.0));
-    let xy = |p: [f64; 2]| (m + (p[0] - minx) * scale, h - m - (p[1] - miny) * scale);
-    let colours = ["#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#17becf", "#7f7f7f", "#bcbd22", "#e377c2"];
-    let mut s = format!(
-        "<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{h}' font-family='sans-serif' font-size='13'>\n<rect width='100%' height='100%' fill='white'/>\n"
-    );
-    for (k, t) in tracks.iter().enumerate() {
-        let pts: Vec<String> = t
-            .iter()
-            .map(|&p| {
-                let (x, y) = xy(p);
-                format!("{x:.1},{y:.1}")
-            })
-            .collect();
-        let _ = writeln!(
-            s,
-            "<polyline fill='none' stroke='{}' stroke-width='2' points='{}'/>",
-            colours[k % colours.len()],
-            pts.join(" ")
-        );
-        let _ =
-            writeln!(s, "<text x='{}' y='{}' fill='{}'>agent {k}</text>", 10, 20 + 16 * k, colours[k % colours.len()]);
     }
     let mut seen = HashSet::new();
+    let mut segments = Vec::new();
     for x in agents.iter().flat_map(|a| &a.replies).filter(|x| seen.insert((x.query, x.matched))) {
-        let at = |(a, q): (u32, u64)| -> Option<[f64; 2]> { tracks.get(a as usize)?.get(q as usize).copied() };
+        let at = |(a, q): (u32, u64)| tracks.get(a as usize)?.get(q as usize).copied();
         let (Some(p), Some(q)) = (at(x.query), at(x.matched)) else { continue };
-        let good = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() <= r.positive_radius_m;
-        let ((x1, y1), (x2, y2)) = (xy(p), xy(q));
-        let _ = writeln!(
-            s,
-            "<line x1='{x1:.1}' y1='{y1:.1}' x2='{x2:.1}' y2='{y2:.1}' stroke='{}' stroke-width='3' opacity='0.7'/><circle cx='{x1:.1}' cy='{y1:.1}' r='4' fill='{}'/>",
-            if good { "#2ca02c" } else { "#d62728" },
-            if good { "#2ca02c" } else { "#d62728" }
-        );
+        let good = (p.0 - q.0).hypot(p.1 - q.1) <= r.positive_radius_m;
+        segments.push(Segment { from: p, to: q, colour: if good { "#2ca02c" } else { "#d62728" }.into() });
     }
-    let _ = writeln!(
-        s,
-        "<text x='10' y='{}'>{} loops (green: within {} m, red: wrong), precision {:.3}, recall {:.3}, ratio {:.0}x</text>\n</svg>",
-        h - 10.0,
-        r.loops_found,
-        r.positive_radius_m,
-        r.loop_precision,
-        r.loop_recall,
-        r.ratio
-    );
-    Ok(s)
+    let panel = Panel {
+        title: format!(
+            "{} loops (green: within {} m, red: wrong), precision {:.3}, recall {:.3}, ratio {:.0}x",
+            r.loops_found, r.positive_radius_m, r.loop_precision, r.loop_recall, r.ratio
+        ),
+        x_label: "x (m)".into(),
+        y_label: "y (m)".into(),
+        equal_aspect: true,
+        series: tracks
+            .into_iter()
+            .enumerate()
+            .map(|(k, t)| Series::new(format!("agent {k}"), t).coloured(TRACK_COLOURS[k % TRACK_COLOURS.len()]))
+            .collect(),
+        segments,
+        ..Panel::default()
+    };
+    Ok(Chart::new(800.0, 800.0, vec![panel]).svg())
 }
 
 #[cfg(test)]

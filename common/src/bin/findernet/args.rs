@@ -9,7 +9,7 @@ use findernet::model::ModelConfig;
 use findernet::model::train::TrainConfig;
 use findernet::model::train_decoder::DecoderTrainConfig;
 
-use crate::{KeypointArgs, bev_cmd, eval_cmd, keynet_cmd, model_cmds, register_cmd};
+use crate::{KeypointArgs, bev_cmd, keynet_cmd, model_cmds, register_cmd};
 
 /// Train the model on LUF-like training sequences (1-3; never the test sequence).
 #[derive(clap::Args)]
@@ -271,11 +271,28 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         keynet,
         json,
     } = args;
-    let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
-    let keynet = findernet::keynet::load_or_embedded(keynet.as_deref(), &burn::prelude::Device::flex())?;
-    let cfg = findernet::eval::place::PlaceEvalConfig { k, pairs_query_step, ..Default::default() };
-    let tasks = eval_cmd::EvalTasks { place: !no_place, closure: !no_closure, closure_step, bits, only_ours };
-    eval_cmd::run_eval(&seq, &model, &keynet, out.as_deref(), json, cfg, tasks)
+    let device = burn::prelude::Device::flex();
+    let model = findernet::model::weights::load_or_embedded(model.as_deref(), &device)?;
+    let keynet = findernet::keynet::load_or_embedded(keynet.as_deref(), &device)?;
+    let place = findernet::eval::place::PlaceEvalConfig { k, pairs_query_step, ..Default::default() };
+    let config = findernet::eval::sequence::SequenceEvalConfig {
+        place,
+        run_place: !no_place,
+        run_closure: !no_closure,
+        closure_step,
+        bits,
+        only_ours,
+    };
+    let eval = findernet::eval::sequence::run(&seq, &model, &keynet, &config)?;
+    if let Some(out) = &out {
+        eval.write(out)?;
+    }
+    if json {
+        println!("{}", serde_json::to_string(&eval.report)?);
+    } else {
+        println!("{}", eval.text());
+    }
+    Ok(())
 }
 
 /// `findernet train-decoder`.

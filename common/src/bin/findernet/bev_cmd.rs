@@ -12,7 +12,6 @@ use findernet::eval::bev::place::SearchConfig;
 use findernet::model::key::KeyConfig;
 use findernet::model::train_place::{PlaceFrames, PlaceTrainConfig, ValQuery, Validation, train_place};
 use findernet::model::{ModelConfig, RasterKind};
-use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 /// Where the BEV images and their poses are.
@@ -113,7 +112,7 @@ pub fn bev_model_config(latent_channels: usize, key: KeyConfig) -> ModelConfig {
 
 /// Read the DEM slots of the frames `ids` of a sequence (in parallel, with a progress bar).
 pub fn read_frames(seq: &BevSequence, cells: usize) -> Result<PlaceFrames> {
-    let bar = progress(seq.len() as u64, "reading BEV images");
+    let bar = findernet::progress::bar(seq.len() as u64, "reading BEV images", "images");
     let rasters: Vec<Vec<f32>> = (0..seq.len())
         .into_par_iter()
         .map(|i| {
@@ -129,15 +128,6 @@ pub fn read_frames(seq: &BevSequence, cells: usize) -> Result<PlaceFrames> {
         xy: seq.poses.iter().map(|p| [p.translation.x, p.translation.y]).collect(),
         yaw: seq.poses.iter().map(|p| p.rotation.euler_angles().2).collect(),
     })
-}
-
-fn progress(len: u64, what: &'static str) -> ProgressBar {
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}").expect("template"),
-    );
-    bar.set_message(what);
-    bar
 }
 
 /// The training frames and the validation of `args` (see `TrainBevArgs::holdout`).
@@ -181,7 +171,7 @@ pub fn run_train_bev(args: &TrainBevArgs) -> Result<()> {
         val.queries.len()
     );
     std::fs::create_dir_all(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
-    let bar = progress(cfg.steps as u64, "training");
+    let bar = findernet::progress::bar(cfg.steps as u64, "training", "steps");
     let started = std::time::Instant::now();
     let (_, history) = train_place(model_cfg, &frames, &train, &val, &cfg, &args.output, &mut |step, _, loss| {
         bar.set_position(step as u64);
@@ -307,7 +297,7 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
             .and_then(|p| p.file_name())
             .map_or("bev".into(), |n| n.to_string_lossy().into_owned())
     });
-    let bar = progress(seq.len() as u64 * (1 + cfg.rotated as u64), "preparing keyframes");
+    let bar = findernet::progress::bar(seq.len() as u64 * (1 + cfg.rotated as u64), "preparing keyframes", "images");
     let report = findernet::eval::bev::run(&seq, &name, &protocol, &model, &keynet, &cfg, &bar)?;
     bar.finish_and_clear();
     let json = serde_json::to_string_pretty(&report)?;

@@ -5,7 +5,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 use burn::prelude::Device;
-use indicatif::{ProgressBar, ProgressStyle};
 
 use findernet::codec::QuantisedLatent;
 use findernet::keynet::features::LearnedConfig;
@@ -16,7 +15,7 @@ use findernet::register::decode_dems;
 use findernet::register::grid::Grid;
 use findernet::register::keypoints::KeypointConfig;
 
-use crate::model_cmds::load_dems;
+use findernet::eval::sequence::load_dems;
 
 /// What `train-keypoints` needs besides the training settings.
 pub struct KeynetArgs {
@@ -71,17 +70,14 @@ pub fn run_train_keypoints(model: &FinderNet, args: &KeynetArgs, cfg: &KeyTrainC
         // The last tenth of every sequence is held out for the matching benchmark.
         let split = set.len() * 9 / 10;
         let pick = |lo: usize, hi: usize| -> Vec<&[f32]> {
-            (lo..hi).step_by(args.frame_step.max(1)).filter(|&i| set.canon[i].ok).map(|i| set.dem(i)).collect()
+            (lo..hi).step_by(args.frame_step.max(1)).filter(|&i| set.ground[i].is_some()).map(|i| set.dem(i)).collect()
         };
         train.extend(decoded(model, &pick(0, split), args.bits, &device));
         val.extend(decoded(model, &pick(split, set.len()), args.bits, &device));
         tracing::info!(sequence = %dir.display(), train = train.len(), val = val.len(), "DEMs decoded");
     }
     println!("{} training and {} held-out decoded DEMs ({} bits)", train.len(), val.len(), args.bits);
-    let bar = ProgressBar::new(cfg.steps as u64).with_style(
-        ProgressStyle::with_template("keypoints {msg} {bar:40} {pos}/{len} steps [{elapsed_precise} < {eta_precise}]")
-            .expect("valid template"),
-    );
+    let bar = findernet::progress::bar(cfg.steps as u64, "keypoints", "steps");
     let mut smoothed = f64::NAN;
     let kp = KeypointConfig::default();
     let (net, history) = train_keynet(&train, &val, args.net, cfg, &kp, &args.output, &mut |step, loss| {
@@ -90,23 +86,10 @@ pub fn run_train_keypoints(model: &FinderNet, args: &KeynetArgs, cfg: &KeyTrainC
         bar.set_position(step as u64);
     })?;
     bar.finish();
-    println!(
-        "{:>6} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9} {:>7}",
-        "step", "loss", "detect", "describe", "keypoints", "matches", "correct", "precision", "seconds"
-    );
+    let columns = findernet::keynet::train::KeyTrainRecord::COLUMNS;
+    println!("{}", columns.iter().map(|c| format!("{c:>13}")).collect::<String>());
     for r in &history {
-        println!(
-            "{:>6} {:>8.3} {:>8.3} {:>8.3} {:>9.1} {:>8.1} {:>8.1} {:>9.3} {:>7.0}",
-            r.step,
-            r.loss,
-            r.detector,
-            r.descriptor,
-            r.val.keypoints,
-            r.val.matches,
-            r.val.correct,
-            r.val.precision,
-            r.seconds
-        );
+        println!("{}", r.values().iter().map(|v| format!("{v:>13.3}")).collect::<String>());
     }
     let pairs = benchmark_pairs(&val, cfg.eval_pairs, cfg, cfg.seed + 1);
     let learned = LearnedConfig::default();

@@ -2,9 +2,7 @@
 
 mod args;
 mod bev_cmd;
-mod closure_cmd;
 mod encode_cmd;
-mod eval_cmd;
 mod keygen_cmd;
 mod keynet_cmd;
 mod model_cmds;

@@ -3,32 +3,14 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 
-use findernet::dataset::Sequence;
-use findernet::dem::DemConfig;
-use findernet::demcache::DemSet;
+use findernet::eval::sequence::load_dems;
 use findernet::model::ModelConfig;
 use findernet::model::train::{TrainConfig, TrainData, train};
 use findernet::model::train_decoder::{DecoderTrainConfig, train_decoder};
 use findernet::model::triplets::{Triplet, TripletConfig, mine};
-
-/// Open a sequence and load (or build and cache) its DEMs, with a progress bar.
-pub fn load_dems(dir: &Path, config: DemConfig) -> Result<(Sequence, DemSet)> {
-    let seq = Sequence::open(dir)?;
-    let bar = ProgressBar::new(seq.len() as u64).with_style(
-        ProgressStyle::with_template("DEMs of {msg} {bar:40} {pos}/{len} [{elapsed_precise}]").expect("valid template"),
-    );
-    bar.set_message(dir.display().to_string());
-    let set = DemSet::load_or_compute(&seq, config, &|| bar.inc(1))?;
-    bar.finish_and_clear();
-    let failed = set.canon.iter().filter(|c| !c.ok).count();
-    if failed > 0 {
-        tracing::warn!(sequence = %dir.display(), failed, "frames without a ground plane are left out");
-    }
-    Ok((seq, set))
-}
+use findernet::progress::bar;
 
 /// `findernet train`.
 pub fn run_train(seqs: &[PathBuf], out: &Path, model_cfg: ModelConfig, cfg: TrainConfig, resume: bool) -> Result<()> {
@@ -41,7 +23,7 @@ pub fn run_train(seqs: &[PathBuf], out: &Path, model_cfg: ModelConfig, cfg: Trai
     for (k, dir) in seqs.iter().enumerate() {
         let (seq, set) = load_dems(dir, model_cfg.dem)?;
         let poses = seq.poses.as_ref().with_context(|| format!("{}: training needs poses.txt", dir.display()))?;
-        let usable: Vec<bool> = set.canon.iter().map(|c| c.ok).collect();
+        let usable: Vec<bool> = set.ground.iter().map(Option::is_some).collect();
         // The last tenth of every sequence validates; triplets never mix the two parts.
         let split = seq.len() * 9 / 10;
         let all = mine(k, poses, &usable, &TripletConfig::default(), &mut rng);
@@ -58,10 +40,7 @@ pub fn run_train(seqs: &[PathBuf], out: &Path, model_cfg: ModelConfig, cfg: Trai
         tracing::warn!("no triplet inside the validation tails; validating on every tenth training triplet");
     }
     let steps = cfg.triplets_per_epoch.min(train_t.len()).max(1).div_ceil(cfg.batch) as u64;
-    let bar = ProgressBar::new(steps * cfg.epochs as u64).with_style(
-        ProgressStyle::with_template("epoch {msg} {bar:40} {pos}/{len} steps [{elapsed_precise} < {eta_precise}]")
-            .expect("valid template"),
-    );
+    let bar = bar(steps * cfg.epochs as u64, "epoch", "steps");
     let mut smoothed = f64::NAN;
     let data = TrainData { sets: &sets, train: &train_t, val: &val_t };
     let (_, history) = train(model_cfg, &data, &cfg, out, resume, &mut |epoch, step, _, loss| {
@@ -109,12 +88,7 @@ pub fn run_train_decoder(
     }
     let frames: usize = sets.iter().map(|s| s.len().div_ceil(cfg.frame_step.max(1))).sum();
     let steps = (frames * 9 / 10).div_ceil(cfg.batch).max(1) as u64;
-    let bar = ProgressBar::new(steps * cfg.epochs as u64).with_style(
-        ProgressStyle::with_template(
-            "decoder epoch {msg} {bar:40} {pos}/{len} steps [{elapsed_precise} < {eta_precise}]",
-        )
-        .expect("valid template"),
-    );
+    let bar = bar(steps * cfg.epochs as u64, "decoder epoch", "steps");
     let mut smoothed = f64::NAN;
     let (_, history) = train_decoder(model, &sets, cfg, out, &mut |epoch, step, steps, loss| {
         smoothed = if smoothed.is_nan() { loss } else { 0.95 * smoothed + 0.05 * loss };

@@ -3,7 +3,6 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use findernet::canon::{CanonConfig, canonicalise};
@@ -32,9 +31,9 @@ pub fn canon(path: &Path, format: Option<CloudFormat>, as_json: bool) -> Result<
         println!(
             "{}",
             json!({
-                "roll_deg": c.roll.to_degrees(),
-                "pitch_deg": c.pitch.to_degrees(),
-                "ground_height_m": c.ground_height,
+                "roll_deg": c.ground.roll.to_degrees(),
+                "pitch_deg": c.ground.pitch.to_degrees(),
+                "ground_height_m": c.ground.height,
                 "inliers": c.inliers,
                 "coarse_roll_deg": c.coarse_roll.to_degrees(),
                 "coarse_pitch_deg": c.coarse_pitch.to_degrees(),
@@ -42,9 +41,17 @@ pub fn canon(path: &Path, format: Option<CloudFormat>, as_json: bool) -> Result<
             })
         );
     } else {
-        println!("roll            {:8.3} deg  (closed form {:.3})", c.roll.to_degrees(), c.coarse_roll.to_degrees());
-        println!("pitch           {:8.3} deg  (closed form {:.3})", c.pitch.to_degrees(), c.coarse_pitch.to_degrees());
-        println!("ground height   {:8.3} m    (sensor above the ground plane)", c.ground_height);
+        println!(
+            "roll            {:8.3} deg  (closed form {:.3})",
+            c.ground.roll.to_degrees(),
+            c.coarse_roll.to_degrees()
+        );
+        println!(
+            "pitch           {:8.3} deg  (closed form {:.3})",
+            c.ground.pitch.to_degrees(),
+            c.coarse_pitch.to_degrees()
+        );
+        println!("ground height   {:8.3} m    (sensor above the ground plane)", c.ground.height);
         println!("ground inliers  {:8}", c.inliers);
     }
     Ok(())
@@ -84,9 +91,9 @@ pub fn dem(
                 "resolution_m": cfg.resolution,
                 "occupied_cells": dem.occupied(),
                 "max_height_m": max,
-                "roll_deg": c.roll.to_degrees(),
-                "pitch_deg": c.pitch.to_degrees(),
-                "ground_height_m": c.ground_height,
+                "roll_deg": c.ground.roll.to_degrees(),
+                "pitch_deg": c.ground.pitch.to_degrees(),
+                "ground_height_m": c.ground.height,
             })
         );
     } else {
@@ -149,10 +156,7 @@ pub fn inspect(path: &Path, format: Option<CloudFormat>, as_json: bool) -> Resul
 pub fn canon_eval(dir: &Path, stride: usize, limit: usize, as_json: bool) -> Result<()> {
     let seq = Sequence::open(dir)?;
     let n = seq.len().div_ceil(stride.max(1)).min(limit);
-    let bar = ProgressBar::new(n as u64).with_style(
-        ProgressStyle::with_template("canonicalising {bar:40} {pos}/{len} [{elapsed_precise}]")
-            .expect("valid template"),
-    );
+    let bar = findernet::progress::bar(n as u64, "canonicalising", "scans");
     let report = evaluate_canon(&seq, &CanonConfig::default(), stride, limit, &|| bar.inc(1))?;
     bar.finish_and_clear();
     if as_json {

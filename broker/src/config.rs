@@ -1,0 +1,233 @@
+//! The broker's settings: a TOML file (`--config`), then the flags given on the command
+//! line over it, then the defaults for what neither names. `--print-config` prints the
+//! settings in force as TOML, a complete file to start from.
+
+use std::path::{Path, PathBuf};
+
+use findernet_link::config::{ConfigError, over, over_opt, read_toml};
+use findernet_link::ipc::IpcSettings;
+use findernet_link::zenoh::ZenohSettings;
+use serde::{Deserialize, Serialize};
+
+use crate::places::PlaceConfig;
+
+/// Everything the broker is configured by.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BrokerConfig {
+    /// Place database file (redb); created if missing, reloaded if present.
+    pub db: Option<PathBuf>,
+    /// Model folder; the shipped model when not given.
+    pub model: Option<PathBuf>,
+    /// Keypoint network folder; the shipped network when not given.
+    pub keynet: Option<PathBuf>,
+    /// Keyring file (`findernet keygen`): accept only messages these agents signed, and
+    /// sign the replies. Without it, messages are not authenticated (and zenoh is refused).
+    pub keys: Option<PathBuf>,
+    /// Write the counters as JSON here at every tick and at exit.
+    pub stats: Option<PathBuf>,
+    /// Append every loop found as a JSON line here.
+    pub loops: Option<PathBuf>,
+    /// Seconds between counter reports.
+    pub tick_s: f64,
+    /// The shared-memory link.
+    pub ipc: IpcConfig,
+    /// The zenoh link, for agents on other machines.
+    pub zenoh: ZenohConfig,
+    /// Loop search and acceptance.
+    pub places: PlaceConfig,
+}
+
+impl Default for BrokerConfig {
+    fn default() -> Self {
+        Self {
+            db: None,
+            model: None,
+            keynet: None,
+            keys: None,
+            stats: None,
+            loops: None,
+            tick_s: 5.0,
+            ipc: IpcConfig::default(),
+            zenoh: ZenohConfig::default(),
+            places: PlaceConfig::default(),
+        }
+    }
+}
+
+/// The shared-memory link's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IpcConfig {
+    /// Prefix of every shared-memory name of this run (agents use the same).
+    pub prefix: String,
+    /// Most agents publishing at once.
+    pub max_agents: usize,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        let d = IpcSettings::default();
+        Self { prefix: d.prefix, max_agents: d.max_agents }
+    }
+}
+
+impl IpcConfig {
+    /// The link settings these give.
+    pub fn settings(&self) -> IpcSettings {
+        IpcSettings { prefix: self.prefix.clone(), max_agents: self.max_agents, ..IpcSettings::default() }
+    }
+}
+
+/// The zenoh link's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohConfig {
+    /// Endpoints to listen on (for example `tcp/0.0.0.0:7447`); none: shared memory only.
+    pub listen: Vec<String>,
+    /// First part of the key expressions of this run (agents use the same).
+    pub prefix: String,
+}
+
+impl Default for ZenohConfig {
+    fn default() -> Self {
+        Self { listen: Vec::new(), prefix: ZenohSettings::default().prefix }
+    }
+}
+
+/// The flags that override the file (each `None` when not given).
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct BrokerFlags {
+    /// Settings file (TOML); the flags given override it. `--print-config` shows every key.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print the settings in force as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Place database file (redb); created if missing, reloaded if present. [config: db]
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+    /// Shared-memory prefix of this run (agents must use the same). [config: ipc.prefix,
+    /// default findernet_]
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Also listen on zenoh at this endpoint (for example `tcp/0.0.0.0:7447`), for agents
+    /// on other machines; repeat for several. Needs a keyring. [config: zenoh.listen]
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
+    /// First part of the zenoh key expressions (agents must use the same). [config:
+    /// zenoh.prefix, default findernet]
+    #[arg(long)]
+    pub zenoh_prefix: Option<String>,
+    /// Keyring file (`findernet keygen`). [config: keys]
+    #[arg(long)]
+    pub keys: Option<PathBuf>,
+    /// Model folder; the shipped model by default. [config: model]
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Keypoint network folder; the shipped network by default. [config: keynet]
+    #[arg(long)]
+    pub keynet: Option<PathBuf>,
+    /// Write the counters as JSON here at every tick and at exit. [config: stats]
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+    /// Append every loop found as a JSON line here. [config: loops]
+    #[arg(long)]
+    pub loops: Option<PathBuf>,
+    /// Seconds between counter reports in the log. [config: tick_s, default 5]
+    #[arg(long)]
+    pub tick: Option<f64>,
+}
+
+/// Why the settings cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum BrokerConfigError {
+    /// The file.
+    #[error(transparent)]
+    File(#[from] ConfigError),
+    /// A setting is missing or contradicts another.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl BrokerConfig {
+    /// The file named by `flags.config` (defaults without one), with the flags given over it.
+    pub fn resolve(flags: &BrokerFlags) -> Result<Self, BrokerConfigError> {
+        let mut c: Self = flags.config.as_deref().map(read_toml).transpose()?.unwrap_or_default();
+        for (setting, flag) in [
+            (&mut c.db, &flags.db),
+            (&mut c.keys, &flags.keys),
+            (&mut c.model, &flags.model),
+            (&mut c.keynet, &flags.keynet),
+            (&mut c.stats, &flags.stats),
+            (&mut c.loops, &flags.loops),
+        ] {
+            over_opt(setting, flag);
+        }
+        over(&mut c.ipc.prefix, &flags.prefix);
+        over(&mut c.zenoh.prefix, &flags.zenoh_prefix);
+        if !flags.zenoh_listen.is_empty() {
+            c.zenoh.listen.clone_from(&flags.zenoh_listen);
+        }
+        over(&mut c.tick_s, &flags.tick);
+        Ok(c)
+    }
+
+    /// The settings a running broker needs: a database, and a keyring when zenoh listens.
+    pub fn check(&self) -> Result<&Path, BrokerConfigError> {
+        let db = self.db.as_deref().ok_or_else(|| {
+            BrokerConfigError::Invalid("no place database: give --db FILE or `db = \"FILE\"` in the config".into())
+        })?;
+        if !self.zenoh.listen.is_empty() && self.keys.is_none() {
+            return Err(BrokerConfigError::Invalid(
+                "listening on zenoh needs a keyring (--keys): only agents of the swarm may talk to the broker over a network"
+                    .into(),
+            ));
+        }
+        if !(self.tick_s.is_finite() && self.tick_s > 0.0) {
+            return Err(BrokerConfigError::Invalid(format!(
+                "tick_s must be a positive number of seconds, not {}",
+                self.tick_s
+            )));
+        }
+        Ok(db)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use findernet_link::config::{parse_toml, to_toml};
+
+    /// Flags win over the file, the file over the defaults, and what neither names keeps
+    /// its default; the printed settings read back the same.
+    #[test]
+    fn flags_override_the_file_which_overrides_defaults() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("broker.toml");
+        std::fs::write(&file, "db = \"file.redb\"\ntick_s = 2.0\n[ipc]\nprefix = \"run7_\"\n[places]\nverify = 9\n")
+            .unwrap();
+        let flags =
+            BrokerFlags { config: Some(file), db: Some("flag.redb".into()), tick: None, ..BrokerFlags::default() };
+        let c = BrokerConfig::resolve(&flags).unwrap();
+        assert_eq!(c.db.as_deref(), Some(Path::new("flag.redb")));
+        assert_eq!((c.tick_s, c.ipc.prefix.as_str(), c.places.verify), (2.0, "run7_", 9));
+        assert_eq!(c.places.candidates, PlaceConfig::default().candidates);
+        assert_eq!(c.ipc.max_agents, IpcSettings::default().max_agents);
+        assert_eq!(parse_toml::<BrokerConfig>(&to_toml(&c)).unwrap(), c);
+    }
+
+    /// A broker without a database, or listening on zenoh without a keyring, is refused
+    /// with the setting named.
+    #[test]
+    fn missing_database_and_keyless_zenoh_are_refused() {
+        let c = BrokerConfig::default();
+        assert!(c.check().unwrap_err().to_string().contains("--db"));
+        let c = BrokerConfig {
+            db: Some("p.redb".into()),
+            zenoh: ZenohConfig { listen: vec!["tcp/0.0.0.0:7447".into()], ..ZenohConfig::default() },
+            ..BrokerConfig::default()
+        };
+        assert!(c.check().unwrap_err().to_string().contains("--keys"));
+    }
+}

@@ -1,0 +1,102 @@
+//! The loop-closure part of the sequence evaluation: every n-th true loop registered from
+//! keyframes (ours: learned keypoints with the classical fallback), with the learned
+//! keypoints alone, with the classical keypoints alone, without the dense refinement, by
+//! keypoints on the uncompressed DEMs (what compression costs), and by point-to-plane ICP
+//! from the identity on the raw clouds.
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use indicatif::ProgressBar;
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+
+use super::Inputs;
+use crate::baseline::icp::{IcpConfig, icp};
+use crate::eval::closure::{ClosureResult, PairError, summarise_closure, true_loop_pairs};
+use crate::eval::loops::LoopProtocol;
+use crate::model::latent_tensor;
+use crate::register::grid::Grid;
+use crate::register::se2::Se2Config;
+use crate::register::se3::lift;
+use crate::register::{Keypoints, PreparedDem, RegisterConfig, register_keyframes, register_prepared_dems};
+
+fn run<F>(name: &str, pairs: &[(usize, usize)], truth: &[Isometry3<f64>], bar: &ProgressBar, f: F) -> ClosureResult
+where
+    F: Fn(usize, usize) -> Option<Isometry3<f64>> + Sync,
+{
+    bar.set_message(name.to_owned());
+    bar.set_position(0);
+    let started = Instant::now();
+    let errs: Vec<Option<PairError>> = pairs
+        .par_iter()
+        .zip(truth)
+        .map(|(&(i, j), t)| {
+            let r = f(i, j).map(|est| PairError::of(&est, t));
+            bar.inc(1);
+            r
+        })
+        .collect();
+    summarise_closure(name, &errs, started.elapsed().as_secs_f64())
+}
+
+/// Register every `step`-th true loop of the sequence with each method (only ours when
+/// `only_ours`); ours comes first.
+pub fn evaluate(
+    inputs: &Inputs<'_>,
+    protocol: &LoopProtocol,
+    step: usize,
+    only_ours: bool,
+    bar: &ProgressBar,
+) -> Vec<ClosureResult> {
+    let Inputs { model, keynet, seq, dems, float_latents, .. } = *inputs;
+    let poses = &inputs.poses;
+    let positions: Vec<_> = poses.iter().map(|p| p.translation.vector).collect();
+    let pairs: Vec<(usize, usize)> = true_loop_pairs(&positions, protocol)
+        .into_iter()
+        .filter(|&(i, j)| dems.ground[i].is_some() && dems.ground[j].is_some())
+        .step_by(step.max(1))
+        .collect();
+    let truth: Vec<Isometry3<f64>> = pairs.iter().map(|&(i, j)| poses[i].inverse() * poses[j]).collect();
+    bar.set_length(pairs.len() as u64);
+    let device = Device::flex();
+    let cfg = RegisterConfig::default();
+    let learned = Keypoints::Learned(keynet);
+    // Keyframes are quantised from the float latents, as an agent does.
+    let reg = |c: &RegisterConfig, k: Keypoints, i: usize, j: usize| {
+        let (a, b) = (inputs.keyframe(i), inputs.keyframe(j));
+        register_keyframes(model, &a, &b, c, k, &device).ok().map(|r| r.transform)
+    };
+    let ours = run("findernet (from keyframes)", &pairs, &truth, bar, |i, j| reg(&cfg, learned, i, j));
+    if only_ours {
+        return vec![ours];
+    }
+    let no_fallback = RegisterConfig { fallback: false, ..cfg };
+    let no_refine = RegisterConfig { se2: Se2Config { refine_iterations: 0, ..cfg.se2 }, ..cfg };
+    let learned_only =
+        run("learned keypoints, no fallback", &pairs, &truth, bar, |i, j| reg(&no_fallback, learned, i, j));
+    let classical =
+        run("classical keypoints (from keyframes)", &pairs, &truth, bar, |i, j| reg(&cfg, Keypoints::Classical, i, j));
+    let keypoints_only =
+        run("findernet without dense refinement", &pairs, &truth, bar, |i, j| reg(&no_refine, learned, i, j));
+    let n = model.config.dem.cells;
+    let uncompressed = run("keypoints on uncompressed DEMs", &pairs, &truth, bar, |i, j| {
+        let (li, lj) = (&float_latents[i], &float_latents[j]);
+        let yaw = model
+            .yaw(latent_tensor(&model.config, &[li], &device), latent_tensor(&model.config, &[lj], &device))
+            .radians()[0];
+        let a = Grid::new(n, dems.dem(i).to_vec())?;
+        let b = Grid::new(n, dems.dem(j).to_vec())?;
+        let p = PreparedDem::prepare_first(vec![a, b], &cfg, learned, 0, &device);
+        let m =
+            register_prepared_dems(&p[0], &p[1], yaw, model.config.dem.resolution, &cfg, learned, &device).ok()?.motion;
+        let (ga, gb) = (dems.ground[i]?, dems.ground[j]?);
+        Some(lift(&ga, &gb, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]))
+    });
+    let icp_cfg = IcpConfig::default();
+    let icp_result = run("point-to-plane ICP from identity (raw clouds)", &pairs, &truth, bar, |i, j| {
+        let (a, b) = (seq.read_scan(i).ok()?.cloud, seq.read_scan(j).ok()?.cloud);
+        icp(&b, &a, Isometry3::identity(), &icp_cfg).map(|r| r.transform)
+    });
+    vec![ours, learned_only, classical, keypoints_only, uncompressed, icp_result]
+}
