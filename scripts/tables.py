@@ -124,8 +124,74 @@ def bev_val_sweep():
             f"{p.get('commit', '?')}, {p.get('machine', '?')}: `scripts/bev_registration_sweep.sh`")
     return head + "\n".join(body) + note
 
+# `findernet eval` reports (docs/results/eval_*.json): the model's figures at the top level,
+# every peer and ablation under `baselines`.
+PLACE_ROWS = [
+    (None, "findernet (shipped model)"),
+    ("scancontext", "Scan Context, reference parameters (sensor frame, +2 m)"),
+    ("scancontext_canonical", "Scan Context on our canonical frame"),
+    ("no_canonicalisation", "findernet without canonicalisation (inference-time ablation)"),
+    ("no_dyt", "findernet without DYT (inference-time ablation)"),
+]
+CLOSURE_ROWS = [
+    (None, "findernet, from keyframes (learned keypoints, classical fallback)"),
+    ("closure_learned_no_fallback", "learned keypoints alone (no fallback)"),
+    ("closure_classical_keypoints", "classical keypoints alone (Harris + yaw-steered BRIEF)"),
+    ("closure_no_refinement", "findernet without the dense refinement"),
+    ("closure_uncompressed_dems", "learned keypoints on the uncompressed DEMs"),
+    ("icp_from_scancontext_yaw", "point-to-plane ICP from Scan Context's yaw, raw clouds"),
+    ("icp", "point-to-plane ICP from identity, raw clouds"),
+]
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep}
+
+def num(v, digits=3):
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def seq_name(r):
+    return pathlib.Path(r["sequence"]).name
+
+
+def eval_place():
+    reps = load("eval_*.json")
+    reps = {k: r for k, r in reps.items() if "ap_fn" in r}
+    if not reps:
+        return None
+    head = "| sequence | method | AP-FP | AP-FN | recall@1 | AP-Pairs | gated AP (GT) | yaw err median (deg) | recall@10 | ms / query |\n|---|---|---|---|---|---|---|---|---|---|\n"
+    body = []
+    for r in reps.values():
+        for key, label in PLACE_ROWS:
+            m = r if key is None else r["baselines"].get(key)
+            if m is None:
+                continue
+            body.append(
+                f"| {seq_name(r)} | {label} | {num(m['ap_fp'])} | {num(m['ap_fn'])} | {num(m.get('recall_at_1'))} "
+                f"| {num(m.get('ap_pairs'))} | {num(m.get('gated_ap_uses_ground_truth'))} "
+                f"| {num(m.get('yaw_err_median_deg'), 2)} | {num(m.get('recall_at_k'))} | {num(m.get('ms_per_query'), 2)} |"
+            )
+    return head + "\n".join(body) + "\n\n" + provenance(reps)
+
+
+def eval_closure():
+    reps = load("eval_*.json")
+    reps = {k: r for k, r in reps.items() if "success_rate" in r}
+    if not reps:
+        return None
+    head = "| sequence | method | TE median (m) | RE 3-D median (deg) | RE yaw median (deg) | success | registered | ms / pair |\n|---|---|---|---|---|---|---|---|\n"
+    body = []
+    for r in reps.values():
+        for key, label in CLOSURE_ROWS:
+            m = r if key is None else r["baselines"].get(key)
+            if m is None:
+                continue
+            body.append(
+                f"| {seq_name(r)} | {label} | {num(m['te_median_m'])} | {num(m['re_median_deg'])} | {num(m['re_yaw_median_deg'])} "
+                f"| {pct(m['success_rate'])} % | {m['registered']} / {m['pairs']} | {num(m['ms_per_pair'], 1)} |"
+            )
+    return head + "\n".join(body) + "\n\n" + provenance(reps)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure}
 
 
 def main():

@@ -98,13 +98,20 @@ fn train_then_eval_on_generated_sequences() {
     for key in ["te_median_m", "re_median_deg", "success_rate"] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
         assert!(v["baselines"]["icp"].get(key).is_some(), "ICP baseline misses {key}");
+        assert!(v["baselines"]["icp_from_scancontext_yaw"].get(key).is_some(), "ICP from SC's yaw misses {key}");
+    }
+    for b in ["scancontext", "scancontext_canonical"] {
+        assert!(
+            v["baselines"][b]["recall_at_1"].as_f64().is_some() && v["baselines"][b]["ms_per_query"].as_f64().is_some(),
+            "{b}"
+        );
     }
     assert_eq!(v["frames"], 170);
     // The evaluation's own check on the same frames and labels: ranking by the true distance
     // scores 1 under every protocol, a random ranking far less.
     let (oracle, shuffled) = (&v["sanity"]["oracle"], &v["sanity"]["shuffled"]);
     assert!(oracle["queries_with_loop"].as_u64().unwrap() > 0, "{oracle}");
-    for key in ["ap_fp", "ap_fn", "ap_pairs", "gated_ap_uses_ground_truth"] {
+    for key in ["ap_fp", "ap_fn", "recall_at_1", "ap_pairs", "gated_ap_uses_ground_truth"] {
         assert!((oracle[key].as_f64().unwrap() - 1.0).abs() < 1e-9, "oracle {key}: {oracle}");
         assert!(shuffled[key].as_f64().unwrap() < 0.5, "shuffled {key}: {shuffled}");
     }

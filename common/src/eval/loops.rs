@@ -108,7 +108,7 @@ impl LoopProtocol {
         assert_eq!(top1.len(), positions.len(), "one top-1 entry per frame");
         let real = self.real_loops(positions);
         let (mut p1, mut p2) = (Vec::new(), Vec::new());
-        let mut queries = 0;
+        let (mut queries, mut with_loop, mut found) = (0, 0, 0);
         for i in self.queries(positions.len()) {
             queries += 1;
             let (score, correct) = match top1[i] {
@@ -119,6 +119,8 @@ impl LoopProtocol {
                 }
                 _ => (f64::NAN, false),
             };
+            with_loop += usize::from(real[i]);
+            found += usize::from(real[i] && correct);
             let (c1, c2) = match (real[i], correct) {
                 (true, true) => ((Count::Tp, Count::Fn), (Count::Tp, Count::Fn)),
                 (true, false) => ((Count::Fp, Count::Fn), (Count::Fn, Count::Fn)),
@@ -136,6 +138,7 @@ impl LoopProtocol {
             fn_,
             queries,
             queries_with_loop: real.iter().filter(|&&r| r).count(),
+            recall_at_1: found as f64 / with_loop.max(1) as f64,
         }
     }
 
@@ -173,6 +176,8 @@ pub struct TopOneCurves {
     pub queries: usize,
     /// Queries with a real loop in their database.
     pub queries_with_loop: usize,
+    /// Share of the queries with a real loop whose top-1 candidate is one (no threshold).
+    pub recall_at_1: f64,
 }
 
 /// The evaluation of the official FinderNet code (`Inference/Inference2.py`).
@@ -305,6 +310,8 @@ pub struct LoopReport {
     pub ap_fp: f64,
     /// Protocol 2 (LCDNet AP-FN).
     pub ap_fn: f64,
+    /// Share of the queries with a real loop whose top-1 candidate is a true loop.
+    pub recall_at_1: f64,
     /// AP-Pairs over the scored pairs, when given.
     pub ap_pairs: Option<f64>,
     /// Number of scored pairs behind `ap_pairs`.
@@ -343,6 +350,7 @@ impl LoopReport {
             queries_with_loop: t.queries_with_loop,
             ap_fp: t.ap_fp,
             ap_fn: t.ap_fn,
+            recall_at_1: t.recall_at_1,
             ap_pairs: pair_curve.as_ref().map(PrCurve::average_precision),
             pairs: pairs.map_or(0, <[_]>::len),
             gated_ap: gated.map(|g| g.ap),
@@ -358,11 +366,12 @@ impl LoopReport {
     pub fn summary(&self) -> String {
         let opt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.4}"));
         format!(
-            "{}: AP-FP {:.4}  AP-FN {:.4}  AP-Pairs {}  gated(GT, optimistic) {} / top-1 {}  \
+            "{}: AP-FP {:.4}  AP-FN {:.4}  R@1 {:.4}  AP-Pairs {}  gated(GT, optimistic) {} / top-1 {}  \
              [{} queries, {} with a real loop]",
             self.method,
             self.ap_fp,
             self.ap_fn,
+            self.recall_at_1,
             opt(self.ap_pairs),
             opt(self.gated_ap),
             opt(self.gated_top1_ap),

@@ -46,6 +46,9 @@ pub struct MethodResult {
     pub yaw_err_deg: Option<Summary>,
     /// Share of queries with a real loop whose pre-filter candidates hold a true match.
     pub recall_at_k: Option<f64>,
+    /// Mean time of one query's search (pre-filter and scoring of its candidates), in ms;
+    /// none for the reference rankings.
+    pub ms_per_query: Option<f64>,
 }
 
 /// Ground truth of a sequence, for labelling.
@@ -102,6 +105,11 @@ impl LatentScorer<'_> {
     }
 }
 
+/// Mean milliseconds per query of a search over `queries` queries started at `started`.
+fn per_query_ms(started: std::time::Instant, queries: usize) -> Option<f64> {
+    (queries > 0).then(|| started.elapsed().as_secs_f64() * 1e3 / queries as f64)
+}
+
 /// Evaluate the learned model (pre-filter on ring keys, then DYT + distance re-ranking).
 pub fn evaluate_learned(
     name: &str,
@@ -116,6 +124,7 @@ pub fn evaluate_learned(
         index.add(ring_key(l, mc.latent_channels, mc.latent_side()));
     }
     let p = &cfg.protocol;
+    let started = std::time::Instant::now();
     let mut candidates: Vec<(usize, Vec<usize>)> = Vec::new();
     for i in p.queries(n) {
         if let Some(end) = p.database_end(i) {
@@ -129,6 +138,7 @@ pub fn evaluate_learned(
     for (i, c) in &candidates {
         top1[*i] = c.iter().map(|&j| (j, score[&(*i, j)] as f64)).min_by(|a, b| a.1.total_cmp(&b.1));
     }
+    let ms_per_query = per_query_ms(started, candidates.len());
     let matches = truth.true_matches(p);
     let found = matches
         .iter()
@@ -155,6 +165,7 @@ pub fn evaluate_learned(
         report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
         yaw_err_deg: yaw_err,
         recall_at_k: Some(found as f64 / matches.len().max(1) as f64),
+        ms_per_query,
     }
 }
 
@@ -171,10 +182,12 @@ pub fn evaluate_scancontext(
         db.add(d);
     }
     let p = &cfg.protocol;
+    let started = std::time::Instant::now();
     let mut top1: Vec<TopOne> = vec![None; n];
     for i in p.queries(n) {
         top1[i] = db.query(i, p.exclude_recent, cfg.k).map(|(j, d, _)| (j, d));
     }
+    let ms_per_query = per_query_ms(started, p.queries(n).count());
     let d = |i: usize, j: usize| pair_distance(db.get(i).expect("stored"), db.get(j).expect("stored"));
     let scored: Vec<(usize, usize, f64)> =
         p.pairs(n, cfg.pairs_query_step).into_iter().map(|(i, j)| (i, j, d(i, j).0)).collect();
@@ -186,6 +199,7 @@ pub fn evaluate_scancontext(
         report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
         yaw_err_deg: Some(summarise(&errs)),
         recall_at_k: None,
+        ms_per_query,
     }
 }
 
@@ -234,6 +248,7 @@ pub fn evaluate_reference(name: &str, reference: Reference, truth: &Truth<'_>, c
         report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
         yaw_err_deg: None,
         recall_at_k: None,
+        ms_per_query: None,
     }
 }
 
@@ -254,7 +269,7 @@ mod tests {
         let cfg = PlaceEvalConfig { pairs_query_step: 1, ..PlaceEvalConfig::default() };
         let o = evaluate_reference("oracle", Reference::Oracle, &truth, &cfg).report;
         assert!(o.queries_with_loop > 100, "{}", o.queries_with_loop);
-        for ap in [o.ap_fp, o.ap_fn, o.ap_pairs.unwrap(), o.gated_ap.unwrap()] {
+        for ap in [o.ap_fp, o.ap_fn, o.recall_at_1, o.ap_pairs.unwrap(), o.gated_ap.unwrap()] {
             assert!((ap - 1.0).abs() < 1e-9, "{}", o.summary());
         }
         let s = evaluate_reference("shuffled", Reference::Shuffled(7), &truth, &cfg).report;

@@ -80,7 +80,7 @@ pub struct EvalArgs {
     /// Skip loop detection (AP, Scan Context, ablations).
     #[arg(long)]
     no_place: bool,
-    /// Skip loop closure (TE/RE of the true loops, ICP baseline).
+    /// Skip loop closure (TE/RE of the true loops, the ICP baselines).
     #[arg(long)]
     no_closure: bool,
     /// Register every n-th true loop only.
@@ -95,8 +95,9 @@ pub struct EvalArgs {
     /// Keypoint network for loop closure; the shipped network by default.
     #[arg(long)]
     keynet: Option<PathBuf>,
-    /// Print JSON (keys ap_fp, ap_fn, ap_pairs, yaw_err_median_deg, te_median_m,
-    /// re_median_deg, success_rate, baselines, ...).
+    /// Print the report as JSON (the model's ap_fp, ap_fn, recall_at_1, ap_pairs,
+    /// yaw_err_median_deg, ms_per_query, te_median_m, re_median_deg, success_rate, ... at the
+    /// top level; every peer and ablation under baselines.<name>).
     #[arg(long)]
     json: bool,
 }

@@ -2,7 +2,7 @@
 //! keyframes (ours: learned keypoints with the classical fallback), with the learned
 //! keypoints alone, with the classical keypoints alone, without the dense refinement, by
 //! keypoints on the uncompressed DEMs (what compression costs), and by point-to-plane ICP
-//! from the identity on the raw clouds.
+//! on the raw clouds: from the identity (the naive row) and from Scan Context's yaw.
 
 use std::time::Instant;
 
@@ -13,6 +13,8 @@ use rayon::prelude::*;
 
 use super::Inputs;
 use crate::baseline::icp::{IcpConfig, icp};
+use crate::baseline::scancontext::{MAX_RADIUS, ScanContext, pair_distance, shift_to_yaw};
+use crate::canon::Canonical;
 use crate::eval::closure::{ClosureResult, PairError, summarise_closure, true_loop_pairs};
 use crate::eval::loops::LoopProtocol;
 use crate::model::latent_tensor;
@@ -98,5 +100,14 @@ pub fn evaluate(
         let (a, b) = (seq.read_scan(i).ok()?.cloud, seq.read_scan(j).ok()?.cloud);
         icp(&b, &a, Isometry3::identity(), &icp_cfg).map(|r| r.transform)
     });
-    vec![ours, learned_only, classical, keypoints_only, uncompressed, icp_result]
+    // The strong classical peer: Scan Context's yaw on both canonical frames, lifted with
+    // them to a 6-DOF start (no translation), then ICP.
+    let sc_icp = run("point-to-plane ICP from Scan Context's yaw (raw clouds)", &pairs, &truth, bar, |i, j| {
+        let (a, b) = (seq.read_scan(i).ok()?.cloud, seq.read_scan(j).ok()?.cloud);
+        let (ga, gb) = (dems.ground[i]?, dems.ground[j]?);
+        let sc = |cloud, g| ScanContext::from_canonical(cloud, &Canonical::of(g), MAX_RADIUS);
+        let yaw = shift_to_yaw(pair_distance(&sc(&a, ga), &sc(&b, gb)).1);
+        icp(&b, &a, lift(&ga, &gb, yaw, [0.0, 0.0]), &icp_cfg).map(|r| r.transform)
+    });
+    vec![ours, learned_only, classical, keypoints_only, uncompressed, icp_result, sc_icp]
 }

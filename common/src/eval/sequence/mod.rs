@@ -230,7 +230,7 @@ fn fill_closure(report: &mut SequenceReport, results: &[ClosureResult], step: us
     report.closure = fig(0).map(|ours| ClosureSection { ours, closure_protocol: ClosureProtocol::every(step) });
     let b = &mut report.baselines;
     (b.closure_learned_no_fallback, b.closure_classical_keypoints, b.closure_no_refinement) = (fig(1), fig(2), fig(3));
-    (b.closure_uncompressed_dems, b.icp) = (fig(4), fig(5));
+    (b.closure_uncompressed_dems, b.icp, b.icp_from_scancontext_yaw) = (fig(4), fig(5), fig(6));
 }
 
 /// Scan Context as published, Scan Context on the canonical frame, unlevelled DEMs.

@@ -14,6 +14,8 @@ pub struct PlaceFigures {
     pub ap_fp: f64,
     /// LCDNet protocol 2.
     pub ap_fn: f64,
+    /// Share of the queries with a real loop whose top-1 candidate is one.
+    pub recall_at_1: f64,
     /// AP over every scored pair.
     pub ap_pairs: Option<f64>,
     /// Yaw error on true loops (degrees), for methods that estimate a yaw.
@@ -30,6 +32,8 @@ pub struct PlaceFigures {
     pub queries: usize,
     /// Queries with a real loop.
     pub queries_with_loop: usize,
+    /// Mean time of one query's search (ms); none for the reference rankings.
+    pub ms_per_query: Option<f64>,
 }
 
 impl From<&MethodResult> for PlaceFigures {
@@ -37,6 +41,7 @@ impl From<&MethodResult> for PlaceFigures {
         Self {
             ap_fp: r.report.ap_fp,
             ap_fn: r.report.ap_fn,
+            recall_at_1: r.report.recall_at_1,
             ap_pairs: r.report.ap_pairs,
             yaw_err_median_deg: r.yaw_err_deg.map(|s| s.median),
             yaw_err_p95_deg: r.yaw_err_deg.map(|s| s.p95),
@@ -45,6 +50,7 @@ impl From<&MethodResult> for PlaceFigures {
             gated_top1_ap_uses_ground_truth: r.report.gated_top1_ap,
             queries: r.report.queries,
             queries_with_loop: r.report.queries_with_loop,
+            ms_per_query: r.ms_per_query,
         }
     }
 }
@@ -175,6 +181,9 @@ pub struct Baselines {
     /// Point-to-plane ICP from the identity on the raw clouds.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub icp: Option<ClosureFigures>,
+    /// Point-to-plane ICP on the raw clouds from Scan Context's yaw (canonical frames).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub icp_from_scancontext_yaw: Option<ClosureFigures>,
 }
 
 /// The whole report of one sequence.
@@ -208,6 +217,7 @@ mod tests {
         PlaceFigures {
             ap_fp: ap,
             ap_fn: ap,
+            recall_at_1: ap,
             ap_pairs: None,
             yaw_err_median_deg: Some(1.5),
             yaw_err_p95_deg: Some(4.0),
@@ -216,6 +226,7 @@ mod tests {
             gated_top1_ap_uses_ground_truth: None,
             queries: 10,
             queries_with_loop: 4,
+            ms_per_query: Some(1.5),
         }
     }
 
