@@ -24,6 +24,33 @@ fn hosts() -> Option<(String, String, Vec<String>)> {
     Some((v["broker"]["ns"].as_str().unwrap().into(), v["broker"]["addr"].as_str().unwrap().into(), agents))
 }
 
+/// Where a test's broker listens and its agents connect: the test hosts when made, else
+/// loopback, on a port of this test process.
+struct Net {
+    hosts: Option<(String, String, Vec<String>)>,
+    listen: String,
+    connect: String,
+}
+
+impl Net {
+    fn new(port_offset: u32) -> Self {
+        let hosts = hosts();
+        let port = 30_000 + (std::process::id() + port_offset) % 20_000;
+        let addr = hosts.as_ref().map_or("127.0.0.1".to_owned(), |(_, addr, _)| addr.clone());
+        Self { hosts, listen: format!("tcp/0.0.0.0:{port}"), connect: format!("tcp/{addr}:{port}") }
+    }
+
+    /// The broker's namespace.
+    fn broker_ns(&self) -> Option<&str> {
+        self.hosts.as_ref().map(|(ns, _, _)| ns.as_str())
+    }
+
+    /// Agent `k`'s namespace (the hosts taken in turn).
+    fn agent_ns(&self, k: usize) -> Option<&str> {
+        self.hosts.as_ref().map(|(_, _, a)| a[k % a.len()].as_str())
+    }
+}
+
 /// A broker listening on zenoh (and shared memory) with the keyring `keys`.
 fn zenoh_broker(dir: &Path, ns: Option<&str>, listen: &str, keys: &Path) -> Broker {
     let (prefix, zenoh_prefix) = (format!("fnz_{}_", std::process::id()), format!("fnz/{}", std::process::id()));
@@ -59,25 +86,20 @@ fn zenoh_agent(
 fn agents_without_the_credential_never_reach_the_database() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let hosts = hosts();
-    let port = 30_000 + std::process::id() % 20_000;
-    let (broker_ns, addr) = match &hosts {
-        Some((ns, addr, _)) => (Some(ns.as_str()), addr.clone()),
-        None => (None, "127.0.0.1".to_owned()),
-    };
-    let agent_ns = |k: usize| hosts.as_ref().map(|(_, _, a)| a[k % a.len()].as_str());
-    let (listen, connect) = (format!("tcp/0.0.0.0:{port}"), format!("tcp/{addr}:{port}"));
+    let net = Net::new(0);
+    let (broker_ns, listen, connect) = (net.broker_ns(), &net.listen, &net.connect);
+    let agent_ns = |k: usize| net.agent_ns(k);
     // The swarm's keys: agents 1 and 2. A stranger's key for agent 7, a forgery for agent 2.
     run_ok("findernet", &["keygen", "1-2", "--out", d.join("keys").to_str().unwrap()]);
     run_ok("findernet", &["keygen", "7", "--out", d.join("stranger").to_str().unwrap()]);
     run_ok("findernet", &["keygen", "2", "--out", d.join("forged").to_str().unwrap()]);
     let data = dataset(&d.join("seq"), &[94, 95]);
-    let broker = zenoh_broker(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
-    let good = zenoh_agent(d, agent_ns(0), 1, &data, &connect, Some(&d.join("keys/agent-1.key")), "0.5");
+    let broker = zenoh_broker(d, broker_ns, listen, &d.join("keys/swarm.keys"));
+    let good = zenoh_agent(d, agent_ns(0), 1, &data, connect, Some(&d.join("keys/agent-1.key")), "0.5");
     let good = finish_agent(d, 1, good);
-    let unsigned = zenoh_agent(d, agent_ns(1), 5, &data, &connect, None, "0.5");
-    let stranger = zenoh_agent(d, agent_ns(2), 7, &data, &connect, Some(&d.join("stranger/agent-7.key")), "0.5");
-    let forged = zenoh_agent(d, agent_ns(1), 2, &data, &connect, Some(&d.join("forged/agent-2.key")), "0.5");
+    let unsigned = zenoh_agent(d, agent_ns(1), 5, &data, connect, None, "0.5");
+    let stranger = zenoh_agent(d, agent_ns(2), 7, &data, connect, Some(&d.join("stranger/agent-7.key")), "0.5");
+    let forged = zenoh_agent(d, agent_ns(1), 2, &data, connect, Some(&d.join("forged/agent-2.key")), "0.5");
     let bad = [finish_agent(d, 5, unsigned), finish_agent(d, 7, stranger), finish_agent(d, 2, forged)];
     let b = broker.stop(d);
 
@@ -97,7 +119,7 @@ fn agents_without_the_credential_never_reach_the_database() {
     let log = std::fs::read_to_string(d.join("broker.log")).unwrap();
     assert!(log.contains("message rejected") && log.contains("bad_signature"), "rejections are logged: {log}");
     // What is in the database: a restarted broker checks it at start.
-    let again = zenoh_broker(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
+    let again = zenoh_broker(d, broker_ns, listen, &d.join("keys/swarm.keys"));
     let b2 = again.stop(d);
     assert_eq!(b2["db_check"]["keyframes"], 2, "{b2}");
 }
@@ -121,23 +143,18 @@ fn agent_wire_bytes(ns: &[String]) -> (u64, u64) {
 fn agents_on_two_hosts_find_the_loops_between_them() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let hosts = hosts();
-    let port = 30_000 + (std::process::id() + 7) % 20_000;
-    let (broker_ns, addr) = match &hosts {
-        Some((ns, addr, _)) => (Some(ns.as_str()), addr.clone()),
-        None => (None, "127.0.0.1".to_owned()),
-    };
-    let agent_ns = |k: usize| hosts.as_ref().map(|(_, _, a)| a[k % a.len()].as_str());
-    let (listen, connect) = (format!("tcp/0.0.0.0:{port}"), format!("tcp/{addr}:{port}"));
+    let net = Net::new(7);
+    let (broker_ns, listen, connect) = (net.broker_ns(), &net.listen, &net.connect);
+    let agent_ns = |k: usize| net.agent_ns(k);
     run_ok("findernet", &["keygen", "1-2", "--out", d.join("keys").to_str().unwrap()]);
     let (a1, a2) = (dataset(&d.join("a1"), &[94, 198]), dataset(&d.join("a2"), &[95, 199]));
     let used: Vec<String> = (0..2).filter_map(|k| agent_ns(k).map(str::to_owned)).collect();
     let before = agent_wire_bytes(&used);
-    let broker = zenoh_broker(d, broker_ns, &listen, &d.join("keys/swarm.keys"));
+    let broker = zenoh_broker(d, broker_ns, listen, &d.join("keys/swarm.keys"));
     // Agent 1 keeps listening while agent 2 revisits its places.
-    let first = zenoh_agent(d, agent_ns(0), 1, &a1, &connect, Some(&d.join("keys/agent-1.key")), "8");
+    let first = zenoh_agent(d, agent_ns(0), 1, &a1, connect, Some(&d.join("keys/agent-1.key")), "8");
     wait_stored(d, 2);
-    let second = zenoh_agent(d, agent_ns(1), 2, &a2, &connect, Some(&d.join("keys/agent-2.key")), "3");
+    let second = zenoh_agent(d, agent_ns(1), 2, &a2, connect, Some(&d.join("keys/agent-2.key")), "3");
     let s2 = finish_agent(d, 2, second);
     let s1 = finish_agent(d, 1, first);
     let b = broker.stop(d);
@@ -162,7 +179,7 @@ fn agents_on_two_hosts_find_the_loops_between_them() {
     let carried = b["traffic"]["zenoh"]["bytes_received"].as_u64().unwrap();
     let keyframes: u64 = [&s1, &s2].iter().map(|s| s["bytes_total"].as_u64().unwrap()).sum();
     assert!(carried >= keyframes, "zenoh carried {carried} bytes, the keyframes are {keyframes}: {b}");
-    if hosts.is_some() {
+    if net.hosts.is_some() {
         let sent = after.0 - before.0;
         assert!(sent >= carried, "the agent hosts sent {sent} bytes, less than the {carried} zenoh carried");
         eprintln!(
