@@ -152,43 +152,36 @@ def seq_name(r):
     return pathlib.Path(r["sequence"]).name
 
 
-def eval_place():
-    reps = load("eval_*.json")
-    reps = {k: r for k, r in reps.items() if "ap_fn" in r}
+def method_table(needs, head, rows, cells):
+    """One row per method of each eval report that holds the key `needs`: the model's
+    figures at the top level, a peer's under `baselines`."""
+    reps = {k: r for k, r in load("eval_*.json").items() if needs in r}
     if not reps:
         return None
-    head = "| sequence | method | AP-FP | AP-FN | recall@1 | AP-Pairs | gated AP (GT) | yaw err median (deg) | recall@10 | ms / query |\n|---|---|---|---|---|---|---|---|---|---|\n"
     body = []
     for r in reps.values():
-        for key, label in PLACE_ROWS:
+        for key, label in rows:
             m = r if key is None else r["baselines"].get(key)
-            if m is None:
-                continue
-            body.append(
-                f"| {seq_name(r)} | {label} | {num(m['ap_fp'])} | {num(m['ap_fn'])} | {num(m.get('recall_at_1'))} "
-                f"| {num(m.get('ap_pairs'))} | {num(m.get('gated_ap_uses_ground_truth'))} "
-                f"| {num(m.get('yaw_err_median_deg'), 2)} | {num(m.get('recall_at_k'))} | {num(m.get('ms_per_query'), 2)} |"
-            )
+            if m is not None:
+                body.append(f"| {seq_name(r)} | {label} | " + " | ".join(cells(m)) + " |")
     return head + "\n".join(body) + "\n\n" + provenance(reps)
+
+
+def eval_place():
+    head = ("| sequence | method | AP-FP | AP-FN | recall@1 | AP-Pairs | gated AP (GT) | yaw err median (deg) "
+            "| recall@10 | ms / query |\n|---|---|---|---|---|---|---|---|---|---|\n")
+    return method_table("ap_fn", head, PLACE_ROWS, lambda m: [
+        num(m["ap_fp"]), num(m["ap_fn"]), num(m.get("recall_at_1")), num(m.get("ap_pairs")),
+        num(m.get("gated_ap_uses_ground_truth")), num(m.get("yaw_err_median_deg"), 2), num(m.get("recall_at_k")),
+        num(m.get("ms_per_query"), 2)])
 
 
 def eval_closure():
-    reps = load("eval_*.json")
-    reps = {k: r for k, r in reps.items() if "success_rate" in r}
-    if not reps:
-        return None
-    head = "| sequence | method | TE median (m) | RE 3-D median (deg) | RE yaw median (deg) | success | registered | ms / pair |\n|---|---|---|---|---|---|---|---|\n"
-    body = []
-    for r in reps.values():
-        for key, label in CLOSURE_ROWS:
-            m = r if key is None else r["baselines"].get(key)
-            if m is None:
-                continue
-            body.append(
-                f"| {seq_name(r)} | {label} | {num(m['te_median_m'])} | {num(m['re_median_deg'])} | {num(m['re_yaw_median_deg'])} "
-                f"| {pct(m['success_rate'])} % | {m['registered']} / {m['pairs']} | {num(m['ms_per_pair'], 1)} |"
-            )
-    return head + "\n".join(body) + "\n\n" + provenance(reps)
+    head = ("| sequence | method | TE median (m) | RE 3-D median (deg) | RE yaw median (deg) | success | registered "
+            "| ms / pair |\n|---|---|---|---|---|---|---|---|\n")
+    return method_table("success_rate", head, CLOSURE_ROWS, lambda m: [
+        num(m["te_median_m"]), num(m["re_median_deg"]), num(m["re_yaw_median_deg"]), f"{pct(m['success_rate'])} %",
+        f"{m['registered']} / {m['pairs']}", num(m["ms_per_pair"], 1)])
 
 
 TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure}

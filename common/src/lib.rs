@@ -12,6 +12,7 @@
 pub mod baseline;
 pub mod bev;
 pub mod canon;
+pub mod chart;
 pub mod cloud;
 pub mod codec;
 pub mod dataset;

@@ -3,7 +3,6 @@
 
 pub mod bev;
 pub mod canon;
-pub mod chart;
 pub mod closure;
 pub mod loops;
 pub mod place;

@@ -21,7 +21,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::eval::chart::{Chart, Panel, Series};
+use crate::chart::{Chart, Panel, Series};
 
 /// What one item counts as at a given threshold.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

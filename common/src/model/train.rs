@@ -19,8 +19,8 @@ use serde::{Deserialize, Serialize};
 use super::triplets::Triplet;
 use super::weights::{self, WeightsError};
 use super::{FinderNet, ModelConfig};
+use crate::chart::line_chart_svg;
 use crate::demcache::DemSet;
-use crate::eval::chart::line_chart_svg;
 
 /// Training hyper-parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use anyhow::{Context, Result};
-use findernet::eval::chart::{Chart, Panel, Series};
+use findernet::chart::{Chart, Panel, Series};
 use findernet_agent::journal::JournalState;
 use serde::Serialize;
 

@@ -6,8 +6,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use findernet::chart::{Chart, Panel, Segment, Series};
 use findernet::cloud::read_kitti_poses;
-use findernet::eval::chart::{Chart, Panel, Segment, Series};
 use findernet::eval::closure::{SUCCESS_RE_DEG, SUCCESS_TE_M};
 use findernet::register::se3::errors;
 use findernet_agent::journal::JournalState;

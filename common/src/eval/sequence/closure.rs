@@ -53,7 +53,7 @@ pub fn evaluate(
 ) -> Vec<ClosureResult> {
     let Inputs { model, keynet, seq, dems, float_latents, .. } = *inputs;
     let poses = &inputs.poses;
-    let positions: Vec<_> = poses.iter().map(|p| p.translation.vector).collect();
+    let positions = super::plan_positions(poses);
     let pairs: Vec<(usize, usize)> = true_loop_pairs(&positions, protocol)
         .into_iter()
         .filter(|&(i, j)| dems.ground[i].is_some() && dems.ground[j].is_some())

@@ -162,6 +162,13 @@ fn wire(model: &FinderNet, latents: &[Vec<f32>], bits: u8) -> Vec<Vec<f32>> {
     latents.iter().map(|l| QuantisedLatent::quantise_bits(l, shape, bits).dequantise()).collect()
 }
 
+/// The sensor positions in plan, `(x, y, 0)`: loops are labelled by planar distance (the
+/// literature's label for a quadrotor, whose DEM is taken relative to the ground, so a
+/// revisit flown higher is the same place; for a ground vehicle it changes nothing).
+pub fn plan_positions(poses: &[Isometry3<f64>]) -> Vec<nalgebra::Vector3<f64>> {
+    poses.iter().map(|p| nalgebra::Vector3::new(p.translation.x, p.translation.y, 0.0)).collect()
+}
+
 /// Open a sequence and load (or build and cache) its DEMs, with a progress bar.
 pub fn load_dems(dir: &Path, config: crate::dem::DemConfig) -> Result<(Sequence, DemSet), SequenceEvalError> {
     let seq = Sequence::open(dir)?;
@@ -274,7 +281,7 @@ fn run_place(
     let Inputs { model, seq, latents, poses, .. } = *inputs;
     let cfg = &config.place;
     let device = Device::flex();
-    let positions: Vec<_> = poses.iter().map(|p| p.translation.vector).collect();
+    let positions = plan_positions(poses);
     let yaws: Vec<f64> = poses.iter().map(|p| p.rotation.euler_angles().2).collect();
     let truth = Truth { positions: &positions, yaws: &yaws };
     let sanity = Sanity {
