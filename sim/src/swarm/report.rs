@@ -225,7 +225,8 @@ struct LoopScores {
 }
 
 /// Score replies `(query, matched)` with one radius for both sides: a reply is correct when
-/// its two keyframes lie within `radius`; a keyframe is an opportunity when an earlier
+/// its two keyframes lie within `radius` in plan (the loop label of the evaluation: a
+/// quadrotor's DEM is relative to the ground, so a revisit flown higher is the same place); a keyframe is an opportunity when an earlier
 /// keyframe (another agent's of a lower sequence number, or its own at least `own_recent`
 /// older) lies within `radius`, and a hit when a correct reply answered it. `counts` holds
 /// each agent's number of keyframes; `position` gives a keyframe's true position.
@@ -237,7 +238,7 @@ fn score_loops(
     own_recent: u64,
 ) -> LoopScores {
     let near = |a: KeyframeId, b: KeyframeId| match (position(a), position(b)) {
-        (Some(p), Some(q)) => (p - q).norm() <= radius,
+        (Some(p), Some(q)) => (p - q).xy().norm() <= radius,
         _ => false,
     };
     let correct: Vec<usize> = (0..replies.len()).filter(|&k| near(replies[k].0, replies[k].1)).collect();
@@ -473,5 +474,19 @@ mod tests {
         // A wider radius makes the second reply correct and both keyframes hits.
         let s = score_loops(&replies, &counts, &position, 12.0, 10);
         assert_eq!(s, LoopScores { correct: vec![0, 1], opportunities: 2, hits: 2 });
+    }
+
+    /// Places are compared in plan: a revisit flown 20 m higher, 3 m beside, is a loop.
+    #[test]
+    fn a_revisit_at_another_altitude_is_a_loop() {
+        let position = |id: KeyframeId| {
+            Some(match id {
+                (0, _) => Vector3::new(0.0, 0.0, 5.0),
+                (_, 0) => Vector3::new(1000.0, 0.0, 5.0),
+                _ => Vector3::new(0.0, 3.0, 25.0),
+            })
+        };
+        let s = score_loops(&[((1, 1), (0, 0))], &[(0, 1), (1, 2)], &position, 4.0, 10);
+        assert_eq!(s, LoopScores { correct: vec![0], opportunities: 1, hits: 1 });
     }
 }
