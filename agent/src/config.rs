@@ -283,6 +283,23 @@ impl AgentConfig {
         Ok(c)
     }
 
+    /// The optional settings that are not set, by their keys.
+    pub fn unset(&self) -> Vec<&'static str> {
+        let s = &self.schedule;
+        let keys = [
+            ("agent", self.agent.is_none()),
+            ("replay", self.replay.is_none()),
+            ("model", self.model.is_none()),
+            ("key", self.key.is_none()),
+            ("journal", self.journal.is_none()),
+            ("stats", self.stats.is_none()),
+            ("schedule.keyframes", s.keyframes.is_none()),
+            ("schedule.duration_s", s.duration_s.is_none()),
+            ("schedule.until_unix_ms", s.until_unix_ms.is_none()),
+        ];
+        keys.into_iter().filter(|k| k.1).map(|k| k.0).collect()
+    }
+
     /// The agent number and the replayed folder, which a running agent needs, and every
     /// number in its range.
     pub fn check(&self) -> Result<(u32, &std::path::Path), AgentConfigError> {

@@ -154,7 +154,7 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let cfg = AgentConfig::resolve(&args.flags)?;
     if args.flags.print_config {
-        print!("{}", findernet_link::config::to_toml(&cfg));
+        print!("{}", findernet_link::config::printed("findernet-agent", &cfg, &cfg.unset()));
         return Ok(());
     }
     let (id, replay) = cfg.check()?;

@@ -173,6 +173,19 @@ impl BrokerConfig {
         Ok(c)
     }
 
+    /// The optional settings that are not set, by their keys.
+    pub fn unset(&self) -> Vec<&'static str> {
+        let keys = [
+            ("db", self.db.is_none()),
+            ("model", self.model.is_none()),
+            ("keynet", self.keynet.is_none()),
+            ("keys", self.keys.is_none()),
+            ("stats", self.stats.is_none()),
+            ("loops", self.loops.is_none()),
+        ];
+        keys.into_iter().filter(|k| k.1).map(|k| k.0).collect()
+    }
+
     /// The settings a running broker needs: a database, and a keyring when zenoh listens.
     pub fn check(&self) -> Result<&Path, BrokerConfigError> {
         let db = self.db.as_deref().ok_or_else(|| {

@@ -31,7 +31,7 @@ fn main() -> Result<()> {
     let flags = Args::parse().flags;
     let cfg = BrokerConfig::resolve(&flags)?;
     if flags.print_config {
-        print!("{}", findernet_link::config::to_toml(&cfg));
+        print!("{}", findernet_link::config::printed("findernet-broker", &cfg, &cfg.unset()));
         return Ok(());
     }
     let db_path = cfg.check()?;

@@ -16,6 +16,8 @@ fn broker_prints_the_file_under_its_flags() {
     for line in ["db = \"flag.redb\"", "prefix = \"from_file_\"", "verify = 9", "candidates = 5", "tick_s = 5.0"] {
         assert!(printed.lines().any(|l| l.trim() == line), "no `{line}` in\n{printed}");
     }
+    let head = printed.lines().next().unwrap();
+    assert!(head.starts_with('#') && head.contains("keys") && !head.contains(" db"), "{head}");
     let again = dir.path().join("again.toml");
     std::fs::write(&again, &printed).unwrap();
     assert_eq!(run_ok("findernet-broker", &["--config", again.to_str().unwrap(), "--print-config"]), printed);

@@ -45,6 +45,17 @@ pub fn to_toml<T: Serialize>(settings: &T) -> String {
     toml::to_string_pretty(settings).expect("settings structs serialise to TOML")
 }
 
+/// The settings in force as a TOML document for `--print-config`: a first comment line names
+/// `program` and the optional settings that are not set (TOML has no "none", so they are
+/// absent from the document; each may be given in the file or as a flag).
+pub fn printed<T: Serialize>(program: &str, settings: &T, unset: &[&str]) -> String {
+    let mut head = format!("# {program} settings in force");
+    if !unset.is_empty() {
+        head += &format!("; not set (none by default): {}", unset.join(", "));
+    }
+    format!("{head}\n{}", to_toml(settings))
+}
+
 /// Put a flag's value over a setting when the flag was given.
 pub fn over<T: Clone>(setting: &mut T, flag: &Option<T>) {
     if let Some(v) = flag {
