@@ -1,6 +1,7 @@
 //! `findernet eval` as a library: loop detection and loop closure on one sequence never
-//! trained on, the model against Scan Context, ICP and retrained-free ablations on the same
-//! frames and labels, under every protocol. [`run`] returns a typed [`SequenceReport`];
+//! trained on, the model against Scan Context, ICP and inference-time ablations (parts
+//! removed, not retrained) on the same frames and labels (loops in plan), under every
+//! protocol. [`run`] returns a typed [`SequenceReport`];
 //! the command only parses its flags and prints.
 
 pub mod closure;
