@@ -30,7 +30,7 @@ uses() { # module files, forbidden modules, what
     fi
 }
 src=common/src
-uses "$src/cloud $src/geom.rs $src/canon.rs $src/dem.rs $src/dataset.rs $src/demcache.rs $src/bev" \
+uses "$src/cloud $src/geom.rs $src/canon.rs $src/dem.rs $src/dataset.rs $src/demcache.rs $src/bev $src/graph" \
     'model|keynet|register|index|codec|pipeline|baseline|eval' "geometry imports nothing above it"
 uses "$src/codec $src/index" 'model|keynet|register|pipeline|baseline|eval' \
     "the wire format and the retrieval index import no network"

@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use findernet::graph::OdometryNoise;
 use findernet::pipeline::DEFAULT_BITS;
 use findernet_link::config::{ConfigError, over, over_opt, read_toml};
 use findernet_link::ipc::IpcSettings;
@@ -39,6 +40,9 @@ pub struct AgentConfig {
     pub link: LinkConfig,
     /// Acknowledgement, resend and the end of a run.
     pub delivery: DeliveryConfig,
+    /// How uncertain the replayed odometry (`odometry.txt`) is: the deviation sent with each
+    /// keyframe's odometry step.
+    pub odometry: OdometryNoise,
 }
 
 impl Default for AgentConfig {
@@ -54,6 +58,7 @@ impl Default for AgentConfig {
             schedule: ScheduleConfig::default(),
             link: LinkConfig::default(),
             delivery: DeliveryConfig::default(),
+            odometry: OdometryNoise::default(),
         }
     }
 }

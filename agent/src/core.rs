@@ -310,6 +310,14 @@ impl<S: KeyframeSource, C: Clock> Agent<S, C> {
                 tracing::info!(query = ?r.query, matched = ?r.matched, latency_ms = ?latency, "loop reply");
                 self.stats.replies.push(ReplyRecord::of(&r, latency));
             }
+            Ok(BrokerMessage::Pose(u)) if u.keyframe.agent == self.settings.id => {
+                self.stats.pose_updates += 1;
+                if self.stats.latest_pose.as_ref().is_none_or(|p| p.optimisation <= u.optimisation) {
+                    tracing::debug!(seq = u.keyframe.seq, reference = u.reference, "pose update");
+                    self.stats.latest_pose = Some(crate::stats::PoseRecord::of(&u));
+                }
+            }
+            Ok(BrokerMessage::Pose(u)) => tracing::warn!(agent = u.keyframe.agent, "pose update for another agent"),
             Err(e) => self.bad_reply(&format!("does not decode: {e}")),
         }
     }

@@ -10,9 +10,10 @@ use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
 use findernet::cloud::CloudError;
-use findernet::codec::EncodedKeyframe;
 use findernet::codec::seal::AgentKey;
+use findernet::codec::{EncodedKeyframe, Odometry};
 use findernet::dataset::Sequence;
+use findernet::graph::OdometryNoise;
 use findernet::model::FinderNet;
 use findernet::pipeline::keyframe_of;
 use findernet_agent::config::{AgentConfig, AgentFlags, LinkKind};
@@ -21,6 +22,7 @@ use findernet_agent::journal::{Journal, JournalState};
 use findernet_link::AgentLink;
 use findernet_link::ipc::{IpcAgent, IpcSettings};
 use findernet_link::zenoh::{ZenohAgent, ZenohSettings};
+use nalgebra::Isometry3;
 
 /// Publish one robot's keyframes to the broker, over shared memory on the broker's machine
 /// or over zenoh from another, and receive its loops. Settings come from `--config FILE`
@@ -67,6 +69,9 @@ struct Scans {
     seq: Sequence,
     schedule: Schedule,
     bits: u8,
+    odometry_noise: OdometryNoise,
+    /// Odometry pose of the last keyframe made.
+    last_odometry: Option<Isometry3<f64>>,
 }
 
 /// Short name of why a scan gave no keyframe.
@@ -86,6 +91,21 @@ fn skip_reason(e: &anyhow::Error) -> &'static str {
     }
 }
 
+impl Scans {
+    /// The wire odometry of a keyframe at `pose`: the pose, and the deviation of the step
+    /// from the previous keyframe made (the smallest deviation for the first).
+    fn odometry_at(&mut self, pose: &Isometry3<f64>) -> Odometry {
+        let step = self.last_odometry.map_or_else(Isometry3::identity, |p| p.inverse() * pose);
+        self.last_odometry = Some(*pose);
+        let s = self.odometry_noise.step_sigma(&step);
+        let (t, q) = (pose.translation.vector, pose.rotation.coords);
+        Odometry {
+            pose: [t[0], t[1], t[2], q[0], q[1], q[2], q[3]].map(|v| v as f32),
+            step_sigma: [s.rot[0], s.rot[1], s.rot[2], s.trans[0], s.trans[1], s.trans[2]].map(|v| v as f32),
+        }
+    }
+}
+
 impl KeyframeSource for Scans {
     fn scheduled(&self, seq: u64) -> bool {
         self.schedule.frame(seq).is_some()
@@ -102,6 +122,8 @@ impl KeyframeSource for Scans {
                 kf.agent = self.id;
                 kf.seq = seq;
                 kf.stamp_ns = self.seq.times.as_ref().map_or(0, |t| (t[frame] * 1e9) as u64);
+                let pose = self.seq.odometry.as_ref().map(|o| o[frame]);
+                kf.odometry = pose.map(|p| self.odometry_at(&p));
                 Ok((kf.encoded(), raw_bytes))
             }
             Err(e) => {
@@ -146,7 +168,16 @@ fn scans(cfg: &AgentConfig, agent: u32, replay: &Path, device: Device) -> Result
     let frames: Vec<usize> = (0..seq.len()).step_by(s.keyframe_every.max(1)).collect();
     let offset = (s.phase * frames.len() as f64) as u64;
     let schedule = Schedule { frames, looped: s.looped, offset, limit: s.keyframes.unwrap_or(u64::MAX) };
-    Ok(Scans { id: agent, model, device, seq, schedule, bits: cfg.bits })
+    Ok(Scans {
+        id: agent,
+        model,
+        device,
+        seq,
+        schedule,
+        bits: cfg.bits,
+        odometry_noise: cfg.odometry,
+        last_odometry: None,
+    })
 }
 
 fn main() -> Result<()> {

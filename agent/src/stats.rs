@@ -2,6 +2,7 @@
 
 use std::collections::BTreeMap;
 
+use findernet::codec::PoseUpdate;
 use findernet::codec::reply::LoopReply;
 use serde::{Deserialize, Serialize};
 
@@ -33,6 +34,39 @@ impl ReplyRecord {
             distance: r.distance,
             inliers: r.inliers,
             latency_ms,
+        }
+    }
+}
+
+/// The latest pose update the agent received from the swarm map.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct PoseRecord {
+    /// This agent's keyframe the pose is of.
+    pub seq: u64,
+    /// Its corrected pose in the common frame, row-major 4 x 4.
+    pub pose: Vec<f64>,
+    /// The agent whose odometry frame is the common frame.
+    pub reference: u32,
+    /// `T_reference_agent`, row-major 4 x 4.
+    pub frame: Vec<f64>,
+    /// The map optimisation it comes from.
+    pub optimisation: u64,
+}
+
+fn row_major(p: &nalgebra::Isometry3<f64>) -> Vec<f64> {
+    let m = p.to_homogeneous();
+    (0..16).map(|k| m[(k / 4, k % 4)]).collect()
+}
+
+impl PoseRecord {
+    /// The record of an update.
+    pub fn of(u: &PoseUpdate) -> Self {
+        Self {
+            seq: u.keyframe.seq,
+            pose: row_major(&u.pose),
+            reference: u.reference,
+            frame: row_major(&u.frame),
+            optimisation: u.optimisation,
         }
     }
 }
@@ -72,6 +106,12 @@ pub struct AgentStats {
     /// Loop replies received again (a replay, or a resend): counted, not recorded twice.
     #[serde(default)]
     pub duplicate_replies: u64,
+    /// Pose updates received from the swarm map.
+    #[serde(default)]
+    pub pose_updates: u64,
+    /// The latest of them (the highest optimisation number).
+    #[serde(default)]
+    pub latest_pose: Option<PoseRecord>,
     /// The link used (`iceoryx2` or `zenoh`).
     pub link: String,
     /// What the link carried: payload bytes, every resend and reply included.

@@ -9,6 +9,7 @@ use findernet_link::ipc::IpcSettings;
 use findernet_link::zenoh::ZenohSettings;
 use serde::{Deserialize, Serialize};
 
+use crate::map::MapConfig;
 use crate::places::PlaceConfig;
 
 /// Everything the broker is configured by.
@@ -36,6 +37,8 @@ pub struct BrokerConfig {
     pub zenoh: ZenohConfig,
     /// Loop search and acceptance.
     pub places: PlaceConfig,
+    /// The swarm map: the pose graph of odometry and loops.
+    pub map: MapConfig,
 }
 
 impl Default for BrokerConfig {
@@ -51,6 +54,7 @@ impl Default for BrokerConfig {
             ipc: IpcConfig::default(),
             zenoh: ZenohConfig::default(),
             places: PlaceConfig::default(),
+            map: MapConfig::default(),
         }
     }
 }
@@ -137,6 +141,11 @@ pub struct BrokerFlags {
     /// Seconds between counter reports in the log. [config: tick_s, default 5]
     #[arg(long)]
     pub tick: Option<f64>,
+    /// Write the swarm map here when the broker stops: each agent's optimised and odometry
+    /// trajectory (TUM, for evo), the pose graph (g2o) and each agent's frame. [config:
+    /// map.out]
+    #[arg(long)]
+    pub map_out: Option<PathBuf>,
 }
 
 /// Why the settings cannot be used.
@@ -161,6 +170,7 @@ impl BrokerConfig {
             (&mut c.keynet, &flags.keynet),
             (&mut c.stats, &flags.stats),
             (&mut c.loops, &flags.loops),
+            (&mut c.map.out, &flags.map_out),
         ] {
             over_opt(setting, flag);
         }
@@ -182,6 +192,7 @@ impl BrokerConfig {
             ("keys", self.keys.is_none()),
             ("stats", self.stats.is_none()),
             ("loops", self.loops.is_none()),
+            ("map.out", self.map.out.is_none()),
         ];
         keys.into_iter().filter(|k| k.1).map(|k| k.0).collect()
     }
@@ -202,6 +213,14 @@ impl BrokerConfig {
                 "tick_s must be a positive number of seconds, not {}",
                 self.tick_s
             )));
+        }
+        let g = &self.map.graph;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let sigmas = g.loop_sigma.rot.iter().chain(&g.loop_sigma.trans).all(|v| positive(*v));
+        if !(sigmas && positive(g.consistency_chi2) && positive(g.cauchy_scale) && self.map.interval_s >= 0.0) {
+            return Err(BrokerConfigError::Invalid(
+                "[map]: loop_sigma, consistency_chi2 and cauchy_scale must be positive, interval_s not negative".into(),
+            ));
         }
         Ok(db)
     }

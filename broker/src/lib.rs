@@ -5,9 +5,11 @@
 //! - [`config`]: the settings file and the flags over it;
 //! - [`db`]: the redb place database;
 //! - [`places`]: the in-memory index and the loop search;
+//! - [`map`]: the swarm's pose graph on its own thread, and the trajectories it writes;
 //! - [`service`]: the receive / store / search / reply loop and its counters.
 
 pub mod config;
 pub mod db;
+pub mod map;
 pub mod places;
 pub mod service;

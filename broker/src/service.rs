@@ -13,6 +13,7 @@ use findernet_link::{BrokerLink, LinkError, Traffic};
 use serde::Serialize;
 
 use crate::db::{DbError, PlaceDb};
+use crate::map::{MapConfig, MapStats, SwarmMap};
 use crate::places::Places;
 
 /// What the broker found in its database when it started.
@@ -72,6 +73,12 @@ pub struct BrokerStats {
     pub handle_ms_p50: f64,
     /// See `handle_ms_p50`.
     pub handle_ms_p99: f64,
+    /// The swarm map (pose graph).
+    pub map: MapStats,
+    /// Pose updates (after map optimisations) delivered to an agent.
+    pub pose_updates_sent: u64,
+    /// Pose updates that reached no agent.
+    pub pose_updates_undelivered: u64,
     /// This process's CPU time and peak memory.
     pub usage: Option<findernet_link::procstats::ProcessUsage>,
 }
@@ -106,6 +113,7 @@ pub fn reason(e: &CodecError) -> &'static str {
         CodecError::Quantisation(_) => "bad_quantisation",
         CodecError::Payload { .. } => "bad_payload",
         CodecError::NonFinite(_) => "non_finite",
+        CodecError::Odometry => "bad_odometry",
     }
 }
 
@@ -119,6 +127,7 @@ pub struct Broker<L: BrokerLink> {
     next_loop: u64,
     loop_log: Option<std::fs::File>,
     keyring: Option<Keyring>,
+    map: Option<SwarmMap>,
 }
 
 /// A keyframe that passed validation, waiting for its batch's commit.
@@ -167,7 +176,28 @@ impl<L: BrokerLink> Broker<L> {
             "database checked; place index rebuilt"
         );
         let next_loop = db.next_loop_id()?;
-        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log, keyring: None })
+        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log, keyring: None, map: None })
+    }
+
+    /// Keep the swarm map: a pose graph of every keyframe with odometry and every loop,
+    /// starting from what the database holds (a restarted broker has the same graph).
+    pub fn with_map(mut self, cfg: MapConfig) -> Result<Self, BrokerError> {
+        if !cfg.enabled {
+            return Ok(self);
+        }
+        let map = SwarmMap::start(cfg);
+        for (_, _, bytes) in self.db.keyframes()? {
+            if let Ok(kf) = Keyframe::decode(&bytes) {
+                map.add_keyframe(&kf);
+            }
+        }
+        for bytes in self.db.loops()? {
+            if let Ok(reply) = findernet::codec::LoopReply::decode(&bytes) {
+                map.add_loop(&reply);
+            }
+        }
+        self.map = Some(map);
+        Ok(self)
     }
 
     /// Accept only messages signed by an agent of `keyring`, and sign every reply with
@@ -186,6 +216,7 @@ impl<L: BrokerLink> Broker<L> {
         let mut q = |p: f64| if v.is_empty() { 0.0 } else { quantile(&mut v, p) };
         (s.handle_ms_p50, s.handle_ms_p99) = (q(0.5), q(0.99));
         s.traffic = self.link.traffic().into_iter().map(|(name, t)| (name.to_owned(), t)).collect();
+        s.map = self.map.as_ref().map(SwarmMap::stats).unwrap_or_default();
         s.usage = findernet_link::procstats::self_usage();
         s
     }
@@ -205,6 +236,7 @@ impl<L: BrokerLink> Broker<L> {
             };
             // What was taken before a stop request is handled (and acknowledged) first.
             self.handle_batch(batch)?;
+            self.send_pose_updates();
             if stopping {
                 break;
             }
@@ -212,6 +244,9 @@ impl<L: BrokerLink> Broker<L> {
                 on_tick(&self.stats());
                 last = Instant::now();
             }
+        }
+        if let Some(map) = &mut self.map {
+            map.finish();
         }
         on_tick(&self.stats());
         Ok(())
@@ -282,6 +317,9 @@ impl<L: BrokerLink> Broker<L> {
             self.acknowledge(id, AckStatus::Duplicate);
         }
         for a in valid {
+            if let Some(map) = &self.map {
+                map.add_keyframe(&a.keyframe);
+            }
             if !self.search_and_reply(a.id, &a.prepared)? {
                 self.places.insert(a.id, &a.keyframe);
             }
@@ -355,6 +393,9 @@ impl<L: BrokerLink> Broker<L> {
         let m = reply.matched;
         let merged = at_place.then_some(((id.agent, id.seq), (m.agent, m.seq)));
         self.db.insert_loop(self.next_loop, &bytes, merged)?;
+        if let Some(map) = &self.map {
+            map.add_loop(&reply);
+        }
         self.stats.merged += u64::from(at_place);
         self.next_loop += 1;
         if let Some(log) = &mut self.loop_log {
@@ -375,6 +416,20 @@ impl<L: BrokerLink> Broker<L> {
             }
         }
         Ok(at_place)
+    }
+
+    /// Send each agent the corrected pose the latest map optimisation gave it.
+    fn send_pose_updates(&mut self) {
+        let updates = self.map.as_ref().map(SwarmMap::take_updates).unwrap_or_default();
+        for u in updates {
+            match self.send_to(u.keyframe.agent, &u.encode()) {
+                Ok(()) => self.stats.pose_updates_sent += 1,
+                Err(e) => {
+                    self.stats.pose_updates_undelivered += 1;
+                    tracing::debug!(agent = u.keyframe.agent, error = %e, "pose update not delivered");
+                }
+            }
+        }
     }
 
     /// Tell an agent what became of its keyframe (an agent that is gone resends it later).

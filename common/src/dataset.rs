@@ -1,6 +1,7 @@
 //! A sequence in KITTI odometry layout: `velodyne/NNNNNN.bin`, and optionally `poses.txt`
-//! (one 3x4 LiDAR pose in the world frame per scan, 12 columns, or 13 with a timestamp)
-//! and `times.txt` (seconds, one line per scan).
+//! (one 3x4 LiDAR pose in the world frame per scan, 12 columns, or 13 with a timestamp),
+//! `odometry.txt` (the robot's own drifting estimate of the same poses, same format) and
+//! `times.txt` (seconds, one line per scan).
 //!
 //! Poses here are LiDAR poses, as `findernet-sim` writes them. The poses of the real KITTI
 //! benchmark are camera poses; convert them with [`crate::cloud::velo_poses_from_cam`].
@@ -54,6 +55,9 @@ pub struct Sequence {
     pub scans: Vec<PathBuf>,
     /// LiDAR poses in the world frame, one per scan, when `poses.txt` exists.
     pub poses: Option<Vec<Isometry3<f64>>>,
+    /// The robot's odometry (LiDAR pose in its odometry frame), one per scan, when
+    /// `odometry.txt` exists.
+    pub odometry: Option<Vec<Isometry3<f64>>>,
     /// Timestamps in seconds, one per scan, when `times.txt` exists.
     pub times: Option<Vec<f64>>,
 }
@@ -72,14 +76,8 @@ impl Sequence {
         if scans.is_empty() {
             return Err(DatasetError::NoScans { path: root.display().to_string() });
         }
-        let poses_path = root.join("poses.txt");
-        let poses = if poses_path.exists() {
-            let poses = read_kitti_poses(&poses_path)?.poses;
-            check_len(&poses_path, "poses.txt", poses.len(), scans.len())?;
-            Some(poses)
-        } else {
-            None
-        };
+        let poses = optional_poses(root, "poses.txt", scans.len())?;
+        let odometry = optional_poses(root, "odometry.txt", scans.len())?;
         let times_path = root.join("times.txt");
         let times = if times_path.exists() {
             let times = read_times(&times_path)?;
@@ -88,7 +86,7 @@ impl Sequence {
         } else {
             None
         };
-        Ok(Self { root: root.to_path_buf(), scans, poses, times })
+        Ok(Self { root: root.to_path_buf(), scans, poses, odometry, times })
     }
 
     /// Number of scans.
@@ -105,6 +103,17 @@ impl Sequence {
     pub fn read_scan(&self, i: usize) -> Result<LoadedCloud, CloudError> {
         read_cloud(&self.scans[i])
     }
+}
+
+/// The poses of file `name` in `root`, one per scan, if the file exists.
+fn optional_poses(root: &Path, name: &'static str, scans: usize) -> Result<Option<Vec<Isometry3<f64>>>, DatasetError> {
+    let path = root.join(name);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let poses = read_kitti_poses(&path)?.poses;
+    check_len(&path, name, poses.len(), scans)?;
+    Ok(Some(poses))
 }
 
 fn check_len(path: &Path, what: &'static str, lines: usize, scans: usize) -> Result<(), DatasetError> {

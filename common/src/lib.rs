@@ -5,6 +5,7 @@
 //! - [`cloud`]: point-cloud type, readers (KITTI, NCLT, PCD, PLY), KITTI poses and calibration;
 //! - [`canon`]: ground-plane canonicalisation (RANSAC, closed-form roll/pitch, Gauss-Newton);
 //! - [`dem`]: the digital elevation map of a canonical scan, with PNG and raw exports;
+//! - [`graph`]: the swarm's pose graph (odometry and loops, consistency check, optimisation);
 //! - [`eval`]: evaluation of the pipeline stages against ground truth.
 //!
 //! See `docs/ARCHITECTURE.md` for the code map and the invariants.
@@ -20,6 +21,7 @@ pub mod dem;
 pub mod demcache;
 pub mod eval;
 pub mod geom;
+pub mod graph;
 pub mod index;
 pub mod keynet;
 pub mod logging;

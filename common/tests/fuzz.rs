@@ -117,7 +117,10 @@ fn keyframe(shape: [u16; 3], bits: u8, odometry: bool) -> Keyframe {
         agent: 3,
         seq: 77,
         stamp_ns: 1_234_567_890,
-        odometry: odometry.then_some([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0]),
+        odometry: odometry.then_some(findernet::codec::Odometry {
+            pose: [1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0],
+            step_sigma: [0.01, 0.01, 0.01, 0.05, 0.05, 0.05],
+        }),
         ground: findernet::geom::GroundFrame { roll: 0.01, pitch: -0.02, height: 1.7 }.f32_rounded(),
         latent: QuantisedLatent::quantise_bits(&latent, shape, bits),
     }

@@ -248,7 +248,12 @@ struct SwarmArgs {
     /// Sensor preset instead of the world's own (os0-64, os1-64, hdl64 = KITTI geometry).
     #[arg(long)]
     sensor: Option<String>,
-    /// Output folder: datasets (reused when complete), database, logs, report.json, report.svg.
+    /// Odometry scale error of every agent (a fraction, e.g. 0.02 for 2 % of the distance;
+    /// the sign and the yaw drift are drawn per agent). Default: drawn from 1-3 %.
+    #[arg(long)]
+    drift: Option<f64>,
+    /// Output folder: datasets (reused when complete), database, logs, report.json, report.svg,
+    /// trajectories.svg and the broker's map (map/: TUM trajectories, the g2o graph).
     #[arg(long, default_value = "runs/swarm")]
     out: PathBuf,
     /// Folder of findernet-agent and findernet-broker (default: next to this program).
@@ -350,6 +355,7 @@ fn cmd_swarm(a: SwarmArgs) -> Result<()> {
         rate: a.rate,
         keyframe_every: a.keyframe_every,
         sensor: a.sensor,
+        drift: a.drift,
         out: a.out,
         bin_dir,
         broker_args: a.broker_args,
@@ -487,11 +493,24 @@ fn run_swarm(cfg: &SwarmConfig, radius: f64, json: bool) -> Result<()> {
     let json_text = serde_json::to_string_pretty(&r)?;
     std::fs::write(cfg.out.join("report.json"), &json_text)?;
     std::fs::write(cfg.out.join("report.svg"), report::svg(&files, &r)?)?;
+    if !r.trajectories.is_empty() {
+        let agents = files.read_agents()?;
+        let svg = findernet_sim::swarm::trajectories::svg(&files.map, &files.datasets, &agents, &r.trajectories)?;
+        std::fs::write(cfg.out.join("trajectories.svg"), svg)?;
+        findernet_sim::swarm::trajectories::write_truth(&files.map, &files.datasets, &agents)?;
+    }
     if json {
         println!("{json_text}");
     } else {
         print!("{}", report::text(&r));
         println!("report: {} and {}", cfg.out.join("report.json").display(), cfg.out.join("report.svg").display());
+        if !r.trajectories.is_empty() {
+            println!(
+                "trajectories: {} (TUM files and the pose graph in {})",
+                cfg.out.join("trajectories.svg").display(),
+                files.map.display()
+            );
+        }
     }
     Ok(())
 }

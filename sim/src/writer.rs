@@ -6,6 +6,7 @@
 
 use std::path::Path;
 
+use nalgebra::Isometry3;
 use serde::Serialize;
 
 use findernet::cloud::{CloudError, write_kitti_bin, write_kitti_poses};
@@ -63,6 +64,21 @@ pub fn noise_seed(seed: u64, agent: usize, frame: usize) -> u64 {
     seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((agent as u64) << 48) ^ frame as u64
 }
 
+/// Write `odometry.txt` in `out`: the drifting odometry of agent `agent` flying `truth`,
+/// its drift drawn from `spec.odometry` (seeded by the world and the agent).
+pub fn write_odometry(
+    out: &Path,
+    spec: &SequenceSpec,
+    agent: usize,
+    truth: &[Isometry3<f64>],
+) -> Result<Drift, WriteError> {
+    let mut odo_rng =
+        rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed(spec.world.seed ^ 0x0D0, agent, usize::MAX >> 1));
+    let drift = draw_drift(&spec.odometry, &mut odo_rng);
+    write_kitti_poses(&out.join("odometry.txt"), &drifting(truth, &drift, &spec.odometry, &mut odo_rng), None)?;
+    Ok(drift)
+}
+
 /// Scan and write every pose into `out`, returning the revisit statistics. `progress` is
 /// called after each scan.
 pub fn write_kitti_layout(
@@ -92,10 +108,7 @@ pub fn write_kitti_layout(
     }
     let iso: Vec<_> = poses.iter().map(|p| p.pose).collect();
     write_kitti_poses(&out.join("poses.txt"), &iso, None)?;
-    let mut odo_rng =
-        rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed(spec.world.seed ^ 0x0D0, agent, usize::MAX >> 1));
-    let drift = draw_drift(&spec.odometry, &mut odo_rng);
-    write_kitti_poses(&out.join("odometry.txt"), &drifting(&iso, &drift, &spec.odometry, &mut odo_rng), None)?;
+    let drift = write_odometry(out, spec, agent, &iso)?;
     let times: String = poses.iter().map(|p| format!("{:.6}\n", p.time)).collect();
     let times_path = out.join("times.txt");
     std::fs::write(&times_path, times).map_err(io(&times_path))?;

@@ -182,6 +182,58 @@ fn restarted_broker_reloads_its_places() {
     assert_eq!(s1["replies"].as_array().unwrap().len(), 1, "{s1}");
 }
 
+/// A KITTI-layout folder of KITTI 00 sample scans with their true LiDAR poses as the
+/// agent's odometry (`odometry.txt`).
+fn dataset_with_odometry(dir: &Path, frames: &[usize]) -> PathBuf {
+    let root = real_data();
+    let cam = read_kitti_poses(&root.join("kitti_poses/00.txt")).unwrap().poses;
+    let tr = read_kitti_calib_tr(&root.join("kitti_calib/Tr_velo_to_cam.txt"), Some(0)).unwrap();
+    let velo = findernet::cloud::velo_poses_from_cam(&frames.iter().map(|f| cam[*f]).collect::<Vec<_>>(), &tr);
+    let data = dataset(dir, frames);
+    findernet::cloud::write_kitti_poses(&data.join("odometry.txt"), &velo, None).unwrap();
+    data
+}
+
+/// The pose graph is durable: agent 0 (KITTI 00 frames 94 and 198, with odometry) is
+/// stored, the broker is killed (SIGKILL) and restarted, and agent 1 (frames 95 and 199) finds its
+/// loops to them, and a pose update in agent 0's frame. The map the restarted broker writes
+/// holds all four keyframes, odometry edges of both agents, the two loops and one anchor:
+/// agent 1 is placed in agent 0's frame where the truth has it.
+#[test]
+fn the_pose_graph_survives_a_broker_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = format!("fnpg_{}_", std::process::id());
+    let (a0, a1) = (dataset_with_odometry(&d.join("a0"), &[94, 198]), dataset_with_odometry(&d.join("a1"), &[95, 199]));
+    let map = d.join("map");
+    let mut broker = Broker::start_with(d, None, &["--prefix", &prefix, "--map-out", path(&map)]);
+    agent(d, 0, &a0, &prefix, "0.5", &[]);
+    // Killed without warning: no map file is written, only the database holds the graph.
+    broker.proc.kill().unwrap();
+    assert!(!map.join("graph.g2o").exists());
+    let broker = Broker::start_with(d, None, &["--prefix", &prefix, "--map-out", path(&map)]);
+    let s1 = agent(d, 1, &a1, &prefix, "4", &[]);
+    let b = broker.stop(d);
+    assert_eq!(s1["replies"].as_array().unwrap().len(), 2, "{s1}");
+    // The map optimised while agent 1 listened and told it its pose in agent 0's frame.
+    assert!(s1["pose_updates"].as_u64().unwrap() >= 1, "{s1}");
+    assert_eq!(s1["latest_pose"]["reference"], 0, "{s1}");
+    assert_eq!((b["map"]["nodes"].as_u64(), b["map"]["loops"].as_u64()), (Some(4), Some(2)), "{b}");
+    assert_eq!(b["map"]["accepted_loops"], 2, "{b}");
+    let g2o = std::fs::read_to_string(map.join("graph.g2o")).unwrap();
+    let g = findernet::graph::io::parse_g2o("graph.g2o", &g2o).unwrap();
+    assert_eq!((g.vertices.len(), g.edges.len(), g.fixed.len()), (4, 4, 1), "{g2o}");
+    // Agent 1's first keyframe (frame 95) relative to agent 0's (frame 94), as optimised.
+    let tum = |a: u32| {
+        let p = map.join(format!("agent_{a}.tum"));
+        findernet::graph::io::parse_tum("tum", &std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let (t0, t1) = (tum(0), tum(1));
+    assert_eq!((t0.len(), t1.len()), (2, 2));
+    let (te, _, re) = errors(&(t0[0].1.inverse() * t1[0].1), &truth(94, 95));
+    assert!(te < 0.3 && re < 1.0, "agent 1 placed {te} m / {re} deg off");
+}
+
 /// Signals that ask for no stop (SIGCONT, SIGTSTP, SIGUSR1: a shell's job control, a
 /// profiler, a user) end the broker's waits early but do not stop it: it keeps serving, and
 /// SIGTERM still stops it cleanly.
@@ -259,6 +311,18 @@ fn short_swarm_reports_every_figure() {
     assert!(r["ratio"].as_f64().unwrap() > 100.0, "{r}");
     assert!(out.join("report.svg").is_file() && out.join("report.json").is_file());
     assert_eq!(r["processes"].as_object().unwrap().len(), 3, "two agents and the broker: {r}");
+    // Each agent's trajectory is scored from the broker's map files (TUM for evo, g2o).
+    let t = r["trajectories"].as_array().unwrap();
+    assert_eq!(t.len(), 2, "{r}");
+    for a in t {
+        assert!(
+            a["ate_odometry_m"].as_f64().unwrap().is_finite() && a["ate_optimised_m"].as_f64().unwrap().is_finite(),
+            "{a}"
+        );
+    }
+    for f in ["map/agent_0.tum", "map/agent_1_odometry.tum", "map/agent_1_truth.tum", "map/graph.g2o", "trajectories.svg"] {
+        assert!(out.join(f).is_file(), "no {f}");
+    }
 }
 
 /// Write `points` (x, y, z) as a KITTI .bin scan.

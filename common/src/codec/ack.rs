@@ -10,6 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::keyframe::{CodecError, frame, unframe};
+use super::pose::{MAGIC as POSE_MAGIC, PoseUpdate};
 use super::reply::{KeyframeId, LoopReply, MAGIC as REPLY_MAGIC, MAX_REPLY_BYTES};
 
 const MAGIC: &[u8; 4] = b"FNAK";
@@ -65,14 +66,17 @@ pub enum BrokerMessage {
     Ack(Ack),
     /// A loop was found.
     Loop(LoopReply),
+    /// The swarm map was optimised.
+    Pose(PoseUpdate),
 }
 
 impl BrokerMessage {
-    /// Decode either message, chosen by its magic; unknown magic is [`CodecError::BadMagic`].
+    /// Decode any of the messages, chosen by its magic; unknown magic is [`CodecError::BadMagic`].
     pub fn decode(bytes: &[u8]) -> Result<Self, CodecError> {
         match bytes.get(..4) {
             Some(m) if m == MAGIC => Ack::decode(bytes).map(Self::Ack),
             Some(m) if m == REPLY_MAGIC => LoopReply::decode(bytes).map(Self::Loop),
+            Some(m) if m == POSE_MAGIC => PoseUpdate::decode(bytes).map(Self::Pose),
             Some(_) => Err(CodecError::BadMagic),
             None => Err(CodecError::TooShort(bytes.len())),
         }

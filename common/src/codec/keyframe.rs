@@ -12,7 +12,7 @@ use super::quantise::QuantisedLatent;
 use crate::geom::GroundFrame;
 
 /// Version of the wire format written by this build.
-pub const WIRE_VERSION: u8 = 2;
+pub const WIRE_VERSION: u8 = 3;
 /// Largest message accepted (bytes).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 /// Largest latent accepted (values).
@@ -29,12 +29,34 @@ pub struct Keyframe {
     pub seq: u64,
     /// Scan time (nanoseconds, sender's clock).
     pub stamp_ns: u64,
-    /// Optional odometry pose: translation (m) then unit quaternion (x, y, z, w).
-    pub odometry: Option<[f32; 7]>,
+    /// The agent's odometry at this scan, when it has one.
+    pub odometry: Option<Odometry>,
     /// The scan's ground frame (roll, pitch, sensor height), carried as f32.
     pub ground: GroundFrame,
     /// The quantised latent.
     pub latent: QuantisedLatent,
+}
+
+/// A keyframe's odometry: the agent's own estimate of its pose, in its odometry frame, and
+/// how uncertain the step from its previous keyframe is.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Odometry {
+    /// Pose: translation (m) then unit quaternion (x, y, z, w).
+    pub pose: [f32; 7],
+    /// Standard deviations of the step from the agent's previous keyframe: rotation (rad,
+    /// about x, y, z), then translation (m, along x, y, z). A diagonal covariance.
+    pub step_sigma: [f32; 6],
+}
+
+impl Odometry {
+    /// Whether every value is finite, the quaternion is not zero and every deviation is
+    /// positive.
+    pub fn is_valid(&self) -> bool {
+        let q = &self.pose[3..];
+        self.pose.iter().chain(&self.step_sigma).all(|v| v.is_finite())
+            && q.iter().map(|v| v * v).sum::<f32>() > 1e-6
+            && self.step_sigma.iter().all(|s| *s > 0.0)
+    }
 }
 
 /// How the codes were filtered before compression.
@@ -49,7 +71,7 @@ struct Body {
     agent: u32,
     seq: u64,
     stamp_ns: u64,
-    odometry: Option<[f32; 7]>,
+    odometry: Option<Odometry>,
     roll: f32,
     pitch: f32,
     ground_height: f32,
@@ -118,6 +140,10 @@ pub enum CodecError {
     /// A number in the header is NaN or infinite.
     #[error("non-finite value in the keyframe header ({0})")]
     NonFinite(&'static str),
+    /// The odometry has a value that is not finite, a zero quaternion or a deviation that
+    /// is not positive.
+    #[error("bad odometry: a value not finite, a zero quaternion or a deviation not positive")]
+    Odometry,
 }
 
 /// Bytes of a framed message around a body of `body_len` bytes: magic, version, CRC.
@@ -266,8 +292,8 @@ impl Keyframe {
                 return Err(CodecError::NonFinite(name));
             }
         }
-        if body.odometry.is_some_and(|o| o.iter().any(|v| !v.is_finite())) {
-            return Err(CodecError::NonFinite("odometry"));
+        if body.odometry.is_some_and(|o| !o.is_valid()) {
+            return Err(CodecError::Odometry);
         }
         let [c, h, w] = body.shape.map(usize::from);
         let values = c * h * w;
@@ -315,7 +341,10 @@ mod tests {
             agent: 3,
             seq: 42,
             stamp_ns: 1_000_000_007,
-            odometry: Some([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0]),
+            odometry: Some(Odometry {
+                pose: [1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0],
+                step_sigma: [0.01, 0.01, 0.01, 0.05, 0.05, 0.05],
+            }),
             ground: GroundFrame { roll: 0.125, pitch: -0.25, height: 4.5 },
             latent: QuantisedLatent::quantise(&latent, [4, 8, 8]),
         }
@@ -378,9 +407,18 @@ mod tests {
         assert!(matches!(Keyframe::decode(&flipped), Err(CodecError::Checksum { .. })));
         assert!(matches!(Keyframe::decode(&good[..good.len() - 1]), Err(CodecError::Checksum { .. })));
         assert_eq!(Keyframe::decode(&good[..3]), Err(CodecError::TooShort(3)));
-        let mut v1 = good.clone();
-        v1[4] = 1;
-        assert_eq!(Keyframe::decode(&v1), Err(CodecError::Version { found: 1, supported: 2 }));
+        // Version 2, before the odometry carried its deviation, is refused by name.
+        let mut v2 = good.clone();
+        v2[4] = 2;
+        assert_eq!(Keyframe::decode(&v2), Err(CodecError::Version { found: 2, supported: 3 }));
+        // Odometry with a deviation that is not positive, or a zero quaternion.
+        for bad in [
+            Odometry { pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], step_sigma: [0.0; 6] },
+            Odometry { pose: [0.0; 7], step_sigma: [0.1; 6] },
+        ] {
+            let k = Keyframe { odometry: Some(bad), ..sample() };
+            assert_eq!(Keyframe::decode(&k.encode()), Err(CodecError::Odometry));
+        }
         assert_eq!(Keyframe::decode(b"XXXXXXXXXXXX"), Err(CodecError::BadMagic));
         let big = vec![0u8; MAX_MESSAGE_BYTES + 1];
         assert!(matches!(Keyframe::decode(&big), Err(CodecError::TooLarge { .. })));

@@ -6,18 +6,22 @@
 //!   latent compressed with zstd, CRC-32), and its strict decoder;
 //! - [`reply`]: the loop reply the broker sends (the two keyframes, relative SE(3) pose,
 //!   distance, inliers);
-//! - [`ack`]: the broker's acknowledgement of one keyframe, and [`BrokerMessage`], either
-//!   of the broker's two messages;
+//! - [`pose`]: the pose update the broker sends after each optimisation of the swarm map
+//!   (an agent's corrected latest pose and its frame in the common frame);
+//! - [`ack`]: the broker's acknowledgement of one keyframe, and [`BrokerMessage`], any of
+//!   the broker's three messages;
 //! - [`seal`]: the signature envelope that authenticates an agent's messages (and the
 //!   broker's replies to it), and the key files.
 
 pub mod ack;
 pub mod keyframe;
+pub mod pose;
 pub mod quantise;
 pub mod reply;
 pub mod seal;
 
 pub use ack::{Ack, AckStatus, BrokerMessage};
-pub use keyframe::{CodecError, EncodedKeyframe, Keyframe, MAX_MESSAGE_BYTES, WIRE_VERSION};
+pub use keyframe::{CodecError, EncodedKeyframe, Keyframe, MAX_MESSAGE_BYTES, Odometry, WIRE_VERSION};
+pub use pose::PoseUpdate;
 pub use quantise::QuantisedLatent;
 pub use reply::{KeyframeId, LoopReply, MAX_REPLY_BYTES};

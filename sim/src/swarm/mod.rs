@@ -5,6 +5,7 @@
 //! found with the ground truth.
 
 pub mod report;
+pub mod trajectories;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -16,7 +17,7 @@ use findernet::codec::seal::Keyring;
 use crate::hosts::{Counters, Hosts};
 use crate::procs::Proc;
 use crate::sequence::{LUF_AGENTS, agent_poses, build_world, luf};
-use crate::writer::write_kitti_layout;
+use crate::writer::{write_kitti_layout, write_odometry};
 
 /// What a swarm run does.
 #[derive(Clone, Debug)]
@@ -33,6 +34,8 @@ pub struct SwarmConfig {
     pub keyframe_every: usize,
     /// Sensor preset (None: the world's own).
     pub sensor: Option<String>,
+    /// Odometry scale error of every agent (None: drawn from the world's range).
+    pub drift: Option<f64>,
     /// Output folder (datasets, database, logs, report).
     pub out: PathBuf,
     /// Folder of the `findernet-agent` and `findernet-broker` binaries.
@@ -78,6 +81,12 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
         spec = crate::sequence::with_sensor(spec, name)
             .with_context(|| format!("--sensor {name}: presets are {:?}", crate::lidar::PRESETS))?;
     }
+    if let Some(d) = cfg.drift {
+        if !(0.0..1.0).contains(&d) {
+            bail!("--drift {d}: a fraction of the distance, from 0 to 1");
+        }
+        spec.odometry.scale_error = (d, d);
+    }
     if cfg.agents == 0 || cfg.agents > LUF_AGENTS {
         bail!("--agents {}: a LUF-like world has 1 to {LUF_AGENTS} quadrotors", cfg.agents);
     }
@@ -89,7 +98,11 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
         let mut poses = agent_poses(&spec, &world, a, None);
         poses.truncate(frames);
         let done = std::fs::read_to_string(dir.join("poses.txt")).is_ok_and(|p| p.lines().count() == poses.len());
-        if !done {
+        if done {
+            // The odometry follows this run's drift (the scans stay as they were).
+            let truth: Vec<_> = poses.iter().map(|p| p.pose).collect();
+            write_odometry(&dir, &spec, a, &truth)?;
+        } else {
             write_kitti_layout(&dir, &spec, &world, a, &poses, &|k| progress(a, k, poses.len()))?;
         }
         dirs.push(dir);
@@ -125,6 +138,8 @@ fn broker_args(
         &files.loops.display().to_string(),
         "--tick",
         "1",
+        "--map-out",
+        &files.map.display().to_string(),
     ]
     .map(String::from)
     .into();
@@ -198,6 +213,7 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
     for f in [&files.db, &files.loops, &files.broker_stats].into_iter().chain(&files.journals) {
         let _ = std::fs::remove_file(f);
     }
+    let _ = std::fs::remove_dir_all(&files.map);
     let zenoh = match &cfg.link {
         SwarmLink::Ipc => None,
         SwarmLink::Zenoh(hosts) => Some(ZenohWiring {

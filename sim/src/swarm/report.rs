@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::accounting::{Accounting, account, stored_ids};
 use crate::swarm::WireRecord;
+use crate::swarm::trajectories::{TrajectoryScore, WrongLoopScore};
 use findernet_link::Traffic;
 
 /// The files of one run.
@@ -36,6 +37,8 @@ pub struct RunFiles {
     pub datasets: Vec<PathBuf>,
     /// What crossed the network (zenoh runs).
     pub wire: PathBuf,
+    /// The broker's map folder (trajectories and pose graph).
+    pub map: PathBuf,
 }
 
 /// The part of an agent's stats file the report reads.
@@ -113,6 +116,7 @@ impl RunFiles {
             journals: (0..datasets.len()).map(|a| out.join(format!("agent_{a}.journal"))).collect(),
             datasets: datasets.to_vec(),
             wire: out.join("wire.json"),
+            map: out.join("map"),
         }
     }
 
@@ -202,6 +206,10 @@ pub struct SwarmReport {
     pub messages_rejected: u64,
     /// CPU seconds and peak memory of each process.
     pub processes: BTreeMap<String, ProcessUsage>,
+    /// Each agent's trajectory error before and after the broker's pose graph.
+    pub trajectories: Vec<TrajectoryScore>,
+    /// The stored graph with one loop in ten made wrong: what the consistency check rejects.
+    pub wrong_loops: Option<WrongLoopScore>,
 }
 
 pub(crate) use findernet::eval::stats::quantile;
@@ -357,6 +365,11 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
     if let Some(u) = broker.usage {
         r.processes.insert("broker".into(), u);
     }
+    if files.map.join("frames.json").is_file() {
+        r.trajectories = super::trajectories::score(&files.map, &files.db, &files.datasets, &agents)?;
+        let truth = |id: findernet::graph::NodeId| pose_of(id.agent, id.seq);
+        r.wrong_loops = Some(super::trajectories::wrong_loop_check(&files.db, 10, &truth)?);
+    }
     Ok(r)
 }
 
@@ -404,6 +417,36 @@ pub fn text(r: &SwarmReport) -> String {
     let _ = writeln!(s, "  latency scan to reply: p50 {:.1} ms, p99 {:.1} ms", r.latency_p50_ms, r.latency_p99_ms);
     for (name, u) in &r.processes {
         let _ = writeln!(s, "  {name}: {:.1} s CPU, peak {:.0} MiB", u.cpu_s, u.peak_rss_mib);
+    }
+    if let Some(w) = &r.wrong_loops {
+        let _ = writeln!(
+            s,
+            "  wrong loops: {} of {} made wrong; {} rejected, {} of them injected (precision {:.2}, recall {:.2}); mean ATE {:.2} m clean, {:.2} m with them",
+            w.injected,
+            w.loops,
+            w.rejected,
+            w.rejected_injected,
+            w.precision,
+            w.recall,
+            w.ate_clean_m,
+            w.ate_with_wrong_m
+        );
+    }
+    for t in &r.trajectories {
+        let frame = match (t.frame_te_m, t.frame_re_deg) {
+            (Some(te), Some(re)) => format!(", in agent {}'s frame within {te:.2} m / {re:.2} deg", t.reference),
+            _ => format!(", frame of reference {}", t.reference),
+        };
+        let _ = writeln!(
+            s,
+            "  agent {} trajectory ({} keyframes): ATE odometry {:.2} m, optimised {:.2} m ({:.0} % lower), own loops only {:.2} m{frame}",
+            t.agent,
+            t.keyframes,
+            t.ate_odometry_m,
+            t.ate_optimised_m,
+            100.0 * t.ate_reduction,
+            t.ate_own_loops_m
+        );
     }
     s
 }

@@ -1,0 +1,286 @@
+//! The swarm map: the pose graph of every stored keyframe that carries odometry and of
+//! every loop found ([`findernet::graph`]). It lives on a thread of its own, so storing and
+//! answering keyframes never waits for an optimisation: the broker sends it what it stored
+//! and found, and it optimises when loops came in, at most once per `interval_s`, leaving
+//! each agent's corrected pose for the broker to send ([`SwarmMap::take_updates`]). At the
+//! end it optimises once more and writes the trajectories (TUM) and the graph (g2o).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use findernet::codec::reply::KeyframeId;
+use findernet::codec::{Keyframe, LoopReply, PoseUpdate};
+use findernet::graph::io::{GraphFileError, g2o_text, write_tum};
+use findernet::graph::{GraphConfig, Loop, Node, NodeId, PoseGraph, Sigma};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+
+/// The map's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MapConfig {
+    /// Build and optimise the pose graph.
+    pub enabled: bool,
+    /// Folder for the trajectories and the graph, written when the broker stops.
+    pub out: Option<PathBuf>,
+    /// Fewest seconds between two optimisations.
+    pub interval_s: f64,
+    /// The graph's loop noise, consistency check and solver.
+    pub graph: GraphConfig,
+}
+
+impl Default for MapConfig {
+    fn default() -> Self {
+        Self { enabled: true, out: None, interval_s: 1.0, graph: GraphConfig::default() }
+    }
+}
+
+/// What the map holds and did, as the broker's stats report it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MapStats {
+    /// Keyframes in the graph.
+    pub nodes: u64,
+    /// Loops in the graph.
+    pub loops: u64,
+    /// Loops the last optimisation used (the consistent ones).
+    pub accepted_loops: u64,
+    /// Groups of agents sharing a frame.
+    pub groups: u64,
+    /// Optimisations run.
+    pub optimisations: u64,
+    /// Time of the last optimisation (ms).
+    pub last_optimise_ms: f64,
+    /// Longest optimisation (ms).
+    pub max_optimise_ms: f64,
+    /// Stored keyframes without odometry (not in the graph).
+    pub without_odometry: u64,
+    /// Keyframes or loops the graph refused (a reason is logged).
+    pub refused: u64,
+}
+
+enum Event {
+    Keyframe(NodeId, Node),
+    Loop(Loop),
+}
+
+/// What the map thread shares with the broker.
+#[derive(Default)]
+struct Shared {
+    stats: MapStats,
+    /// The latest pose update of each agent, not yet sent.
+    updates: BTreeMap<u32, PoseUpdate>,
+}
+
+/// The running map.
+pub struct SwarmMap {
+    tx: Option<mpsc::Sender<Event>>,
+    shared: Arc<Mutex<Shared>>,
+    worker: Option<JoinHandle<()>>,
+}
+
+fn isometry(pose: &[f32; 7]) -> Isometry3<f64> {
+    let p = pose.map(f64::from);
+    Isometry3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(p[6], p[3], p[4], p[5])),
+    )
+}
+
+/// The graph node of a keyframe (None without odometry).
+pub fn node_of(kf: &Keyframe) -> Option<(NodeId, Node)> {
+    let o = kf.odometry?;
+    let s = o.step_sigma.map(f64::from);
+    let node = Node {
+        odometry: isometry(&o.pose),
+        step_sigma: Sigma { rot: [s[0], s[1], s[2]], trans: [s[3], s[4], s[5]] },
+        stamp: kf.stamp_ns as f64 * 1e-9,
+    };
+    Some((NodeId { agent: kf.agent, seq: kf.seq }, node))
+}
+
+/// The graph loop of a loop reply.
+pub fn loop_of(r: &LoopReply) -> Loop {
+    Loop {
+        query: NodeId { agent: r.query.agent, seq: r.query.seq },
+        matched: NodeId { agent: r.matched.agent, seq: r.matched.seq },
+        transform: r.transform,
+    }
+}
+
+impl SwarmMap {
+    /// Start the map's thread.
+    pub fn start(cfg: MapConfig) -> Self {
+        let (tx, rx) = mpsc::channel();
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        let theirs = shared.clone();
+        let worker = std::thread::Builder::new()
+            .name("swarm-map".into())
+            .spawn(move || serve(&cfg, &rx, &theirs))
+            .expect("the map thread starts");
+        Self { tx: Some(tx), shared, worker: Some(worker) }
+    }
+
+    fn send(&self, e: Event) {
+        if let Some(tx) = &self.tx {
+            // A map thread that ended has logged why; the keyframe path goes on without it.
+            let _ = tx.send(e);
+        }
+    }
+
+    /// Add a stored keyframe (one without odometry is counted and left out).
+    pub fn add_keyframe(&self, kf: &Keyframe) {
+        match node_of(kf) {
+            Some((id, node)) => self.send(Event::Keyframe(id, node)),
+            None => self.lock().stats.without_odometry += 1,
+        }
+    }
+
+    /// Add a loop found.
+    pub fn add_loop(&self, reply: &LoopReply) {
+        self.send(Event::Loop(loop_of(reply)));
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
+        self.shared.lock().expect("map lock")
+    }
+
+    /// The counters so far.
+    pub fn stats(&self) -> MapStats {
+        self.lock().stats.clone()
+    }
+
+    /// The pose updates of the optimisations since the last call, the latest per agent.
+    pub fn take_updates(&self) -> Vec<PoseUpdate> {
+        std::mem::take(&mut self.lock().updates).into_values().collect()
+    }
+
+    /// Stop: the thread takes what is queued, optimises a last time and writes its files.
+    pub fn finish(&mut self) -> MapStats {
+        self.tx = None;
+        if let Some(w) = self.worker.take()
+            && w.join().is_err()
+        {
+            tracing::error!("the map thread panicked");
+        }
+        self.stats()
+    }
+}
+
+impl Drop for SwarmMap {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
+/// Apply one event to the graph; true for a loop.
+fn apply(g: &mut PoseGraph, e: Event, shared: &Mutex<Shared>) -> bool {
+    let (added, is_loop) = match e {
+        Event::Keyframe(id, node) => (g.add_node(id, node), false),
+        Event::Loop(l) => (g.add_loop(l), true),
+    };
+    if let Err(e) = added {
+        tracing::warn!(error = %e, "pose graph refused an input");
+        shared.lock().expect("map lock").stats.refused += 1;
+        return false;
+    }
+    is_loop
+}
+
+/// Each agent's pose update after optimisation number `n`.
+fn updates(g: &PoseGraph, n: u64) -> BTreeMap<u32, PoseUpdate> {
+    let mut out = BTreeMap::new();
+    for agent in g.agents() {
+        let (Some((last, pose)), Some(f)) = (g.trajectory(agent).last().copied(), g.frame(agent)) else { continue };
+        let keyframe = KeyframeId { agent, seq: last.seq };
+        out.insert(agent, PoseUpdate { keyframe, pose, reference: f.reference, frame: f.transform, optimisation: n });
+    }
+    out
+}
+
+fn optimise(g: &mut PoseGraph, shared: &Mutex<Shared>) {
+    let t = Instant::now();
+    let result = g.optimise();
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    let mut sh = shared.lock().expect("map lock");
+    if result.is_ok() {
+        let n = sh.stats.optimisations + 1;
+        sh.updates = updates(g, n);
+    }
+    let s = &mut sh.stats;
+    match result {
+        Ok(summary) => {
+            s.optimisations += 1;
+            s.last_optimise_ms = ms;
+            s.max_optimise_ms = s.max_optimise_ms.max(ms);
+            s.accepted_loops = summary.accepted as u64;
+            s.groups = summary.groups as u64;
+            tracing::debug!(?summary, ms, "pose graph optimised");
+        }
+        Err(e) => tracing::warn!(error = %e, "pose graph optimisation failed; the last estimate is kept"),
+    }
+    s.nodes = g.len() as u64;
+    s.loops = g.loops().count() as u64;
+}
+
+/// The map thread: take events, optimise when loops came in, finish when the broker hangs up.
+fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
+    let mut g = PoseGraph::new(cfg.graph.clone());
+    let interval = Duration::from_secs_f64(cfg.interval_s.max(0.0));
+    let mut pending = false;
+    let mut last = Instant::now();
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(e) => pending |= apply(&mut g, e, stats),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        while let Ok(e) = rx.try_recv() {
+            pending |= apply(&mut g, e, stats);
+        }
+        if pending && last.elapsed() >= interval {
+            optimise(&mut g, stats);
+            pending = false;
+            last = Instant::now();
+        }
+    }
+    if g.is_empty() {
+        return;
+    }
+    optimise(&mut g, stats);
+    if let Some(dir) = &cfg.out {
+        match write_map(dir, &g) {
+            Ok(()) => tracing::info!(dir = %dir.display(), "trajectories and pose graph written"),
+            Err(e) => tracing::error!(error = %e, "the map files were not written"),
+        }
+    }
+}
+
+/// Write, per agent, `agent_<a>.tum` (optimised, in its group's frame) and
+/// `agent_<a>_odometry.tum`, and `graph.g2o` and `frames.json` (each agent's reference
+/// agent and transform).
+pub fn write_map(dir: &Path, g: &PoseGraph) -> Result<(), GraphFileError> {
+    let io = |source| GraphFileError::Io { path: dir.display().to_string(), source };
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let stamps: BTreeMap<NodeId, (f64, Isometry3<f64>)> =
+        g.nodes().map(|(id, n)| (id, (n.stamp, n.odometry))).collect();
+    let mut frames = serde_json::Map::new();
+    for agent in g.agents() {
+        let traj = g.trajectory(agent);
+        let optimised: Vec<_> = traj.iter().map(|(id, p)| (stamps[id].0, *p)).collect();
+        let odometry: Vec<_> = traj.iter().map(|(id, _)| stamps[id]).collect();
+        write_tum(&dir.join(format!("agent_{agent}.tum")), &optimised)?;
+        write_tum(&dir.join(format!("agent_{agent}_odometry.tum")), &odometry)?;
+        if let Some(f) = g.frame(agent) {
+            let m = f.transform.to_homogeneous();
+            let row_major: Vec<f64> = (0..16).map(|k| m[(k / 4, k % 4)]).collect();
+            frames.insert(agent.to_string(), serde_json::json!({"reference": f.reference, "transform": row_major}));
+        }
+    }
+    std::fs::write(dir.join("graph.g2o"), g2o_text(g)).map_err(io)?;
+    let json = serde_json::to_string_pretty(&serde_json::Value::Object(frames)).expect("frames serialise");
+    std::fs::write(dir.join("frames.json"), json).map_err(io)
+}

@@ -1,0 +1,408 @@
+//! The swarm's pose graph: every agent's keyframes are nodes, each agent's odometry links
+//! its keyframes in order, and the loops the broker found (within one robot or between
+//! two) link keyframes across time and across robots. Optimising it turns drifting
+//! odometry into corrected trajectories, and places every robot that has a loop to another
+//! in one common frame.
+//!
+//! - Frames. A connected group of agents (linked by accepted loops) shares the frame of
+//!   its lowest-numbered agent's odometry: that agent's first keyframe is held at its
+//!   odometry pose. An agent with no loop to another stays in its own odometry frame.
+//! - Wrong loops. Before each optimisation, the loops between each pair of agents (and of
+//!   one agent with itself) go through pairwise consistency maximisation ([`pcm`], as in
+//!   DOOR-SLAM and Swarm-SLAM): only the largest set of loops that agree with each other
+//!   and the odometry is used, and those go in with a Cauchy kernel as a second guard.
+//! - Solving. Levenberg-Marquardt on SE(3) with `factrs` ([`solve`]), warm-started from the
+//!   previous solution, new keyframes placed by their odometry.
+//!
+//! Conventions: poses are sensor (LiDAR) to frame; a loop's `transform` is
+//! `T_query_matched = X_query^-1 X_matched` (maps points of the matched scan into the query
+//! scan's frame), as the broker's loop replies carry it.
+
+pub mod ate;
+pub mod io;
+pub mod pcm;
+mod solve;
+pub mod synthetic;
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+/// A keyframe: agent and that agent's keyframe sequence number.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct NodeId {
+    /// Agent.
+    pub agent: u32,
+    /// Keyframe sequence number of that agent.
+    pub seq: u64,
+}
+
+/// Standard deviations of a relative pose: rotation (radians, about x, y, z) and
+/// translation (metres, along x, y, z).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sigma {
+    /// Rotation (rad).
+    pub rot: [f64; 3],
+    /// Translation (m).
+    pub trans: [f64; 3],
+}
+
+impl Sigma {
+    /// The same deviation on every axis.
+    pub fn isotropic(rot: f64, trans: f64) -> Self {
+        Self { rot: [rot; 3], trans: [trans; 3] }
+    }
+
+    fn is_valid(&self) -> bool {
+        self.rot.iter().chain(&self.trans).all(|s| s.is_finite() && *s > 0.0)
+    }
+}
+
+/// How uncertain a robot's odometry is: what an agent states about its odometry source,
+/// turned into the deviation of each step it sends.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OdometryNoise {
+    /// Translation error as a fraction of the distance travelled.
+    pub drift_fraction: f64,
+    /// Rotation error (degrees per 100 m travelled).
+    pub drift_deg_per_100m: f64,
+    /// Smallest translation deviation of a step (m).
+    pub min_m: f64,
+    /// Smallest rotation deviation of a step (degrees).
+    pub min_deg: f64,
+}
+
+impl Default for OdometryNoise {
+    /// The upper end of the drift `findernet-sim` gives its robots (1-3 %, 0.5-2 degrees per
+    /// 100 m; see `sim/src/odometry.rs`).
+    fn default() -> Self {
+        Self { drift_fraction: 0.03, drift_deg_per_100m: 2.0, min_m: 0.02, min_deg: 0.1 }
+    }
+}
+
+impl OdometryNoise {
+    /// The deviation of an odometry step.
+    pub fn step_sigma(&self, step: &Isometry3<f64>) -> Sigma {
+        let d = step.translation.vector.norm();
+        let trans = (self.drift_fraction * d).max(self.min_m);
+        let rot = (self.drift_deg_per_100m / 100.0 * d).max(self.min_deg).to_radians();
+        Sigma::isotropic(rot, trans)
+    }
+}
+
+/// What the graph does with its loops and how hard it solves.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GraphConfig {
+    /// Deviation of a loop's transform.
+    pub loop_sigma: Sigma,
+    /// Odometry drift the consistency check allows: translation, as a fraction of the
+    /// distance travelled between the two loops' keyframes.
+    pub drift_fraction: f64,
+    /// Rotation drift the consistency check allows (radians per metre travelled).
+    pub drift_rad_per_m: f64,
+    /// Two loops agree when their cycle's squared Mahalanobis error is under this
+    /// (chi-square, 6 degrees of freedom: 16.8 is the 99 % quantile).
+    pub consistency_chi2: f64,
+    /// Scale of the Cauchy kernel on loop factors (in standard deviations).
+    pub cauchy_scale: f64,
+    /// Levenberg-Marquardt iterations per optimisation at most.
+    pub max_iterations: usize,
+}
+
+impl Default for GraphConfig {
+    fn default() -> Self {
+        Self {
+            loop_sigma: Sigma::isotropic(1.0f64.to_radians(), 0.2),
+            drift_fraction: 0.05,
+            drift_rad_per_m: 3.0f64.to_radians() / 100.0,
+            consistency_chi2: 16.8,
+            cauchy_scale: 3.0,
+            max_iterations: 30,
+        }
+    }
+}
+
+/// Why a node or loop was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum GraphError {
+    /// A pose or deviation has a NaN or infinite value, or a deviation is not positive.
+    #[error("{0}: not finite, or a deviation that is not positive")]
+    Invalid(&'static str),
+    /// A loop names a keyframe the graph does not hold.
+    #[error("loop from {from:?} to {to:?}: keyframe {missing:?} is not in the graph")]
+    UnknownNode {
+        /// Query keyframe.
+        from: NodeId,
+        /// Matched keyframe.
+        to: NodeId,
+        /// The one missing.
+        missing: NodeId,
+    },
+    /// The linear system could not be solved.
+    #[error("pose graph optimisation failed: {0}")]
+    Solve(String),
+}
+
+/// A keyframe's odometry: its pose in its agent's odometry frame, and the deviation of the
+/// step from the agent's previous keyframe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Node {
+    /// Pose in the agent's odometry frame.
+    pub odometry: Isometry3<f64>,
+    /// Deviation of the step from the previous keyframe of the agent.
+    pub step_sigma: Sigma,
+    /// Scan time (seconds, the agent's clock).
+    pub stamp: f64,
+}
+
+/// A loop between two keyframes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Loop {
+    /// Query keyframe.
+    pub query: NodeId,
+    /// Matched keyframe.
+    pub matched: NodeId,
+    /// `T_query_matched = X_query^-1 X_matched`.
+    pub transform: Isometry3<f64>,
+}
+
+/// What one optimisation did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Nodes.
+    pub nodes: usize,
+    /// Loops held.
+    pub loops: usize,
+    /// Loops used (the consistent sets).
+    pub accepted: usize,
+    /// LM iterations run.
+    pub iterations: usize,
+    /// Groups of agents sharing a frame.
+    pub groups: usize,
+}
+
+/// An agent's frame: which agent's odometry frame it is expressed in, and the transform
+/// from its own odometry frame to that frame, at its latest keyframe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AgentFrame {
+    /// The agent whose odometry frame is the group's frame.
+    pub reference: u32,
+    /// `T_reference_agent`: maps the agent's odometry frame into the reference frame.
+    pub transform: Isometry3<f64>,
+}
+
+/// The pose graph of a swarm.
+#[derive(Clone, Debug, Default)]
+pub struct PoseGraph {
+    cfg: GraphConfig,
+    nodes: BTreeMap<NodeId, Node>,
+    loops: Vec<Loop>,
+    accepted: Vec<bool>,
+    estimate: BTreeMap<NodeId, Isometry3<f64>>,
+    /// The reference agent of each agent at the last optimisation.
+    reference: BTreeMap<u32, u32>,
+}
+
+fn finite(p: &Isometry3<f64>) -> bool {
+    p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite())
+}
+
+impl PoseGraph {
+    /// An empty graph.
+    pub fn new(cfg: GraphConfig) -> Self {
+        Self { cfg, ..Self::default() }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &GraphConfig {
+        &self.cfg
+    }
+
+    /// Add a keyframe with its odometry. A keyframe already held is left as it was.
+    pub fn add_node(&mut self, id: NodeId, node: Node) -> Result<(), GraphError> {
+        if !finite(&node.odometry) {
+            return Err(GraphError::Invalid("odometry pose"));
+        }
+        if !node.step_sigma.is_valid() {
+            return Err(GraphError::Invalid("odometry deviation"));
+        }
+        self.nodes.entry(id).or_insert(node);
+        Ok(())
+    }
+
+    /// Add a loop between two keyframes the graph holds.
+    pub fn add_loop(&mut self, l: Loop) -> Result<(), GraphError> {
+        if !finite(&l.transform) {
+            return Err(GraphError::Invalid("loop transform"));
+        }
+        for id in [l.query, l.matched] {
+            if !self.nodes.contains_key(&id) {
+                return Err(GraphError::UnknownNode { from: l.query, to: l.matched, missing: id });
+            }
+        }
+        self.loops.push(l);
+        self.accepted.push(false);
+        Ok(())
+    }
+
+    /// Keyframes held.
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Whether the graph holds no keyframe.
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    /// The keyframes, in (agent, seq) order.
+    pub fn nodes(&self) -> impl Iterator<Item = (NodeId, &Node)> {
+        self.nodes.iter().map(|(id, n)| (*id, n))
+    }
+
+    /// The loops held, each with whether the last optimisation used it.
+    pub fn loops(&self) -> impl Iterator<Item = (&Loop, bool)> {
+        self.loops.iter().zip(self.accepted.iter().copied())
+    }
+
+    /// The agents, in order.
+    pub fn agents(&self) -> Vec<u32> {
+        self.nodes.keys().map(|id| id.agent).collect::<BTreeSet<_>>().into_iter().collect()
+    }
+
+    /// The optimised pose of a keyframe in its group's frame. A keyframe added since the
+    /// last optimisation follows its odometry from the agent's latest optimised keyframe
+    /// before it (its odometry pose when there is none).
+    pub fn pose(&self, id: NodeId) -> Option<Isometry3<f64>> {
+        if let Some(p) = self.estimate.get(&id) {
+            return Some(*p);
+        }
+        let node = self.nodes.get(&id)?;
+        let before = self.estimate.range(NodeId { agent: id.agent, seq: 0 }..id).next_back();
+        Some(match before {
+            Some((prev, p)) => p * self.nodes[prev].odometry.inverse() * node.odometry,
+            None => node.odometry,
+        })
+    }
+
+    /// An agent's keyframes in order, with their optimised poses.
+    pub fn trajectory(&self, agent: u32) -> Vec<(NodeId, Isometry3<f64>)> {
+        self.ids_of(agent).into_iter().filter_map(|id| self.pose(id).map(|p| (id, p))).collect()
+    }
+
+    /// An agent's frame in its group, at its latest keyframe (None for an agent with no
+    /// keyframe).
+    pub fn frame(&self, agent: u32) -> Option<AgentFrame> {
+        let (last, node) = self.nodes.range(NodeId { agent, seq: 0 }..=NodeId { agent, seq: u64::MAX }).next_back()?;
+        let reference = self.reference.get(&agent).copied().unwrap_or(agent);
+        Some(AgentFrame { reference, transform: self.pose(*last)? * node.odometry.inverse() })
+    }
+
+    /// Select the consistent loops, place new keyframes, and optimise.
+    pub fn optimise(&mut self) -> Result<Summary, GraphError> {
+        if self.nodes.is_empty() {
+            return Ok(Summary::default());
+        }
+        self.accepted = pcm::consistent_loops(&self.nodes, &self.loops, &self.cfg);
+        let reference = self.groups();
+        self.initialise(&reference);
+        let (estimate, iterations) = solve::optimise(self, &reference)?;
+        self.estimate = estimate;
+        self.reference = reference;
+        let groups = self.reference.iter().filter(|(a, r)| a == r).count();
+        Ok(Summary {
+            nodes: self.nodes.len(),
+            loops: self.loops.len(),
+            accepted: self.accepted.iter().filter(|a| **a).count(),
+            iterations,
+            groups,
+        })
+    }
+
+    /// The accepted loops.
+    fn accepted_loops(&self) -> impl Iterator<Item = &Loop> {
+        self.loops.iter().zip(&self.accepted).filter(|(_, a)| **a).map(|(l, _)| l)
+    }
+
+    /// Each agent's reference agent: the lowest agent of its group (agents joined by an
+    /// accepted loop).
+    fn groups(&self) -> BTreeMap<u32, u32> {
+        let agents = self.agents();
+        let mut parent: BTreeMap<u32, u32> = agents.iter().map(|a| (*a, *a)).collect();
+        fn root(parent: &BTreeMap<u32, u32>, mut a: u32) -> u32 {
+            while parent[&a] != a {
+                a = parent[&a];
+            }
+            a
+        }
+        for l in self.accepted_loops() {
+            let (ra, rb) = (root(&parent, l.query.agent), root(&parent, l.matched.agent));
+            let (lo, hi) = (ra.min(rb), ra.max(rb));
+            parent.insert(hi, lo);
+        }
+        agents.iter().map(|a| (*a, root(&parent, *a))).collect()
+    }
+
+    /// An agent's keyframe ids, in order.
+    fn ids_of(&self, agent: u32) -> Vec<NodeId> {
+        self.nodes.range(NodeId { agent, seq: 0 }..=NodeId { agent, seq: u64::MAX }).map(|(id, _)| *id).collect()
+    }
+
+    /// Initial poses. A keyframe keeps its last estimate while its agent's reference stays
+    /// the same. A reference agent starts at its odometry. An agent new to a group is
+    /// placed through an accepted loop to an agent already placed. A new keyframe follows
+    /// its odometry from its agent's previous keyframe.
+    fn initialise(&mut self, reference: &BTreeMap<u32, u32>) {
+        let moved: BTreeSet<u32> =
+            reference.iter().filter(|(a, r)| self.reference.get(a) != Some(r)).map(|(a, _)| *a).collect();
+        self.estimate.retain(|id, _| !moved.contains(&id.agent));
+        // T_frame_odometry of each agent placed so far.
+        let mut frames: BTreeMap<u32, Isometry3<f64>> = BTreeMap::new();
+        for (&agent, &r) in reference {
+            let first = self.ids_of(agent).into_iter().find(|id| self.estimate.contains_key(id));
+            if let Some(id) = first {
+                frames.insert(agent, self.estimate[&id] * self.nodes[&id].odometry.inverse());
+            } else if agent == r {
+                frames.insert(agent, Isometry3::identity());
+            }
+        }
+        let mut changed = true;
+        while changed {
+            changed = false;
+            for l in self.accepted_loops() {
+                for (known, new, t) in [(l.query, l.matched, l.transform), (l.matched, l.query, l.transform.inverse())]
+                {
+                    if frames.contains_key(&new.agent) {
+                        continue;
+                    }
+                    if let Some(frame) = frames.get(&known.agent) {
+                        let known_pose =
+                            self.estimate.get(&known).copied().unwrap_or(frame * self.nodes[&known].odometry);
+                        frames.insert(new.agent, known_pose * t * self.nodes[&new].odometry.inverse());
+                        changed = true;
+                    }
+                }
+            }
+        }
+        for (agent, frame) in frames {
+            let mut previous: Option<(NodeId, Isometry3<f64>)> = None;
+            for id in self.ids_of(agent) {
+                let pose = match (self.estimate.get(&id), previous) {
+                    (Some(p), _) => *p,
+                    (None, Some((prev, prev_pose))) => {
+                        prev_pose * self.nodes[&prev].odometry.inverse() * self.nodes[&id].odometry
+                    }
+                    (None, None) => frame * self.nodes[&id].odometry,
+                };
+                self.estimate.insert(id, pose);
+                previous = Some((id, pose));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

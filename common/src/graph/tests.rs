@@ -1,0 +1,198 @@
+use super::ate::ate_rmse;
+use super::synthetic::{square, true_loop};
+use super::*;
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn sigma() -> Sigma {
+    synthetic::step_sigma()
+}
+
+fn graph_of(truth: &[Vec<Isometry3<f64>>], drift: &[(f64, f64)]) -> PoseGraph {
+    synthetic::graph_of(truth, drift, GraphConfig::default())
+}
+
+fn id(agent: u32, seq: u64) -> NodeId {
+    NodeId { agent, seq }
+}
+
+fn ate(g: &PoseGraph, agent: u32, truth: &[Isometry3<f64>]) -> f64 {
+    let est: Vec<_> = g.trajectory(agent).into_iter().map(|(_, p)| p).collect();
+    ate_rmse(&est, truth, true).unwrap()
+}
+
+/// Two robots fly two laps of the same street from different corners, with a small scale
+/// error and a heading drift; loops are the true relative poses wherever the two pass the
+/// same spot, and where each passes a spot of its first lap again. Optimised, the heading
+/// drift is gone: each ATE falls to under a quarter of its odometry's, what is left is the
+/// scale error that no loop can observe (a scaled lap still closes). Robot 1 is placed in
+/// robot 0's frame as the truth has it.
+#[test]
+fn loops_between_robots_correct_both_trajectories() {
+    let truth = vec![square(160, 0.0), square(160, 80.0)];
+    let mut g = graph_of(&truth, &[(0.005, 0.0008), (-0.004, -0.0006)]);
+    let before: Vec<f64> = (0..2).map(|a| ate(&g, a, &truth[a as usize])).collect();
+    // Robot 1 starts where robot 0 is 40 keyframes later (80 m of path); a lap is 80.
+    for k in (0..120).step_by(7) {
+        g.add_loop(true_loop(&truth, id(1, k), id(0, k + 40))).unwrap();
+    }
+    for a in 0..2 {
+        for k in (80..160).step_by(9) {
+            g.add_loop(true_loop(&truth, id(a, k), id(a, k - 80))).unwrap();
+        }
+    }
+    let s = g.optimise().unwrap();
+    assert_eq!((s.accepted, s.groups), (s.loops, 1), "{s:?}");
+    for a in 0..2u32 {
+        let after = ate(&g, a, &truth[a as usize]);
+        assert!(after < 0.25 * before[a as usize], "agent {a}: ATE {before:?} -> {after}");
+    }
+    let f = g.frame(1).unwrap();
+    assert_eq!(f.reference, 0);
+    // The common frame: robot 1's first pose relative to robot 0's, against the truth.
+    let rel = g.pose(id(0, 0)).unwrap().inverse() * g.pose(id(1, 0)).unwrap();
+    let truth_rel = truth[0][0].inverse() * truth[1][0];
+    let (te, _, re) = crate::register::se3::errors(&rel, &truth_rel);
+    assert!(te < 0.5 && re < 1.0, "common frame off by {te} m, {re} deg");
+}
+
+/// A robot with no loop to another keeps its own odometry frame, untouched.
+#[test]
+fn a_robot_without_loops_stays_in_its_frame() {
+    let truth = vec![square(60, 0.0), square(60, 80.0)];
+    let mut g = graph_of(&truth, &[(0.03, 0.0004), (-0.02, -0.0003)]);
+    g.add_loop(true_loop(&truth, id(0, 50), id(0, 2))).unwrap();
+    let s = g.optimise().unwrap();
+    assert_eq!(s.groups, 2);
+    assert_eq!(g.frame(1).unwrap().reference, 1);
+    for (k, (_, p)) in g.trajectory(1).into_iter().enumerate() {
+        let o = g.nodes.get(&id(1, k as u64)).unwrap().odometry;
+        assert!((p.translation.vector - o.translation.vector).norm() < 1e-6);
+    }
+}
+
+/// One loop in ten replaced by a wrong one, as perceptual aliasing makes them: the matched
+/// keyframe is 5 to 15 keyframes (10 to 30 m) along the street from the true one, with the
+/// small transform a registration of two look-alike places reports. The loops used are
+/// exactly the true ones, and the trajectories are as good as with no wrong loop.
+#[test]
+fn wrong_loops_are_rejected() {
+    let truth = vec![square(160, 0.0), square(160, 80.0)];
+    let mut clean = graph_of(&truth, &[(0.03, 0.0004), (-0.02, -0.0003)]);
+    let mut dirty = clean.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut wrong = Vec::new();
+    for (n, k) in (0..100).step_by(2).enumerate() {
+        let l = true_loop(&truth, id(1, k), id(0, k + 40));
+        clean.add_loop(l).unwrap();
+        if n % 10 == 5 {
+            let off = rng.random_range(5..=15) * if rng.random_bool(0.5) { 1 } else { -1 };
+            let t = Isometry3::from_parts(
+                Translation3::from(Vector3::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), 0.0)),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, rng.random_range(-0.2..0.2)),
+            );
+            wrong.push(dirty.loops.len());
+            dirty
+                .add_loop(Loop { query: id(1, k), matched: id(0, (k as i64 + 40 + off) as u64), transform: t })
+                .unwrap();
+        } else {
+            dirty.add_loop(l).unwrap();
+        }
+    }
+    clean.optimise().unwrap();
+    dirty.optimise().unwrap();
+    let used: Vec<bool> = dirty.loops().map(|(_, used)| used).collect();
+    for (k, u) in used.iter().enumerate() {
+        assert_eq!(*u, !wrong.contains(&k), "loop {k} (wrong: {})", wrong.contains(&k));
+    }
+    for a in 0..2u32 {
+        let (c, d) = (ate(&clean, a, &truth[a as usize]), ate(&dirty, a, &truth[a as usize]));
+        assert!(d <= c * 1.1 + 0.01, "agent {a}: ATE clean {c}, with wrong loops {d}");
+    }
+}
+
+/// A chain whose measurements agree exactly is solved to the exact poses: three keyframes,
+/// odometry without drift and a loop from the last to the first.
+#[test]
+fn a_consistent_chain_is_solved_exactly() {
+    let truth = vec![square(3, 38.0), square(3, 38.0)];
+    let mut g = graph_of(&truth[..1], &[(0.0, 0.0)]);
+    g.add_loop(true_loop(&truth, id(0, 2), id(0, 0))).unwrap();
+    g.add_loop(true_loop(&truth, id(0, 1), id(0, 0))).unwrap();
+    g.optimise().unwrap();
+    for k in 0..3 {
+        let (te, _, re) = crate::register::se3::errors(&g.pose(id(0, k)).unwrap(), &truth[0][k as usize]);
+        assert!(te < 1e-6 && re < 1e-6, "keyframe {k}: {te} m {re} deg");
+    }
+}
+
+/// A keyframe added after an optimisation follows its odometry from its predecessor's
+/// corrected pose (not from its raw odometry), and the next optimisation goes on from there
+/// without a jump.
+#[test]
+fn new_keyframes_continue_from_the_corrected_pose() {
+    let truth = vec![square(160, 0.0), square(160, 80.0)];
+    let full = graph_of(&truth, &[(0.005, 0.0008), (-0.004, -0.0006)]);
+    let mut g = PoseGraph::new(GraphConfig::default());
+    for (nid, n) in full.nodes().filter(|(i, _)| i.seq < 100) {
+        g.add_node(nid, *n).unwrap();
+    }
+    for k in (0..60).step_by(7) {
+        g.add_loop(true_loop(&truth, id(1, k), id(0, k + 40))).unwrap();
+    }
+    g.optimise().unwrap();
+    let corrected = g.pose(id(0, 99)).unwrap();
+    let (n99, n100) = (*full.nodes.get(&id(0, 99)).unwrap(), *full.nodes.get(&id(0, 100)).unwrap());
+    g.add_node(id(0, 100), n100).unwrap();
+    let placed = g.pose(id(0, 100)).unwrap();
+    let expected = corrected * n99.odometry.inverse() * n100.odometry;
+    assert!((placed.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-9);
+    assert!((placed.translation.vector - n100.odometry.translation.vector).norm() > 0.1, "placed at raw odometry");
+    g.optimise().unwrap();
+    let (te, _, _) = crate::register::se3::errors(&g.pose(id(0, 100)).unwrap(), &truth[0][100]);
+    let (te_prev, _, _) = crate::register::se3::errors(&corrected, &truth[0][99]);
+    assert!(te < te_prev + 0.2, "new keyframe off by {te} m, its predecessor by {te_prev} m");
+}
+
+/// Bad input is refused with the reason: a NaN pose, a zero deviation, a loop to a
+/// keyframe the graph does not hold.
+#[test]
+fn bad_input_is_refused() {
+    let mut g = PoseGraph::new(GraphConfig::default());
+    let nan = Isometry3::translation(f64::NAN, 0.0, 0.0);
+    let ok = Node { odometry: Isometry3::identity(), step_sigma: sigma(), stamp: 0.0 };
+    assert_eq!(g.add_node(id(0, 0), Node { odometry: nan, ..ok }), Err(GraphError::Invalid("odometry pose")));
+    let zero = Node { step_sigma: Sigma::isotropic(0.0, 0.1), ..ok };
+    assert_eq!(g.add_node(id(0, 0), zero), Err(GraphError::Invalid("odometry deviation")));
+    g.add_node(id(0, 0), ok).unwrap();
+    let l = Loop { query: id(0, 0), matched: id(3, 9), transform: Isometry3::identity() };
+    assert!(matches!(g.add_loop(l), Err(GraphError::UnknownNode { missing, .. }) if missing == id(3, 9)));
+    assert!(!g.is_empty() && g.loops().count() == 0);
+}
+
+/// The files parse back to what was written: TUM poses and stamps, and the g2o graph's
+/// vertices, edges (odometry and used loops) and anchors.
+#[test]
+fn tum_and_g2o_round_trip() {
+    let truth = vec![square(30, 0.0), square(30, 80.0)];
+    let mut g = graph_of(&truth, &[(0.03, 0.0004), (-0.02, -0.0003)]);
+    for k in (0..20).step_by(5) {
+        g.add_loop(true_loop(&truth, id(1, k), id(0, k + 40 - 30))).unwrap();
+    }
+    g.optimise().unwrap();
+    let traj: Vec<(f64, Isometry3<f64>)> = g.trajectory(0).into_iter().map(|(i, p)| (i.seq as f64 * 0.5, p)).collect();
+    let back = io::parse_tum("t.tum", &io::tum_text(&traj)).unwrap();
+    assert_eq!(back.len(), traj.len());
+    for ((s0, p0), (s1, p1)) in traj.iter().zip(&back) {
+        assert!((s0 - s1).abs() < 1e-6 && (p0.translation.vector - p1.translation.vector).norm() < 1e-5);
+        assert!(p0.rotation.angle_to(&p1.rotation) < 1e-6);
+    }
+    let parsed = io::parse_g2o("g.g2o", &io::g2o_text(&g)).unwrap();
+    assert_eq!(parsed.vertices.len(), 60);
+    let used = g.loops().filter(|(_, u)| *u).count();
+    assert_eq!(parsed.edges.len(), 58 + used);
+    assert_eq!(parsed.fixed, vec![0]);
+    assert!(io::parse_tum("t.tum", "0 1 2 3 0 0 0").is_err());
+    assert!(io::parse_g2o("g.g2o", "EDGE_SE3:QUAT 0 1 0 0 0 0 0 0 1").is_err());
+}

@@ -1,0 +1,277 @@
+//! The swarm's trajectories against the ground truth: each agent's drifting odometry, the
+//! broker's optimised trajectory (the TUM files of its map), and the same stored graph
+//! optimised without the loops between agents (what each robot reaches alone).
+//!
+//! ATE is the aligned RMSE ([`findernet::graph::ate`], as `evo_ape --align`). The common
+//! frame is scored by the pose of each agent's first keyframe relative to its reference
+//! agent's first keyframe, against the same relation in the truth.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use findernet::chart::{Chart, Panel, Series};
+use findernet::dataset::Sequence;
+use findernet::graph::ate::ate_rmse;
+use findernet::graph::io::{parse_tum, write_tum};
+use findernet::graph::{GraphConfig, Loop, NodeId, PoseGraph};
+use findernet::register::se3::errors;
+use findernet_broker::db::PlaceDb;
+use findernet_broker::map::{loop_of, node_of};
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+use super::report::AgentFile;
+
+/// One agent's trajectory before and after the pose graph.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryScore {
+    /// Agent.
+    pub agent: u32,
+    /// Keyframes in its trajectory.
+    pub keyframes: usize,
+    /// The agent whose frame it was optimised in.
+    pub reference: u32,
+    /// ATE of its odometry (m).
+    pub ate_odometry_m: f64,
+    /// ATE of the broker's optimised trajectory (m).
+    pub ate_optimised_m: f64,
+    /// ATE of the graph optimised with its own loops only (m).
+    pub ate_own_loops_m: f64,
+    /// `1 - ate_optimised / ate_odometry`.
+    pub ate_reduction: f64,
+    /// Error of its place in the reference frame (m; None for a reference agent).
+    pub frame_te_m: Option<f64>,
+    /// The same, rotation (degrees).
+    pub frame_re_deg: Option<f64>,
+}
+
+/// The frame of a stamp in a sequence's `times.txt` (within a millisecond).
+fn frame_at(times: &[f64], stamp: f64) -> Option<usize> {
+    let k = times.partition_point(|t| *t < stamp - 1e-3);
+    (k < times.len() && (times[k] - stamp).abs() <= 1e-3).then_some(k)
+}
+
+/// An agent's poses in a TUM file, each with its true pose.
+fn tum_with_truth(path: &Path, seq: &Sequence) -> Result<Vec<(Isometry3<f64>, Isometry3<f64>)>> {
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let (times, truth) = (seq.times.as_deref().unwrap_or_default(), seq.poses.as_deref().unwrap_or_default());
+    let poses = parse_tum(&path.display().to_string(), &text)?;
+    poses
+        .into_iter()
+        .map(|(stamp, p)| {
+            let f =
+                frame_at(times, stamp).with_context(|| format!("{}: stamp {stamp} is no scan's", path.display()))?;
+            Ok((p, *truth.get(f).context("no true pose")?))
+        })
+        .collect()
+}
+
+/// Write `agent_<a>_truth.tum` beside each agent's map trajectory: the true poses at its
+/// keyframes' stamps, for `evo_ape tum agent_0_truth.tum agent_0.tum --align`.
+pub fn write_truth(map: &Path, datasets: &[std::path::PathBuf], agents: &[AgentFile]) -> Result<()> {
+    for a in agents {
+        let seq = Sequence::open(&datasets[a.agent as usize])?;
+        let path = map.join(format!("agent_{}.tum", a.agent));
+        let text = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
+        let stamps: Vec<f64> = parse_tum(&path.display().to_string(), &text)?.into_iter().map(|(t, _)| t).collect();
+        let pairs = tum_with_truth(&path, &seq)?;
+        let truth: Vec<(f64, Isometry3<f64>)> = stamps.into_iter().zip(pairs.into_iter().map(|(_, t)| t)).collect();
+        write_tum(&map.join(format!("agent_{}_truth.tum", a.agent)), &truth)?;
+    }
+    Ok(())
+}
+
+/// The stored graph, each stored loop passed through `edit` (None: left out), optimised.
+fn offline_graph(db: &Path, edit: &mut dyn FnMut(Loop) -> Option<Loop>) -> Result<PoseGraph> {
+    let db = PlaceDb::open(db)?;
+    let mut g = PoseGraph::new(GraphConfig::default());
+    for (_, _, bytes) in db.keyframes()? {
+        if let Some((id, node)) = findernet::codec::Keyframe::decode(&bytes).ok().as_ref().and_then(node_of) {
+            g.add_node(id, node)?;
+        }
+    }
+    for bytes in db.loops()? {
+        if let Some(l) = findernet::codec::LoopReply::decode(&bytes).ok().and_then(|r| edit(loop_of(&r))) {
+            // A loop to a keyframe without odometry has no place in the graph.
+            let _ = g.add_loop(l);
+        }
+    }
+    g.optimise()?;
+    Ok(g)
+}
+
+fn aligned(pairs: &[(Isometry3<f64>, Isometry3<f64>)]) -> f64 {
+    let (est, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
+    ate_rmse(&est, &truth, true).unwrap_or(f64::NAN)
+}
+
+/// Score every agent's trajectories. `map` is the broker's map folder.
+pub fn score(
+    map: &Path,
+    db: &Path,
+    datasets: &[std::path::PathBuf],
+    agents: &[AgentFile],
+) -> Result<Vec<TrajectoryScore>> {
+    let frames: BTreeMap<String, serde_json::Value> = {
+        let p = map.join("frames.json");
+        serde_json::from_str(&std::fs::read_to_string(&p).with_context(|| p.display().to_string())?)?
+    };
+    let own = offline_graph(db, &mut |l| (l.query.agent == l.matched.agent).then_some(l))?;
+    let mut seqs = Vec::new();
+    for d in datasets {
+        seqs.push(Sequence::open(d).with_context(|| d.display().to_string())?);
+    }
+    let mut optimised = BTreeMap::new();
+    let mut out = Vec::new();
+    for a in agents {
+        let seq = &seqs[a.agent as usize];
+        let opt = tum_with_truth(&map.join(format!("agent_{}.tum", a.agent)), seq)?;
+        let odo = tum_with_truth(&map.join(format!("agent_{}_odometry.tum", a.agent)), seq)?;
+        let truth = seq.poses.as_deref().unwrap_or_default();
+        let own_pairs: Vec<_> = own
+            .trajectory(a.agent)
+            .into_iter()
+            .filter_map(|(NodeId { seq: s, .. }, p)| Some((p, *truth.get(*a.keyframe_frames.get(s as usize)?)?)))
+            .collect();
+        let reference =
+            frames.get(&a.agent.to_string()).and_then(|f| f["reference"].as_u64()).unwrap_or(a.agent.into());
+        let (ate_odometry_m, ate_optimised_m) = (aligned(&odo), aligned(&opt));
+        optimised.insert(a.agent, opt);
+        out.push(TrajectoryScore {
+            agent: a.agent,
+            keyframes: odo.len(),
+            reference: reference as u32,
+            ate_odometry_m,
+            ate_optimised_m,
+            ate_own_loops_m: aligned(&own_pairs),
+            ate_reduction: 1.0 - ate_optimised_m / ate_odometry_m,
+            frame_te_m: None,
+            frame_re_deg: None,
+        });
+    }
+    for s in &mut out {
+        if s.reference == s.agent {
+            continue;
+        }
+        let (Some(me), Some(r)) = (optimised[&s.agent].first(), optimised.get(&s.reference).and_then(|t| t.first()))
+        else {
+            continue;
+        };
+        let (te, _, re) = errors(&(r.0.inverse() * me.0), &(r.1.inverse() * me.1));
+        (s.frame_te_m, s.frame_re_deg) = (Some(te), Some(re));
+    }
+    Ok(out)
+}
+
+/// The stored graph with one loop in `every` made wrong, against the same graph as stored.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct WrongLoopScore {
+    /// Loops in the graph.
+    pub loops: usize,
+    /// Of them, made wrong: the transform moved 10-30 m in plan and turned up to 20 degrees,
+    /// as a registration of two look-alike places would report it.
+    pub injected: usize,
+    /// Loops the consistency check left out.
+    pub rejected: usize,
+    /// Of those, injected ones.
+    pub rejected_injected: usize,
+    /// `rejected_injected / rejected`.
+    pub precision: f64,
+    /// `rejected_injected / injected`.
+    pub recall: f64,
+    /// Mean ATE over the agents, the graph as stored (m).
+    pub ate_clean_m: f64,
+    /// The same with the wrong loops (m).
+    pub ate_with_wrong_m: f64,
+}
+
+/// Optimise the stored graph as it is and with one loop in `every` made wrong (seeded), and
+/// score the rejection and the trajectories. `truth(id)` is a keyframe's true pose.
+pub fn wrong_loop_check(
+    db: &Path,
+    every: usize,
+    truth: &dyn Fn(NodeId) -> Option<Isometry3<f64>>,
+) -> Result<WrongLoopScore> {
+    use rand::{Rng, SeedableRng};
+    let clean = offline_graph(db, &mut Some)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(16);
+    let (mut n, mut wrong) = (0usize, Vec::new());
+    let dirty = offline_graph(db, &mut |mut l| {
+        if n % every.max(1) == every.max(1) / 2 {
+            let (dist, dir) =
+                (rng.random_range(10.0..30.0), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
+            let off = Isometry3::new(
+                nalgebra::Vector3::new(dist * dir.cos(), dist * dir.sin(), 0.0),
+                nalgebra::Vector3::z() * rng.random_range(-0.35..0.35),
+            );
+            l.transform *= off;
+            wrong.push(n);
+        }
+        n += 1;
+        Some(l)
+    })?;
+    let rejected: Vec<usize> = dirty.loops().enumerate().filter(|(_, (_, used))| !used).map(|(k, _)| k).collect();
+    let hit = rejected.iter().filter(|k| wrong.contains(k)).count();
+    let mean_ate = |g: &PoseGraph| {
+        let ates: Vec<f64> = g
+            .agents()
+            .into_iter()
+            .map(|a| {
+                let pairs: Vec<_> = g.trajectory(a).into_iter().filter_map(|(id, p)| Some((p, truth(id)?))).collect();
+                aligned(&pairs)
+            })
+            .collect();
+        ates.iter().sum::<f64>() / ates.len().max(1) as f64
+    };
+    Ok(WrongLoopScore {
+        loops: n,
+        injected: wrong.len(),
+        rejected: rejected.len(),
+        rejected_injected: hit,
+        precision: hit as f64 / rejected.len().max(1) as f64,
+        recall: hit as f64 / wrong.len().max(1) as f64,
+        ate_clean_m: mean_ate(&clean),
+        ate_with_wrong_m: mean_ate(&dirty),
+    })
+}
+
+/// Trajectories before (odometry) and after (the broker's map), over the truth in grey,
+/// from the map's TUM files: one panel each, one metre as long on both axes.
+pub fn svg(
+    map: &Path,
+    datasets: &[std::path::PathBuf],
+    agents: &[AgentFile],
+    scores: &[TrajectoryScore],
+) -> Result<String> {
+    let mut panels = Vec::new();
+    for (title, suffix) in [("odometry", "_odometry"), ("optimised (the broker's pose graph)", "")] {
+        let mut series = Vec::new();
+        for a in agents {
+            let seq = Sequence::open(&datasets[a.agent as usize])?;
+            let pairs = tum_with_truth(&map.join(format!("agent_{}{suffix}.tum", a.agent)), &seq)?;
+            let xy = |p: &Isometry3<f64>| (p.translation.x, p.translation.y);
+            series.push(
+                Series::new(format!("truth {}", a.agent), pairs.iter().map(|(_, t)| xy(t)).collect())
+                    .coloured("#bbbbbb"),
+            );
+            let colour = findernet::chart::COLOURS[a.agent as usize % findernet::chart::COLOURS.len()];
+            series.push(
+                Series::new(format!("agent {}", a.agent), pairs.iter().map(|(p, _)| xy(p)).collect()).coloured(colour),
+            );
+        }
+        let ates: Vec<String> = scores
+            .iter()
+            .map(|s| format!("{:.2}", if suffix.is_empty() { s.ate_optimised_m } else { s.ate_odometry_m }))
+            .collect();
+        panels.push(Panel {
+            title: format!("{title}: ATE per agent {} m", ates.join(" / ")),
+            x_label: "x (m)".into(),
+            y_label: "y (m)".into(),
+            equal_aspect: true,
+            series,
+            ..Panel::default()
+        });
+    }
+    Ok(Chart::new(800.0, 700.0, panels).svg())
+}
