@@ -184,7 +184,31 @@ def eval_closure():
         f"{m['registered']} / {m['pairs']}", num(m["ms_per_pair"], 1)])
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure}
+def swarm_map():
+    """Per agent of each swarm report: ATE of its odometry, of the broker's pose graph and of
+    the graph with its own loops only, and its place in the common frame; then what the
+    consistency check did with one loop in ten made wrong."""
+    reports = load("swarm_map_*.json")
+    if not reports:
+        return None
+    rows = ["| run | agent | keyframes | ATE odometry (m) | ATE optimised (m) | lower by | ATE own loops only (m) "
+            "| frame error (m / deg) |", "|---|---|---|---|---|---|---|---|"]
+    wrong = ["", "| run | loops | between agents | precision | made wrong | rejected | of them wrong | mean ATE clean / with wrong (m) "
+             "| broker latency p99 (ms) | broker CPU (ms / keyframe) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        for t in r["trajectories"]:
+            frame = "reference" if t["frame_te_m"] is None else f"{num(t['frame_te_m'], 2)} / {num(t['frame_re_deg'], 2)}"
+            rows.append(f"| {name} | {t['agent']} | {t['keyframes']} | {num(t['ate_odometry_m'], 2)} | "
+                        f"{num(t['ate_optimised_m'], 2)} | {pct(t['ate_reduction'])} % | {num(t['ate_own_loops_m'], 2)} | {frame} |")
+        w = r["wrong_loops"]
+        cpu = 1e3 * r["processes"]["broker"]["cpu_s"] / max(r["keyframes_stored"], 1)
+        wrong.append(f"| {name} | {r['loops_found']} | {r['loops_between_agents']} | {num(r['loop_precision'])} | {w['injected']} | "
+                     f"{w['rejected']} | {w['rejected_injected']} | {num(w['ate_clean_m'], 2)} / {num(w['ate_with_wrong_m'], 2)} | "
+                     f"{num(r['latency_p99_ms'], 0)} | {num(cpu, 1)} |")
+    return "\n".join(rows + wrong) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map}
 
 
 def main():

@@ -248,6 +248,10 @@ struct SwarmArgs {
     /// Sensor preset instead of the world's own (os0-64, os1-64, hdl64 = KITTI geometry).
     #[arg(long)]
     sensor: Option<String>,
+    /// Turn a realism factor of the world off (repeatable; `all` gives the first round's
+    /// world; see `generate --help`).
+    #[arg(long = "without")]
+    without: Vec<String>,
     /// Odometry scale error of every agent (a fraction, e.g. 0.02 for 2 % of the distance;
     /// the sign and the yaw drift are drawn per agent). Default: drawn from 1-3 %.
     #[arg(long)]
@@ -355,6 +359,7 @@ fn cmd_swarm(a: SwarmArgs) -> Result<()> {
         rate: a.rate,
         keyframe_every: a.keyframe_every,
         sensor: a.sensor,
+        realism: realism_without(&a.without)?,
         drift: a.drift,
         out: a.out,
         bin_dir,

@@ -16,7 +16,7 @@ use findernet::codec::seal::Keyring;
 
 use crate::hosts::{Counters, Hosts};
 use crate::procs::Proc;
-use crate::sequence::{LUF_AGENTS, agent_poses, build_world, luf};
+use crate::sequence::{LUF_AGENTS, Realism, agent_poses, build_world, luf_with};
 use crate::writer::{write_kitti_layout, write_odometry};
 
 /// What a swarm run does.
@@ -34,6 +34,8 @@ pub struct SwarmConfig {
     pub keyframe_every: usize,
     /// Sensor preset (None: the world's own).
     pub sensor: Option<String>,
+    /// The world's realism factors.
+    pub realism: Realism,
     /// Odometry scale error of every agent (None: drawn from the world's range).
     pub drift: Option<f64>,
     /// Output folder (datasets, database, logs, report).
@@ -76,7 +78,8 @@ fn zenoh_port() -> u16 {
 /// Write each agent's scans (KITTI layout) under `out/agent_<k>`; skips a dataset that is
 /// already complete.
 pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usize)) -> Result<Vec<PathBuf>> {
-    let mut spec = luf(cfg.seq).with_context(|| format!("--seq {}: LUF-like sequences are 1 to 5", cfg.seq))?;
+    let mut spec =
+        luf_with(cfg.seq, cfg.realism).with_context(|| format!("--seq {}: LUF-like sequences are 1 to 5", cfg.seq))?;
     if let Some(name) = &cfg.sensor {
         spec = crate::sequence::with_sensor(spec, name)
             .with_context(|| format!("--sensor {name}: presets are {:?}", crate::lidar::PRESETS))?;
@@ -97,7 +100,8 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
         let dir = cfg.out.join(format!("agent_{a}"));
         let mut poses = agent_poses(&spec, &world, a, None);
         poses.truncate(frames);
-        let done = std::fs::read_to_string(dir.join("poses.txt")).is_ok_and(|p| p.lines().count() == poses.len());
+        let done = std::fs::read_to_string(dir.join("poses.txt")).is_ok_and(|p| p.lines().count() == poses.len())
+            && same_world(&dir, &spec);
         if done {
             // The odometry follows this run's drift (the scans stay as they were).
             let truth: Vec<_> = poses.iter().map(|p| p.pose).collect();
@@ -108,6 +112,20 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
         dirs.push(dir);
     }
     Ok(dirs)
+}
+
+/// Whether the dataset in `dir` was written from `spec` (its `meta.json`); the odometry
+/// drift may differ, it is rewritten for every run.
+fn same_world(dir: &std::path::Path, spec: &crate::sequence::SequenceSpec) -> bool {
+    let Ok(text) = std::fs::read_to_string(dir.join("meta.json")) else { return false };
+    let Ok(meta) = serde_json::from_str::<serde_json::Value>(&text) else { return false };
+    let (Ok(mut want), mut have) = (serde_json::to_value(spec), meta["spec"].clone()) else { return false };
+    for v in [&mut want, &mut have] {
+        if let Some(o) = v.as_object_mut() {
+            o.remove("odometry");
+        }
+    }
+    want == have
 }
 
 /// How a zenoh swarm is wired: the hosts (none: loopback), the broker's port and the key
