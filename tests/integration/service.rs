@@ -320,7 +320,9 @@ fn short_swarm_reports_every_figure() {
             "{a}"
         );
     }
-    for f in ["map/agent_0.tum", "map/agent_1_odometry.tum", "map/agent_1_truth.tum", "map/graph.g2o", "trajectories.svg"] {
+    for f in
+        ["map/agent_0.tum", "map/agent_1_odometry.tum", "map/agent_1_truth.tum", "map/graph.g2o", "trajectories.svg"]
+    {
         assert!(out.join(f).is_file(), "no {f}");
     }
 }
