@@ -98,11 +98,7 @@ impl Scans {
         let step = self.last_odometry.map_or_else(Isometry3::identity, |p| p.inverse() * pose);
         self.last_odometry = Some(*pose);
         let s = self.odometry_noise.step_sigma(&step);
-        let (t, q) = (pose.translation.vector, pose.rotation.coords);
-        Odometry {
-            pose: [t[0], t[1], t[2], q[0], q[1], q[2], q[3]].map(|v| v as f32),
-            step_sigma: [s.rot[0], s.rot[1], s.rot[2], s.trans[0], s.trans[1], s.trans[2]].map(|v| v as f32),
-        }
+        Odometry::new(pose, [s.rot[0], s.rot[1], s.rot[2], s.trans[0], s.trans[1], s.trans[2]])
     }
 }
 

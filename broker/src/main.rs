@@ -48,7 +48,7 @@ fn main() -> Result<()> {
         .transpose()?;
     let places = Places::new(model, keynet, cfg.places, device);
     match keyring.clone().filter(|_| !cfg.zenoh.listen.is_empty()) {
-        None => serve(Broker::new(ipc, db, places, loop_log)?.with_map(cfg.map.clone())?, keyring, &cfg),
+        None => serve(Broker::new(ipc, db, places, loop_log, &cfg.map)?, keyring, &cfg),
         Some(ring) => {
             let zs = ZenohSettings {
                 endpoints: cfg.zenoh.listen.clone(),
@@ -58,7 +58,7 @@ fn main() -> Result<()> {
             let zenoh = ZenohBroker::listen(&zs)?;
             tracing::info!(endpoints = ?cfg.zenoh.listen, prefix = %cfg.zenoh.prefix, "listening on zenoh");
             let link = DualBroker::new(ipc, zenoh, verified_sender(ring));
-            serve(Broker::new(link, db, places, loop_log)?.with_map(cfg.map.clone())?, keyring, &cfg)
+            serve(Broker::new(link, db, places, loop_log, &cfg.map)?, keyring, &cfg)
         }
     }
 }

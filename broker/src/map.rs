@@ -16,7 +16,7 @@ use findernet::codec::reply::KeyframeId;
 use findernet::codec::{Keyframe, LoopReply, PoseUpdate};
 use findernet::graph::io::{GraphFileError, g2o_text, write_tum};
 use findernet::graph::{GraphConfig, Loop, Node, NodeId, PoseGraph, Sigma};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 /// The map's settings.
@@ -82,20 +82,12 @@ pub struct SwarmMap {
     worker: Option<JoinHandle<()>>,
 }
 
-fn isometry(pose: &[f32; 7]) -> Isometry3<f64> {
-    let p = pose.map(f64::from);
-    Isometry3::from_parts(
-        Translation3::new(p[0], p[1], p[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(p[6], p[3], p[4], p[5])),
-    )
-}
-
 /// The graph node of a keyframe (None without odometry).
 pub fn node_of(kf: &Keyframe) -> Option<(NodeId, Node)> {
     let o = kf.odometry?;
     let s = o.step_sigma.map(f64::from);
     let node = Node {
-        odometry: isometry(&o.pose),
+        odometry: o.isometry(),
         step_sigma: Sigma { rot: [s[0], s[1], s[2]], trans: [s[3], s[4], s[5]] },
         stamp: kf.stamp_ns as f64 * 1e-9,
     };
@@ -275,9 +267,8 @@ pub fn write_map(dir: &Path, g: &PoseGraph) -> Result<(), GraphFileError> {
         write_tum(&dir.join(format!("agent_{agent}.tum")), &optimised)?;
         write_tum(&dir.join(format!("agent_{agent}_odometry.tum")), &odometry)?;
         if let Some(f) = g.frame(agent) {
-            let m = f.transform.to_homogeneous();
-            let row_major: Vec<f64> = (0..16).map(|k| m[(k / 4, k % 4)]).collect();
-            frames.insert(agent.to_string(), serde_json::json!({"reference": f.reference, "transform": row_major}));
+            let transform = findernet::cloud::poses::row_major(&f.transform);
+            frames.insert(agent.to_string(), serde_json::json!({"reference": f.reference, "transform": transform}));
         }
     }
     std::fs::write(dir.join("graph.g2o"), g2o_text(g)).map_err(io)?;

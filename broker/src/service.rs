@@ -141,8 +141,17 @@ struct Accepted {
 
 impl<L: BrokerLink> Broker<L> {
     /// A broker over `link` that checks everything already in `db` and rebuilds its index
-    /// from it.
-    pub fn new(link: L, db: PlaceDb, mut places: Places, loop_log: Option<std::fs::File>) -> Result<Self, BrokerError> {
+    /// from it, and, unless `map` is disabled, the swarm map: a pose graph of every keyframe
+    /// with odometry and every loop, starting from what the database holds (a restarted
+    /// broker has the same graph).
+    pub fn new(
+        link: L,
+        db: PlaceDb,
+        mut places: Places,
+        loop_log: Option<std::fs::File>,
+        map: &MapConfig,
+    ) -> Result<Self, BrokerError> {
+        let map = map.enabled.then(|| SwarmMap::start(map.clone()));
         let stored = db.keyframes()?;
         let merged = db.merged()?;
         let mut check = DbCheck { keyframes: stored.len() as u64, ..DbCheck::default() };
@@ -150,6 +159,9 @@ impl<L: BrokerLink> Broker<L> {
             // Stored bytes passed validation when they arrived; a failure here is damage.
             match Keyframe::decode(bytes) {
                 Ok(kf) if places.fits(&kf) && (kf.agent, kf.seq) == (*agent, *seq) => {
+                    if let Some(m) = &map {
+                        m.add_keyframe(&kf);
+                    }
                     if !merged.contains(&(*agent, *seq)) {
                         places.insert(KeyframeId { agent: *agent, seq: *seq }, &kf)
                     }
@@ -166,7 +178,12 @@ impl<L: BrokerLink> Broker<L> {
         }
         let loops = db.loops()?;
         check.loops = loops.len() as u64;
-        check.damaged_loops = loops.iter().filter(|b| findernet::codec::LoopReply::decode(b).is_err()).count() as u64;
+        for bytes in &loops {
+            match findernet::codec::LoopReply::decode(bytes) {
+                Ok(reply) => map.iter().for_each(|m| m.add_loop(&reply)),
+                Err(_) => check.damaged_loops += 1,
+            }
+        }
         let stats = BrokerStats { places: places.len() as u64, db_check: check, ..BrokerStats::default() };
         tracing::info!(
             keyframes = check.keyframes,
@@ -176,28 +193,7 @@ impl<L: BrokerLink> Broker<L> {
             "database checked; place index rebuilt"
         );
         let next_loop = db.next_loop_id()?;
-        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log, keyring: None, map: None })
-    }
-
-    /// Keep the swarm map: a pose graph of every keyframe with odometry and every loop,
-    /// starting from what the database holds (a restarted broker has the same graph).
-    pub fn with_map(mut self, cfg: MapConfig) -> Result<Self, BrokerError> {
-        if !cfg.enabled {
-            return Ok(self);
-        }
-        let map = SwarmMap::start(cfg);
-        for (_, _, bytes) in self.db.keyframes()? {
-            if let Ok(kf) = Keyframe::decode(&bytes) {
-                map.add_keyframe(&kf);
-            }
-        }
-        for bytes in self.db.loops()? {
-            if let Ok(reply) = findernet::codec::LoopReply::decode(&bytes) {
-                map.add_loop(&reply);
-            }
-        }
-        self.map = Some(map);
-        Ok(self)
+        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log, keyring: None, map })
     }
 
     /// Accept only messages signed by an agent of `keyring`, and sign every reply with

@@ -88,6 +88,13 @@ pub fn write_kitti_poses(path: &Path, poses: &[Isometry3<f64>], timestamps: Opti
     std::fs::write(path, out).map_err(|e| io_error(path, e))
 }
 
+/// The top 3 x 4 of `p`'s homogeneous matrix, row-major (the inverse of
+/// [`isometry_from_row_major`]).
+pub fn row_major(p: &Isometry3<f64>) -> [f64; 12] {
+    let m = p.to_homogeneous();
+    std::array::from_fn(|k| m[(k / 4, k % 4)])
+}
+
 /// Builds an isometry from a row-major 3x4 `[R | t]`, projecting R to the nearest rotation.
 ///
 /// Fails when a value is not finite or R is far from orthonormal.

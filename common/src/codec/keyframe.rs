@@ -49,6 +49,24 @@ pub struct Odometry {
 }
 
 impl Odometry {
+    /// The odometry of a pose and the deviations of its step (rotation, then translation).
+    pub fn new(pose: &nalgebra::Isometry3<f64>, step_sigma: [f64; 6]) -> Self {
+        let (t, q) = (pose.translation.vector, pose.rotation.coords);
+        Self {
+            pose: [t[0], t[1], t[2], q[0], q[1], q[2], q[3]].map(|v| v as f32),
+            step_sigma: step_sigma.map(|v| v as f32),
+        }
+    }
+
+    /// The pose as an isometry.
+    pub fn isometry(&self) -> nalgebra::Isometry3<f64> {
+        let p = self.pose.map(f64::from);
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(p[0], p[1], p[2]),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(p[6], p[3], p[4], p[5])),
+        )
+    }
+
     /// Whether every value is finite, the quaternion is not zero and every deviation is
     /// positive.
     pub fn is_valid(&self) -> bool {

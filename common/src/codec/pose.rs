@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::keyframe::{CodecError, frame, unframe};
 use super::reply::{KeyframeId, MAX_REPLY_BYTES};
-use crate::cloud::poses::isometry_from_row_major;
+use crate::cloud::poses::{isometry_from_row_major, row_major};
 
 pub(crate) const MAGIC: &[u8; 4] = b"FNPU";
 
@@ -38,11 +38,6 @@ struct Body {
     reference: u32,
     frame: [f64; 12],
     optimisation: u64,
-}
-
-fn row_major(p: &Isometry3<f64>) -> [f64; 12] {
-    let m = p.to_homogeneous();
-    std::array::from_fn(|k| m[(k / 4, k % 4)])
 }
 
 impl PoseUpdate {

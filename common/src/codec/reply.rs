@@ -8,7 +8,7 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::keyframe::{CodecError, frame, unframe};
-use crate::cloud::poses::isometry_from_row_major;
+use crate::cloud::poses::{isometry_from_row_major, row_major};
 
 pub(crate) const MAGIC: &[u8; 4] = b"FNLR";
 /// Largest loop reply accepted (bytes).
@@ -50,12 +50,10 @@ struct Body {
 impl LoopReply {
     /// Encode to wire bytes.
     pub fn encode(&self) -> Vec<u8> {
-        let m = self.transform.to_homogeneous();
-        let transform = std::array::from_fn(|k| m[(k / 4, k % 4)]);
         let body = Body {
             query: self.query,
             matched: self.matched,
-            transform,
+            transform: row_major(&self.transform),
             distance: self.distance,
             inliers: self.inliers,
         };

@@ -130,17 +130,9 @@ pub fn g2o_text(g: &PoseGraph) -> String {
     for (id, _) in g.nodes() {
         line("VERTEX_SE3:QUAT", &[index[&id]], &g.pose(id).unwrap_or_else(Isometry3::identity), None);
     }
-    let mut previous: Option<(NodeId, Isometry3<f64>)> = None;
-    for (id, n) in g.nodes() {
-        if let Some((p, po)) = previous.filter(|(p, _)| p.agent == id.agent) {
-            line(
-                "EDGE_SE3:QUAT",
-                &[index[&p], index[&id]],
-                &(po.inverse() * n.odometry),
-                Some(information(&n.step_sigma)),
-            );
-        }
-        previous = Some((id, n.odometry));
+    for ((p, pn), (id, n)) in g.steps() {
+        let step = pn.odometry.inverse() * n.odometry;
+        line("EDGE_SE3:QUAT", &[index[&p], index[&id]], &step, Some(information(&n.step_sigma)));
     }
     for (l, used) in g.loops() {
         if used {

@@ -206,6 +206,17 @@ pub struct PoseGraph {
     reference: BTreeMap<u32, u32>,
 }
 
+/// Each agent's odometry steps: consecutive keyframes of one agent, in (agent, seq) order.
+pub(crate) fn odometry_steps(
+    nodes: &BTreeMap<NodeId, Node>,
+) -> impl Iterator<Item = ((NodeId, &Node), (NodeId, &Node))> {
+    nodes
+        .iter()
+        .zip(nodes.iter().skip(1))
+        .filter(|((a, _), (b, _))| a.agent == b.agent)
+        .map(|((a, an), (b, bn))| ((*a, an), (*b, bn)))
+}
+
 fn finite(p: &Isometry3<f64>) -> bool {
     p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite())
 }
@@ -263,6 +274,11 @@ impl PoseGraph {
         self.nodes.iter().map(|(id, n)| (*id, n))
     }
 
+    /// Each agent's odometry steps (consecutive keyframes of one agent).
+    pub fn steps(&self) -> impl Iterator<Item = ((NodeId, &Node), (NodeId, &Node))> {
+        odometry_steps(&self.nodes)
+    }
+
     /// The loops held, each with whether the last optimisation used it.
     pub fn loops(&self) -> impl Iterator<Item = (&Loop, bool)> {
         self.loops.iter().zip(self.accepted.iter().copied())
@@ -296,9 +312,10 @@ impl PoseGraph {
     /// An agent's frame in its group, at its latest keyframe (None for an agent with no
     /// keyframe).
     pub fn frame(&self, agent: u32) -> Option<AgentFrame> {
-        let (last, node) = self.nodes.range(NodeId { agent, seq: 0 }..=NodeId { agent, seq: u64::MAX }).next_back()?;
+        let last = *self.ids_of(agent).last()?;
+        let node = &self.nodes[&last];
         let reference = self.reference.get(&agent).copied().unwrap_or(agent);
-        Some(AgentFrame { reference, transform: self.pose(*last)? * node.odometry.inverse() })
+        Some(AgentFrame { reference, transform: self.pose(last)? * node.odometry.inverse() })
     }
 
     /// Select the consistent loops, place new keyframes, and optimise.

@@ -26,17 +26,10 @@ const CLIQUE_BUDGET: usize = 200_000;
 
 /// Distance travelled along each agent's odometry up to each keyframe (m).
 fn path_lengths(nodes: &BTreeMap<NodeId, Node>) -> BTreeMap<NodeId, f64> {
-    let mut out = BTreeMap::new();
-    let mut previous: Option<(NodeId, &Node, f64)> = None;
-    for (id, n) in nodes {
-        let s = match previous {
-            Some((p, pn, s)) if p.agent == id.agent => {
-                s + (pn.odometry.translation.vector - n.odometry.translation.vector).norm()
-            }
-            _ => 0.0,
-        };
-        out.insert(*id, s);
-        previous = Some((*id, n, s));
+    let mut out: BTreeMap<NodeId, f64> = nodes.keys().map(|id| (*id, 0.0)).collect();
+    for ((p, pn), (id, n)) in super::odometry_steps(nodes) {
+        let step = (pn.odometry.translation.vector - n.odometry.translation.vector).norm();
+        out.insert(id, out[&p] + step);
     }
     out
 }

@@ -71,16 +71,12 @@ pub(super) fn optimise(
         let prior = GaussianNoise::<6>::from_split_sigma(ANCHOR_SIGMA.0, ANCHOR_SIGMA.1);
         graph.add_factor(FactorBuilder::<6>::new1(PriorResidual::new(anchor), X(index[first])).noise(prior).build());
     }
-    let mut previous: Option<(NodeId, &super::Node)> = None;
-    for (id, node) in &g.nodes {
-        if let Some((prev, prev_node)) = previous.filter(|(p, _)| p.agent == id.agent) {
-            let step = prev_node.odometry.inverse() * node.odometry;
-            let f = FactorBuilder::<6>::new2(BetweenResidual::new(to_factrs(&step)), X(index[&prev]), X(index[id]))
-                .noise(noise(&node.step_sigma))
-                .build();
-            graph.add_factor(f);
-        }
-        previous = Some((*id, node));
+    for ((prev, prev_node), (id, node)) in g.steps() {
+        let step = prev_node.odometry.inverse() * node.odometry;
+        let f = FactorBuilder::<6>::new2(BetweenResidual::new(to_factrs(&step)), X(index[&prev]), X(index[&id]))
+            .noise(noise(&node.step_sigma))
+            .build();
+        graph.add_factor(f);
     }
     for l in g.accepted_loops() {
         let f = FactorBuilder::<6>::new2(

@@ -366,9 +366,10 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
         r.processes.insert("broker".into(), u);
     }
     if files.map.join("frames.json").is_file() {
-        r.trajectories = super::trajectories::score(&files.map, &files.db, &files.datasets, &agents)?;
+        let stored = super::trajectories::StoredGraph::read(&files.db)?;
+        r.trajectories = super::trajectories::score(&files.map, &stored, &files.datasets, &agents)?;
         let truth = |id: findernet::graph::NodeId| pose_of(id.agent, id.seq);
-        r.wrong_loops = Some(super::trajectories::wrong_loop_check(&files.db, 10, &truth)?);
+        r.wrong_loops = Some(super::trajectories::wrong_loop_check(&stored, 10, &truth)?);
     }
     Ok(r)
 }

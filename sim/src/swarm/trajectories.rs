@@ -83,22 +83,34 @@ pub fn write_truth(map: &Path, datasets: &[std::path::PathBuf], agents: &[AgentF
 }
 
 /// The stored graph, each stored loop passed through `edit` (None: left out), optimised.
-fn offline_graph(db: &Path, edit: &mut dyn FnMut(Loop) -> Option<Loop>) -> Result<PoseGraph> {
-    let db = PlaceDb::open(db)?;
+fn offline_graph(stored: &StoredGraph, edit: &mut dyn FnMut(Loop) -> Option<Loop>) -> Result<PoseGraph> {
     let mut g = PoseGraph::new(GraphConfig::default());
-    for (_, _, bytes) in db.keyframes()? {
-        if let Some((id, node)) = findernet::codec::Keyframe::decode(&bytes).ok().as_ref().and_then(node_of) {
-            g.add_node(id, node)?;
-        }
+    for (id, node) in &stored.nodes {
+        g.add_node(*id, *node)?;
     }
-    for bytes in db.loops()? {
-        if let Some(l) = findernet::codec::LoopReply::decode(&bytes).ok().and_then(|r| edit(loop_of(&r))) {
-            // A loop to a keyframe without odometry has no place in the graph.
-            let _ = g.add_loop(l);
-        }
+    for l in stored.loops.iter().filter_map(|l| edit(*l)) {
+        // A loop to a keyframe without odometry has no place in the graph.
+        let _ = g.add_loop(l);
     }
     g.optimise()?;
     Ok(g)
+}
+
+/// What the place database holds of the graph: keyframes with odometry, and loops.
+pub struct StoredGraph {
+    nodes: Vec<(NodeId, findernet::graph::Node)>,
+    loops: Vec<Loop>,
+}
+
+impl StoredGraph {
+    /// Read the database at `db` once.
+    pub fn read(db: &Path) -> Result<Self> {
+        let db = PlaceDb::open(db)?;
+        let decoded = db.keyframes()?.into_iter().filter_map(|(_, _, b)| findernet::codec::Keyframe::decode(&b).ok());
+        let nodes = decoded.filter_map(|kf| node_of(&kf)).collect();
+        let replies = db.loops()?.into_iter().filter_map(|b| findernet::codec::LoopReply::decode(&b).ok());
+        Ok(Self { nodes, loops: replies.map(|r| loop_of(&r)).collect() })
+    }
 }
 
 fn aligned(pairs: &[(Isometry3<f64>, Isometry3<f64>)]) -> f64 {
@@ -109,7 +121,7 @@ fn aligned(pairs: &[(Isometry3<f64>, Isometry3<f64>)]) -> f64 {
 /// Score every agent's trajectories. `map` is the broker's map folder.
 pub fn score(
     map: &Path,
-    db: &Path,
+    stored: &StoredGraph,
     datasets: &[std::path::PathBuf],
     agents: &[AgentFile],
 ) -> Result<Vec<TrajectoryScore>> {
@@ -117,7 +129,7 @@ pub fn score(
         let p = map.join("frames.json");
         serde_json::from_str(&std::fs::read_to_string(&p).with_context(|| p.display().to_string())?)?
     };
-    let own = offline_graph(db, &mut |l| (l.query.agent == l.matched.agent).then_some(l))?;
+    let own = offline_graph(stored, &mut |l| (l.query.agent == l.matched.agent).then_some(l))?;
     let mut seqs = Vec::new();
     for d in datasets {
         seqs.push(Sequence::open(d).with_context(|| d.display().to_string())?);
@@ -189,15 +201,15 @@ pub struct WrongLoopScore {
 /// Optimise the stored graph as it is and with one loop in `every` made wrong (seeded), and
 /// score the rejection and the trajectories. `truth(id)` is a keyframe's true pose.
 pub fn wrong_loop_check(
-    db: &Path,
+    stored: &StoredGraph,
     every: usize,
     truth: &dyn Fn(NodeId) -> Option<Isometry3<f64>>,
 ) -> Result<WrongLoopScore> {
     use rand::{Rng, SeedableRng};
-    let clean = offline_graph(db, &mut Some)?;
+    let clean = offline_graph(stored, &mut Some)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(16);
     let (mut n, mut wrong) = (0usize, Vec::new());
-    let dirty = offline_graph(db, &mut |mut l| {
+    let dirty = offline_graph(stored, &mut |mut l| {
         if n % every.max(1) == every.max(1) / 2 {
             let (dist, dir) =
                 (rng.random_range(10.0..30.0), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
