@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use findernet::codec::reply::KeyframeId;
 use findernet::codec::{Keyframe, LoopReply, PoseUpdate};
-use findernet::graph::io::{GraphFileError, g2o_text, write_tum};
+use findernet::graph::io::{GraphFileError, g2o_text, write_kitti, write_tum};
 use findernet::graph::{GraphConfig, Loop, Node, NodeId, PoseGraph, Sigma};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
@@ -252,8 +252,9 @@ fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
 }
 
 /// Write, per agent, `agent_<a>.tum` (optimised, in its group's frame) and
-/// `agent_<a>_odometry.tum`, and `graph.g2o` and `frames.json` (each agent's reference
-/// agent and transform).
+/// `agent_<a>_odometry.tum`, the same in KITTI format (`agent_<a>_kitti.txt`,
+/// `agent_<a>_odometry_kitti.txt`), and `graph.g2o` and `frames.json` (each agent's
+/// reference agent and transform).
 pub fn write_map(dir: &Path, g: &PoseGraph) -> Result<(), GraphFileError> {
     let io = |source| GraphFileError::Io { path: dir.display().to_string(), source };
     std::fs::create_dir_all(dir).map_err(io)?;
@@ -266,6 +267,8 @@ pub fn write_map(dir: &Path, g: &PoseGraph) -> Result<(), GraphFileError> {
         let odometry: Vec<_> = traj.iter().map(|(id, _)| stamps[id]).collect();
         write_tum(&dir.join(format!("agent_{agent}.tum")), &optimised)?;
         write_tum(&dir.join(format!("agent_{agent}_odometry.tum")), &odometry)?;
+        write_kitti(&dir.join(format!("agent_{agent}_kitti.txt")), &optimised)?;
+        write_kitti(&dir.join(format!("agent_{agent}_odometry_kitti.txt")), &odometry)?;
         if let Some(f) = g.frame(agent) {
             let transform = findernet::cloud::poses::row_major(&f.transform);
             frames.insert(agent.to_string(), serde_json::json!({"reference": f.reference, "transform": transform}));

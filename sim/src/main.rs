@@ -61,6 +61,11 @@ enum Command {
     /// (signed messages) between network namespaces, and report bytes on the wire, loops
     /// found against ground truth, pose errors, latency, CPU and memory.
     Swarm(SwarmArgs),
+    /// Re-optimise the pose graph a finished `swarm` run stored (its place database) with
+    /// other graph settings, and score every agent's trajectory against the truth: for
+    /// choosing the broker's `[map.graph]` settings on the development world without
+    /// flying the swarm again.
+    SwarmMap(SwarmMapArgs),
     /// Replay recorded sequences in a loop through real agent processes and one broker for a
     /// long time; with --chaos, kill and restart them at random. Reports keyframes
     /// published / stored / refused / lost, throughput, latency over time, memory of every
@@ -341,6 +346,49 @@ struct SoakArgs {
     json: bool,
 }
 
+/// Arguments of `swarm-map`.
+#[derive(clap::Args)]
+struct SwarmMapArgs {
+    /// The `--out` folder of a finished `swarm` run.
+    run: PathBuf,
+    /// Graph settings (TOML, the fields of the broker's `[map.graph]`; defaults otherwise).
+    #[arg(long)]
+    graph: Option<PathBuf>,
+    /// One setting as a TOML line, over the file's (repeatable), e.g.
+    /// `--set 'odometry_scale_sigma = 0'`.
+    #[arg(long = "set")]
+    set: Vec<String>,
+    /// Write the re-optimised map here: TUM and KITTI trajectories (optimised, odometry,
+    /// truth), the g2o graph and each agent's frame.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `swarm-map`: re-optimise a run's stored graph and print the scores.
+fn cmd_swarm_map(a: SwarmMapArgs) -> Result<()> {
+    let mut text = match &a.graph {
+        Some(p) => std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
+        None => String::new(),
+    };
+    for line in &a.set {
+        text.push('\n');
+        text.push_str(line);
+    }
+    let cfg: findernet::graph::GraphConfig = toml::from_str(&text).context("graph settings")?;
+    let scores = findernet_sim::swarm::remap(&a.run, &cfg, a.out.as_deref())?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&scores)?);
+    } else {
+        for t in &scores {
+            println!("{}", findernet_sim::swarm::trajectories::line(t));
+        }
+    }
+    Ok(())
+}
+
 /// `swarm`: run it from its arguments.
 fn cmd_swarm(a: SwarmArgs) -> Result<()> {
     let bin_dir = match a.bin_dir {
@@ -416,6 +464,7 @@ fn main() -> Result<()> {
         Command::Sim2real { real, sim, frames, sensor, json } => sim2real(&real, &sim, &frames, &sensor, json),
         Command::Generate(args) => generate_cmd(args),
         Command::Swarm(args) => cmd_swarm(args),
+        Command::SwarmMap(args) => cmd_swarm_map(args),
         Command::Soak(args) => cmd_soak(args),
         Command::Rogue { prefix, rate, until_unix_ms, stats } => {
             let c: findernet::model::ModelConfig = serde_json::from_slice(findernet::model::weights::EMBEDDED_CONFIG)?;

@@ -44,6 +44,22 @@ pub fn ate_rmse(est: &[Isometry3<f64>], truth: &[Isometry3<f64>], aligned: bool)
     Some((sq / pe.len() as f64).sqrt())
 }
 
+/// How far an agent's frame is from where it should be in its reference agent's frame: each
+/// trajectory's [`align`] to its truth is the error of the frame it is expressed in, and
+/// the error of the common frame is the agent's correction left once the group is put in
+/// the truth's frame by the reference's, `align(agent) align(reference)^-1` (identity when
+/// the two share the truth's frame up to one rigid motion). Whole trajectories, not one pose: a single pose carries its own
+/// error, with its rotation error amplified by the distance to the other agent.
+pub fn frame_error(
+    reference: (&[Isometry3<f64>], &[Isometry3<f64>]),
+    agent: (&[Isometry3<f64>], &[Isometry3<f64>]),
+) -> Option<Isometry3<f64>> {
+    let positions = |ps: &[Isometry3<f64>]| ps.iter().map(|p| p.translation.vector).collect::<Vec<_>>();
+    let a_ref = align(&positions(reference.0), &positions(reference.1))?;
+    let a_agent = align(&positions(agent.0), &positions(agent.1))?;
+    Some(a_agent * a_ref.inverse())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -75,6 +91,26 @@ mod tests {
             let shifted: Vec<_> = truth.iter().map(|p| Isometry3::translation(tx, ty, tz) * p).collect();
             let unaligned = ate_rmse(&shifted, &truth, false).unwrap();
             prop_assert!((unaligned - Vector3::new(tx, ty, tz).norm()).abs() < 1e-9);
+        }
+    }
+
+    proptest! {
+        /// An agent placed in its reference's frame with a rigid error `m` has frame error
+        /// `m` (its inverse, as a correction), whatever rigid motion both share.
+        #[test]
+        fn frame_error_is_the_relative_misplacement(
+            yaw in -3.1f64..3.1, tx in -20f64..20.0, ty in -20f64..20.0, shared_yaw in -3.1f64..3.1,
+        ) {
+            let truth_ref = helix(30);
+            let truth_agent: Vec<_> = helix(30).iter().map(|p| Isometry3::translation(40.0, -5.0, 1.0) * p).collect();
+            let m = Isometry3::new(Vector3::new(tx, ty, 0.0), Vector3::z() * yaw);
+            let shared = Isometry3::new(Vector3::new(3.0, 7.0, 0.5), Vector3::z() * shared_yaw);
+            let est_ref: Vec<_> = truth_ref.iter().map(|p| shared * p).collect();
+            let est_agent: Vec<_> = truth_agent.iter().map(|p| shared * m * p).collect();
+            let e = frame_error((&est_ref, &truth_ref), (&est_agent, &truth_agent)).unwrap();
+            let want = m.inverse();
+            prop_assert!((e.translation.vector - want.translation.vector).norm() < 1e-6);
+            prop_assert!(e.rotation.angle_to(&want.rotation) < 1e-6);
         }
     }
 

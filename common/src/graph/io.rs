@@ -48,6 +48,23 @@ fn pose_of(v: &[f64]) -> Option<Isometry3<f64>> {
         .then(|| Isometry3::from_parts(Translation3::new(v[0], v[1], v[2]), UnitQuaternion::from_quaternion(q)))
 }
 
+/// A trajectory as KITTI text: the top 3 x 4 of each pose's matrix, row-major, one line per
+/// pose and no stamps (`evo_ape kitti` pairs lines by their order).
+pub fn kitti_text(poses: &[(f64, Isometry3<f64>)]) -> String {
+    let mut s = String::new();
+    for (_, p) in poses {
+        let m = crate::cloud::poses::row_major(p).map(|v| format!("{v:.9}"));
+        let _ = writeln!(s, "{}", m.join(" "));
+    }
+    s
+}
+
+/// Write a trajectory as KITTI text.
+pub fn write_kitti(path: &Path, poses: &[(f64, Isometry3<f64>)]) -> Result<(), GraphFileError> {
+    std::fs::write(path, kitti_text(poses))
+        .map_err(|source| GraphFileError::Io { path: path.display().to_string(), source })
+}
+
 /// A trajectory as TUM text.
 pub fn tum_text(poses: &[(f64, Isometry3<f64>)]) -> String {
     let mut s = String::new();

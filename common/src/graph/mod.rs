@@ -12,13 +12,15 @@
 //!   DOOR-SLAM and Swarm-SLAM): only the largest set of loops that agree with each other
 //!   and the odometry is used, and those go in with a Cauchy kernel as a second guard.
 //! - Solving. Levenberg-Marquardt on SE(3) with `factrs` ([`solve`]), warm-started from the
-//!   previous solution, new keyframes placed by their odometry.
+//!   previous solution, new keyframes placed by their odometry. Each agent's odometry
+//!   scale is estimated with the poses (loops alone cannot see a constant scale error).
 //!
 //! Conventions: poses are sensor (LiDAR) to frame; a loop's `transform` is
 //! `T_query_matched = X_query^-1 X_matched` (maps points of the matched scan into the query
 //! scan's frame), as the broker's loop replies carry it.
 
 pub mod ate;
+mod condense;
 pub mod io;
 pub mod pcm;
 mod solve;
@@ -106,10 +108,22 @@ pub struct GraphConfig {
     /// Two loops agree when their cycle's squared Mahalanobis error is under this
     /// (chi-square, 6 degrees of freedom: 16.8 is the 99 % quantile).
     pub consistency_chi2: f64,
+    /// The loops between two agents (or of one agent with itself) are used once their
+    /// consistent set holds two loops at least this far apart (m of travel on both agents):
+    /// two separate revisits, not one pass past a look-alike place.
+    pub min_loop_separation_m: f64,
     /// Scale of the Cauchy kernel on loop factors (in standard deviations).
     pub cauchy_scale: f64,
     /// Levenberg-Marquardt iterations per optimisation at most.
     pub max_iterations: usize,
+    /// Deviation of the prior that holds each agent's odometry scale near 1 (a fraction);
+    /// 0 trusts every odometry's scale and estimates none.
+    pub odometry_scale_sigma: f64,
+    /// Solve only the keyframes loops touch (and each agent's first and last), with each
+    /// odometry chain between them as one measurement, and put the others back along the
+    /// chain ([`condense`]); false solves every keyframe (slower, the reference the
+    /// condensed solve is checked against).
+    pub condense_chains: bool,
 }
 
 impl Default for GraphConfig {
@@ -119,8 +133,11 @@ impl Default for GraphConfig {
             drift_fraction: 0.05,
             drift_rad_per_m: 3.0f64.to_radians() / 100.0,
             consistency_chi2: 16.8,
+            min_loop_separation_m: 20.0,
             cauchy_scale: 3.0,
             max_iterations: 30,
+            odometry_scale_sigma: 0.05,
+            condense_chains: true,
         }
     }
 }
@@ -204,6 +221,10 @@ pub struct PoseGraph {
     estimate: BTreeMap<NodeId, Isometry3<f64>>,
     /// The reference agent of each agent at the last optimisation.
     reference: BTreeMap<u32, u32>,
+    /// Each agent's odometry scale at the last optimisation (1 when not estimated).
+    scale: BTreeMap<u32, f64>,
+    /// The loop checks so far.
+    consistency: pcm::Consistency,
 }
 
 /// Each agent's odometry steps: consecutive keyframes of one agent, in (agent, seq) order.
@@ -299,9 +320,20 @@ impl PoseGraph {
         let node = self.nodes.get(&id)?;
         let before = self.estimate.range(NodeId { agent: id.agent, seq: 0 }..id).next_back();
         Some(match before {
-            Some((prev, p)) => p * self.nodes[prev].odometry.inverse() * node.odometry,
+            Some((prev, p)) => p * self.step(&self.nodes[prev], node, id.agent),
             None => node.odometry,
         })
+    }
+
+    /// An agent's odometry scale as the last optimisation estimated it (1 when it was not
+    /// estimated): the true distance is this times the odometry's.
+    pub fn scale(&self, agent: u32) -> f64 {
+        self.scale.get(&agent).copied().unwrap_or(1.0)
+    }
+
+    /// The odometry step between two keyframes of `agent`, with its scale.
+    fn step(&self, from: &Node, to: &Node, agent: u32) -> Isometry3<f64> {
+        condense::scaled(&(from.odometry.inverse() * to.odometry), self.scale(agent))
     }
 
     /// An agent's keyframes in order, with their optimised poses.
@@ -323,24 +355,25 @@ impl PoseGraph {
         if self.nodes.is_empty() {
             return Ok(Summary::default());
         }
-        self.accepted = pcm::consistent_loops(&self.nodes, &self.loops, &self.cfg);
+        self.accepted = self.consistency.update(&self.nodes, &self.loops, &self.cfg);
         let reference = self.groups();
-        self.initialise(&reference);
-        let (estimate, iterations) = solve::optimise(self, &reference)?;
-        self.estimate = estimate;
+        let warm = self.initialise(&reference);
+        let solved = solve::optimise(self, &reference, warm)?;
+        self.estimate = solved.poses;
+        self.scale = solved.scales;
         self.reference = reference;
         let groups = self.reference.iter().filter(|(a, r)| a == r).count();
         Ok(Summary {
             nodes: self.nodes.len(),
             loops: self.loops.len(),
             accepted: self.accepted.iter().filter(|a| **a).count(),
-            iterations,
+            iterations: solved.iterations,
             groups,
         })
     }
 
     /// The accepted loops.
-    fn accepted_loops(&self) -> impl Iterator<Item = &Loop> {
+    pub(crate) fn accepted_loops(&self) -> impl Iterator<Item = &Loop> {
         self.loops.iter().zip(&self.accepted).filter(|(_, a)| **a).map(|(l, _)| l)
     }
 
@@ -364,7 +397,7 @@ impl PoseGraph {
     }
 
     /// An agent's keyframe ids, in order.
-    fn ids_of(&self, agent: u32) -> Vec<NodeId> {
+    pub(crate) fn ids_of(&self, agent: u32) -> Vec<NodeId> {
         self.nodes.range(NodeId { agent, seq: 0 }..=NodeId { agent, seq: u64::MAX }).map(|(id, _)| *id).collect()
     }
 
@@ -372,7 +405,8 @@ impl PoseGraph {
     /// the same. A reference agent starts at its odometry. An agent new to a group is
     /// placed through an accepted loop to an agent already placed. A new keyframe follows
     /// its odometry from its agent's previous keyframe.
-    fn initialise(&mut self, reference: &BTreeMap<u32, u32>) {
+    /// Returns whether the start is warm: every agent kept its frame since the last solve.
+    fn initialise(&mut self, reference: &BTreeMap<u32, u32>) -> bool {
         let moved: BTreeSet<u32> =
             reference.iter().filter(|(a, r)| self.reference.get(a) != Some(r)).map(|(a, _)| *a).collect();
         self.estimate.retain(|id, _| !moved.contains(&id.agent));
@@ -410,7 +444,7 @@ impl PoseGraph {
                 let pose = match (self.estimate.get(&id), previous) {
                     (Some(p), _) => *p,
                     (None, Some((prev, prev_pose))) => {
-                        prev_pose * self.nodes[&prev].odometry.inverse() * self.nodes[&id].odometry
+                        prev_pose * self.step(&self.nodes[&prev], &self.nodes[&id], agent)
                     }
                     (None, None) => frame * self.nodes[&id].odometry,
                 };
@@ -418,6 +452,7 @@ impl PoseGraph {
                 previous = Some((id, pose));
             }
         }
+        moved.is_empty()
     }
 }
 

@@ -2,24 +2,57 @@
 //! reference agent's first keyframe, a between factor per odometry step and per accepted
 //! loop (loops with a Cauchy kernel), Levenberg-Marquardt from the initial poses.
 //!
+//! Each agent's odometry scale is a variable too (when `odometry_scale_sigma` is positive):
+//! its steps' translations are multiplied by it, and a prior holds it near 1. A constant
+//! scale error is what wheel and visual-inertial odometry have, and loops cannot see it on
+//! their own: a uniformly scaled trajectory still closes every loop, up to the scale error
+//! times the loop's few metres of offset. That residue, summed over many loops, and the
+//! loops between agents with different scale errors are what pin it.
+//!
 //! factrs has its own nalgebra; poses cross over as plain numbers.
 
-use std::cell::Cell;
+use std::cell::{Cell, RefCell};
 use std::collections::BTreeMap;
 use std::rc::Rc;
 
 use factrs::containers::{FactorBuilder, Graph, Values};
+use factrs::core::GaussNewton;
 use factrs::core::assign_symbols;
-use factrs::core::{BetweenResidual, GaussianNoise, LevenMarquardt, PriorResidual, SE3, SO3};
-use factrs::linalg::Vector3 as FVector3;
-use factrs::optimizers::{LevenParams, OptError, OptObserver};
+use factrs::core::{BetweenResidual, GaussianNoise, LevenMarquardt, PriorResidual, SE3, SO3, VectorVar1};
+use factrs::linalg::{Const, ForwardProp, Numeric, Vector3 as FVector3, VectorX};
+use factrs::optimizers::{BaseOptParams, LevenParams, OptError, OptObserver};
+use factrs::residuals::Residual3;
 use factrs::robust::Cauchy;
 use factrs::traits::Optimizer;
+use factrs::traits::Variable;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
-use super::{GraphError, NodeId, PoseGraph, Sigma};
+use super::{GraphError, NodeId, PoseGraph, Sigma, condense};
 
-assign_symbols!(X: SE3);
+assign_symbols!(X: SE3; S: VectorVar1);
+
+/// An odometry step with its agent's scale: `r = (X_i * (R, s t)) ominus X_j`, for the
+/// measured step `(R, t)`.
+#[derive(Clone, Debug)]
+struct ScaledStep {
+    step: SE3,
+}
+
+#[factrs::mark]
+impl Residual3 for ScaledStep {
+    type Differ = ForwardProp<Const<13>>;
+    type V1 = SE3;
+    type V2 = SE3;
+    type V3 = VectorVar1;
+    type DimIn = Const<13>;
+    type DimOut = Const<6>;
+
+    fn residual3<T: Numeric>(&self, from: SE3<T>, to: SE3<T>, scale: VectorVar1<T>) -> VectorX<T> {
+        let step = self.step.cast::<T>();
+        let scaled = SE3::from_rot_trans(step.rot().clone(), step.xyz() * scale[0]);
+        from.compose(&scaled).ominus(&to)
+    }
+}
 
 /// Deviation of the prior that holds a group's frame (rad, m).
 const ANCHOR_SIGMA: (f64, f64) = (1e-6, 1e-6);
@@ -42,21 +75,80 @@ fn noise(s: &Sigma) -> GaussianNoise<6> {
     GaussianNoise::<6>::from_diag_sigmas(s.rot[0], s.rot[1], s.rot[2], s.trans[0], s.trans[1], s.trans[2])
 }
 
-/// Counts the optimiser's steps.
-struct Steps(Rc<Cell<usize>>);
+/// What the optimiser has reached so far: its steps and the values after the last one.
+#[derive(Default)]
+struct Progress {
+    steps: Cell<usize>,
+    last: RefCell<Option<Values>>,
+}
+
+/// Watches an optimiser's steps ([`Progress`]).
+struct Steps(Rc<Progress>);
 
 impl OptObserver for Steps {
-    fn on_step(&self, _values: &Values, step: i64) {
-        self.0.set(step.max(0) as usize);
+    fn on_step(&self, values: &Values, step: i64) {
+        self.0.steps.set(step.max(0) as usize);
+        *self.0.last.borrow_mut() = Some(values.clone());
     }
 }
 
-/// Optimise `g` from its current estimate; returns the new estimate and the iterations run.
-pub(super) fn optimise(
-    g: &PoseGraph,
-    reference: &BTreeMap<u32, u32>,
-) -> Result<(BTreeMap<NodeId, Isometry3<f64>>, usize), GraphError> {
-    let index: BTreeMap<NodeId, u32> = g.nodes.keys().enumerate().map(|(k, id)| (*id, k as u32)).collect();
+/// What one solve reached.
+pub(super) struct Solution {
+    /// Each keyframe's pose.
+    pub poses: BTreeMap<NodeId, Isometry3<f64>>,
+    /// Each agent's odometry scale (only with the scale estimated).
+    pub scales: BTreeMap<u32, f64>,
+    /// LM iterations run.
+    pub iterations: usize,
+}
+
+/// Solve from `values`. A warm start (the last solution, new keyframes placed by odometry)
+/// is near the answer, and Gauss-Newton steps converge from there at the least cost per
+/// step; a cold one, or a Gauss-Newton run that ends worse than it began, gets
+/// Levenberg-Marquardt's damping.
+fn run(graph: Graph, values: Values, warm: bool, max_iterations: usize) -> Result<(Values, usize), GraphError> {
+    let start = graph.error(&values);
+    let progress = Rc::new(Progress::default());
+    // The iteration cap is a time budget, and a step that no damping makes lower is a
+    // minimum (an odometry-only graph starts at one): either way the values reached are
+    // the answer.
+    let reached = |r: Result<Values, OptError>, from: &Values| match r {
+        Ok(v) | Err(OptError::MaxIterations(v)) => Ok(v),
+        Err(OptError::FailedToStep) => Ok(progress.last.borrow_mut().take().unwrap_or_else(|| from.clone())),
+        Err(e) => Err(GraphError::Solve(format!("{e:?}"))),
+    };
+    if warm {
+        let params = BaseOptParams { max_iterations, ..BaseOptParams::default() };
+        let mut gn = GaussNewton::new(params, graph.clone());
+        gn.observers_mut().add(Steps(progress.clone()));
+        if let Ok(v) = reached(gn.optimize(values.clone()), &values)
+            && graph.error(&v) <= start
+        {
+            return Ok((v, progress.steps.get()));
+        }
+        progress.last.borrow_mut().take();
+    }
+    let mut params = LevenParams::default();
+    params.base.max_iterations = max_iterations;
+    let mut lm = LevenMarquardt::new(params, graph);
+    lm.observers_mut().add(Steps(progress.clone()));
+    let solved = reached(lm.optimize(values.clone()), &values)?;
+    Ok((solved, progress.steps.get()))
+}
+
+/// The factrs form of a covariance (rotation then translation).
+fn covariance_noise(c: &nalgebra::Matrix6<f64>) -> Result<GaussianNoise<6>, GraphError> {
+    let m = factrs::linalg::Matrix6::from_fn(|r, k| c[(r, k)]);
+    GaussianNoise::<6>::from_matrix_cov(m.as_view())
+        .ok_or_else(|| GraphError::Solve("an odometry chain's covariance is not positive definite".into()))
+}
+
+/// Optimise `g` from its current estimate: the kept keyframes with the condensed chains
+/// between them ([`condense`]), then the keyframes inside the chains put back.
+pub(super) fn optimise(g: &PoseGraph, reference: &BTreeMap<u32, u32>, warm: bool) -> Result<Solution, GraphError> {
+    let keep = if g.cfg.condense_chains { condense::kept(g) } else { g.nodes.keys().copied().collect() };
+    let chains = condense::chains(g, &keep);
+    let index: BTreeMap<NodeId, u32> = keep.iter().enumerate().map(|(k, id)| (*id, k as u32)).collect();
     let mut values = Values::new();
     for (id, k) in &index {
         values.insert(X(*k), to_factrs(&g.estimate[id]));
@@ -71,12 +163,24 @@ pub(super) fn optimise(
         let prior = GaussianNoise::<6>::from_split_sigma(ANCHOR_SIGMA.0, ANCHOR_SIGMA.1);
         graph.add_factor(FactorBuilder::<6>::new1(PriorResidual::new(anchor), X(index[first])).noise(prior).build());
     }
-    for ((prev, prev_node), (id, node)) in g.steps() {
-        let step = prev_node.odometry.inverse() * node.odometry;
-        let f = FactorBuilder::<6>::new2(BetweenResidual::new(to_factrs(&step)), X(index[&prev]), X(index[&id]))
-            .noise(noise(&node.step_sigma))
-            .build();
-        graph.add_factor(f);
+    let scale_sigma = g.cfg.odometry_scale_sigma;
+    if scale_sigma > 0.0 {
+        for agent in g.agents() {
+            values.insert(S(agent), VectorVar1::new(g.scale(agent)));
+            let prior = GaussianNoise::<1>::from_scalar_sigma(scale_sigma);
+            let f = FactorBuilder::<1>::new1(PriorResidual::new(VectorVar1::new(1.0)), S(agent)).noise(prior).build();
+            graph.add_factor(f);
+        }
+    }
+    for c in &chains {
+        let step = to_factrs(&c.step);
+        let (from, to) = (X(index[&c.from]), X(index[&c.to]));
+        let f = if scale_sigma > 0.0 {
+            FactorBuilder::<6>::new3(ScaledStep { step }, from, to, S(c.from.agent))
+        } else {
+            FactorBuilder::<6>::new2(BetweenResidual::new(step), from, to)
+        };
+        graph.add_factor(f.noise(covariance_noise(&c.covariance)?).build());
     }
     for l in g.accepted_loops() {
         let f = FactorBuilder::<6>::new2(
@@ -89,23 +193,30 @@ pub(super) fn optimise(
         .build();
         graph.add_factor(f);
     }
-    let mut params = LevenParams::default();
-    params.base.max_iterations = g.cfg.max_iterations.max(1);
-    let mut lm = LevenMarquardt::new(params, graph);
-    let iterations = Rc::new(Cell::new(0usize));
-    lm.observers_mut().add(Steps(iterations.clone()));
-    let solved = match lm.optimize(values) {
-        Ok(v) => v,
-        // The iteration cap is a time budget: the values reached are the answer.
-        Err(OptError::MaxIterations(v)) => v,
-        Err(e) => return Err(GraphError::Solve(format!("{e:?}"))),
-    };
-    let estimate = index
+    let (solved, iterations) = run(graph, values, warm, g.cfg.max_iterations.max(1))?;
+    let mut poses = index
         .iter()
         .map(|(id, k)| {
             let p: &SE3 = solved.get(X(*k)).ok_or_else(|| GraphError::Solve(format!("no value for {id:?}")))?;
             Ok((*id, from_factrs(p)))
         })
         .collect::<Result<BTreeMap<_, _>, GraphError>>()?;
-    Ok((estimate, iterations.get()))
+    let scales = if scale_sigma > 0.0 {
+        g.agents()
+            .into_iter()
+            .map(|a| {
+                let s: &VectorVar1 =
+                    solved.get(S(a)).ok_or_else(|| GraphError::Solve(format!("no scale for agent {a}")))?;
+                Ok((a, s[0]))
+            })
+            .collect::<Result<BTreeMap<_, _>, GraphError>>()?
+    } else {
+        BTreeMap::new()
+    };
+    for c in &chains {
+        let scale = scales.get(&c.from.agent).copied().unwrap_or(1.0);
+        let (from, to) = (poses[&c.from], poses[&c.to]);
+        condense::fill(c, &from, &to, scale, &mut poses);
+    }
+    Ok(Solution { poses, scales, iterations })
 }

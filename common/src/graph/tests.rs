@@ -25,8 +25,7 @@ fn ate(g: &PoseGraph, agent: u32, truth: &[Isometry3<f64>]) -> f64 {
 /// Two robots fly two laps of the same street from different corners, with a small scale
 /// error and a heading drift; loops are the true relative poses wherever the two pass the
 /// same spot, and where each passes a spot of its first lap again. Optimised, the heading
-/// drift is gone: each ATE falls to under a quarter of its odometry's, what is left is the
-/// scale error that no loop can observe (a scaled lap still closes). Robot 1 is placed in
+/// drift is gone: each ATE falls to under a quarter of its odometry's. Robot 1 is placed in
 /// robot 0's frame as the truth has it.
 #[test]
 fn loops_between_robots_correct_both_trajectories() {
@@ -57,6 +56,105 @@ fn loops_between_robots_correct_both_trajectories() {
     assert!(te < 0.5 && re < 1.0, "common frame off by {te} m, {re} deg");
 }
 
+/// Robots whose odometry has a constant scale error (+2 % and -1.5 %), robot 1 flying the
+/// street's other lane (3 m to the side), with true loops between them and within each.
+/// A scaled trajectory still closes its loops (up to the error times the loop's offset),
+/// so with the scale trusted a metre-level error stays; with each agent's scale estimated
+/// (the default) it is found to 0.3 % and the ATE is under half of that without, and under
+/// a tenth of the odometry's.
+#[test]
+fn the_odometry_scale_is_estimated() {
+    let lane = Isometry3::translation(0.0, 3.0, 0.0);
+    let truth = vec![square(240, 0.0), square(240, 80.0).into_iter().map(|p| p * lane).collect()];
+    let drift = [(0.02, 0.0004), (-0.015, -0.0003)];
+    let loops = |g: &mut PoseGraph| {
+        for k in (0..200).step_by(5) {
+            g.add_loop(true_loop(&truth, id(1, k), id(0, k + 40))).unwrap();
+        }
+        for a in 0..2 {
+            for k in (80..240).step_by(9) {
+                g.add_loop(true_loop(&truth, id(a, k), id(a, k - 80))).unwrap();
+            }
+        }
+    };
+    let mut estimated = graph_of(&truth, &drift);
+    let trusted_cfg = GraphConfig { odometry_scale_sigma: 0.0, ..GraphConfig::default() };
+    let mut trusted = synthetic::graph_of(&truth, &drift, trusted_cfg);
+    loops(&mut estimated);
+    loops(&mut trusted);
+    estimated.optimise().unwrap();
+    trusted.optimise().unwrap();
+    for (a, (e, _)) in drift.iter().enumerate() {
+        let a32 = a as u32;
+        let s = estimated.scale(a32);
+        assert!((s * (1.0 + e) - 1.0).abs() < 0.003, "agent {a}: scale {s} for an error of {e}");
+        assert_eq!(trusted.scale(a32), 1.0);
+        let odometry: Vec<_> = estimated.nodes().filter(|(i, _)| i.agent == a32).map(|(_, n)| n.odometry).collect();
+        let before = ate_rmse(&odometry, &truth[a], true).unwrap();
+        let (with, without) = (ate(&estimated, a32, &truth[a]), ate(&trusted, a32, &truth[a]));
+        assert!(
+            with < 0.5 * without && with < 0.1 * before,
+            "agent {a}: ATE {before} -> {without} trusted, {with} estimated"
+        );
+    }
+}
+
+/// The condensed solve (only the keyframes loops touch, odometry chains between them as
+/// one measurement each) lands where solving every keyframe does: within 5 cm and 0.2
+/// degrees at every keyframe (a fifth of a loop's deviation), with the same scales.
+#[test]
+fn the_condensed_solve_matches_the_full_one() {
+    let lane = Isometry3::translation(0.0, 3.0, 0.0);
+    let truth = vec![square(200, 0.0), square(200, 80.0).into_iter().map(|p| p * lane).collect()];
+    let drift = [(0.02, 0.0004), (-0.015, -0.0003)];
+    let solve = |condense_chains: bool| {
+        let mut g = synthetic::graph_of(&truth, &drift, GraphConfig { condense_chains, ..GraphConfig::default() });
+        for k in (0..150).step_by(11) {
+            g.add_loop(true_loop(&truth, id(1, k), id(0, k + 40))).unwrap();
+        }
+        for k in (80..200).step_by(13) {
+            g.add_loop(true_loop(&truth, id(0, k), id(0, k - 80))).unwrap();
+        }
+        g.optimise().unwrap();
+        g
+    };
+    let (condensed, full) = (solve(true), solve(false));
+    for a in 0..2u32 {
+        assert!((condensed.scale(a) - full.scale(a)).abs() < 1e-4, "agent {a} scale");
+        for ((id, c), (_, f)) in condensed.trajectory(a).into_iter().zip(full.trajectory(a)) {
+            let (te, _, re) = crate::register::se3::errors(&c, &f);
+            assert!(te < 0.05 && re < 0.2, "{id:?}: condensed {te} m, {re} deg from the full solve");
+        }
+    }
+}
+
+/// A run of loops from one pass past a look-alike place (four consecutive keyframes of
+/// robot 1 matched to four of robot 0 with the same wrong offset) agrees with itself and
+/// would join the two robots' frames; the two-revisit rule leaves it out, and a second
+/// revisit of the true place 30 m of travel after a first one lets the true loops in (the
+/// look-alike run, 40 m off, disagrees with them).
+#[test]
+fn one_pass_of_look_alike_loops_is_not_enough() {
+    let truth = vec![square(120, 0.0), square(120, 80.0)];
+    let mut g = graph_of(&truth, &[(0.01, 0.0002), (-0.01, -0.0002)]);
+    let shift = Isometry3::translation(40.0, 4.0, 0.0);
+    for k in 10..14 {
+        let l = true_loop(&truth, id(1, k), id(0, k + 40));
+        g.add_loop(Loop { transform: l.transform * shift, ..l }).unwrap();
+    }
+    let mut any_pass = g.clone();
+    any_pass.cfg.min_loop_separation_m = 0.0;
+    assert_eq!(any_pass.optimise().unwrap().accepted, 4, "the run agrees with itself");
+    let s = g.optimise().unwrap();
+    assert_eq!((s.accepted, s.groups), (0, 2));
+    for k in (20..24).chain(35..38) {
+        g.add_loop(true_loop(&truth, id(1, k), id(0, k + 40))).unwrap();
+    }
+    let s = g.optimise().unwrap();
+    assert_eq!((s.accepted, s.groups), (7, 1));
+    assert!(g.loops().all(|(l, used)| used == (l.query.seq >= 20)));
+}
+
 /// A robot with no loop to another keeps its own odometry frame, untouched.
 #[test]
 fn a_robot_without_loops_stays_in_its_frame() {
@@ -69,6 +167,33 @@ fn a_robot_without_loops_stays_in_its_frame() {
     for (k, (_, p)) in g.trajectory(1).into_iter().enumerate() {
         let o = g.nodes.get(&id(1, k as u64)).unwrap().odometry;
         assert!((p.translation.vector - o.translation.vector).norm() < 1e-6);
+    }
+}
+
+/// A graph of odometry alone is already at its optimum: it optimises (warm or cold, and
+/// with the odometry in single precision, as the wire carries it, so the composed steps
+/// leave a few ulps of error no step can lower) to the odometry itself, each agent in its
+/// own frame with its scale left at 1.
+#[test]
+fn an_odometry_only_graph_keeps_its_odometry() {
+    let truth = vec![square(9, 0.0), square(9, 80.0)];
+    let exact = graph_of(&truth, &[(0.02, 0.0004), (-0.02, -0.0003)]);
+    let mut g = PoseGraph::new(GraphConfig::default());
+    for (nid, n) in exact.nodes() {
+        let odometry = n.odometry.cast::<f32>().cast::<f64>();
+        g.add_node(nid, Node { odometry, ..*n }).unwrap();
+    }
+    for _ in 0..2 {
+        let s = g.optimise().unwrap();
+        assert_eq!((s.groups, s.accepted), (2, 0));
+        for a in 0..2u32 {
+            assert!((g.scale(a) - 1.0).abs() < 1e-9, "agent {a}: scale {}", g.scale(a));
+            for (k, (_, p)) in g.trajectory(a).into_iter().enumerate() {
+                let o = g.nodes.get(&id(a, k as u64)).unwrap().odometry;
+                assert!((p.to_homogeneous() - o.to_homogeneous()).abs().max() < 1e-6, "agent {a} keyframe {k}");
+            }
+        }
+        g.add_node(id(0, 9), *g.nodes.get(&id(0, 8)).unwrap()).unwrap();
     }
 }
 
@@ -146,7 +271,9 @@ fn new_keyframes_continue_from_the_corrected_pose() {
     let (n99, n100) = (*full.nodes.get(&id(0, 99)).unwrap(), *full.nodes.get(&id(0, 100)).unwrap());
     g.add_node(id(0, 100), n100).unwrap();
     let placed = g.pose(id(0, 100)).unwrap();
-    let expected = corrected * n99.odometry.inverse() * n100.odometry;
+    let mut step = n99.odometry.inverse() * n100.odometry;
+    step.translation.vector *= g.scale(0);
+    let expected = corrected * step;
     assert!((placed.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-9);
     assert!((placed.translation.vector - n100.odometry.translation.vector).norm() > 0.1, "placed at raw odometry");
     g.optimise().unwrap();
@@ -171,7 +298,7 @@ fn bad_input_is_refused() {
     assert!(!g.is_empty() && g.loops().count() == 0);
 }
 
-/// The files parse back to what was written: TUM poses and stamps, and the g2o graph's
+/// The files parse back to what was written: TUM poses and stamps, KITTI poses, and the g2o graph's
 /// vertices, edges (odometry and used loops) and anchors.
 #[test]
 fn tum_and_g2o_round_trip() {
@@ -187,6 +314,13 @@ fn tum_and_g2o_round_trip() {
     for ((s0, p0), (s1, p1)) in traj.iter().zip(&back) {
         assert!((s0 - s1).abs() < 1e-6 && (p0.translation.vector - p1.translation.vector).norm() < 1e-5);
         assert!(p0.rotation.angle_to(&p1.rotation) < 1e-6);
+    }
+    let kitti = crate::cloud::poses::parse_kitti_poses(&io::kitti_text(&traj), std::path::Path::new("t.txt")).unwrap();
+    assert_eq!(kitti.poses.len(), traj.len());
+    for ((_, p0), p1) in traj.iter().zip(&kitti.poses) {
+        assert!(
+            (p0.translation.vector - p1.translation.vector).norm() < 1e-6 && p0.rotation.angle_to(&p1.rotation) < 1e-6
+        );
     }
     let parsed = io::parse_g2o("g.g2o", &io::g2o_text(&g)).unwrap();
     assert_eq!(parsed.vertices.len(), 60);

@@ -7,7 +7,7 @@
 pub mod report;
 pub mod trajectories;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -220,6 +220,24 @@ fn agent_args<'a>(
         cfg.out.join(format!("keys/agent-{a}.key")).display().to_string(),
     ]);
     (args, z.hosts.map(|h| h.agent(a).ns.as_str()))
+}
+
+/// Re-optimise the graph a finished run in `run` (a `swarm --out` folder) stored, with the
+/// settings `cfg`, and score every agent's trajectories against the truth; with `out`, write
+/// the map files there.
+pub fn remap(
+    run: &Path,
+    cfg: &findernet::graph::GraphConfig,
+    out: Option<&Path>,
+) -> Result<Vec<trajectories::TrajectoryScore>> {
+    let agents = (0..).take_while(|a| run.join(format!("agent_{a}_stats.json")).is_file()).count();
+    if agents == 0 {
+        bail!("{}: no agent_0_stats.json: not the folder of a finished swarm run", run.display());
+    }
+    let datasets: Vec<PathBuf> = (0..agents).map(|a| run.join(format!("agent_{a}"))).collect();
+    let files = report::RunFiles::new(run, &datasets);
+    let stored = trajectories::StoredGraph::read(&files.db)?;
+    trajectories::rescore(&stored, cfg, &datasets, &files.read_agents()?, out)
 }
 
 /// Start the broker and the agents, wait for the agents, let the broker drain, stop it.

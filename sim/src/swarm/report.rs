@@ -434,20 +434,7 @@ pub fn text(r: &SwarmReport) -> String {
         );
     }
     for t in &r.trajectories {
-        let frame = match (t.frame_te_m, t.frame_re_deg) {
-            (Some(te), Some(re)) => format!(", in agent {}'s frame within {te:.2} m / {re:.2} deg", t.reference),
-            _ => format!(", frame of reference {}", t.reference),
-        };
-        let _ = writeln!(
-            s,
-            "  agent {} trajectory ({} keyframes): ATE odometry {:.2} m, optimised {:.2} m ({:.0} % lower), own loops only {:.2} m{frame}",
-            t.agent,
-            t.keyframes,
-            t.ate_odometry_m,
-            t.ate_optimised_m,
-            100.0 * t.ate_reduction,
-            t.ate_own_loops_m
-        );
+        let _ = writeln!(s, "  {}", super::trajectories::line(t));
     }
     s
 }

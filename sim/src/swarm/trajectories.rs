@@ -3,8 +3,8 @@
 //! optimised without the loops between agents (what each robot reaches alone).
 //!
 //! ATE is the aligned RMSE ([`findernet::graph::ate`], as `evo_ape --align`). The common
-//! frame is scored by the pose of each agent's first keyframe relative to its reference
-//! agent's first keyframe, against the same relation in the truth.
+//! frame is scored by [`frame_error`]: the rigid motion that best aligns an agent's
+//! optimised trajectory to its truth, relative to the one of its reference agent.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -12,8 +12,8 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use findernet::chart::{Chart, Panel, Series};
 use findernet::dataset::Sequence;
-use findernet::graph::ate::ate_rmse;
-use findernet::graph::io::{parse_tum, write_tum};
+use findernet::graph::ate::{ate_rmse, frame_error};
+use findernet::graph::io::{parse_tum, write_kitti, write_tum};
 use findernet::graph::{GraphConfig, Loop, NodeId, PoseGraph};
 use findernet::register::se3::errors;
 use findernet_broker::db::PlaceDb;
@@ -40,10 +40,28 @@ pub struct TrajectoryScore {
     pub ate_own_loops_m: f64,
     /// `1 - ate_optimised / ate_odometry`.
     pub ate_reduction: f64,
-    /// Error of its place in the reference frame (m; None for a reference agent).
+    /// Error of its frame in its reference agent's frame ([`frame_error`]), as the RMS
+    /// distance it moves the agent's keyframes (m; None for a reference agent).
     pub frame_te_m: Option<f64>,
     /// The same, rotation (degrees).
     pub frame_re_deg: Option<f64>,
+}
+
+/// One agent's trajectory scores as a line of text.
+pub fn line(t: &TrajectoryScore) -> String {
+    let frame = match (t.frame_te_m, t.frame_re_deg) {
+        (Some(te), Some(re)) => format!(", in agent {}'s frame within {te:.2} m / {re:.2} deg", t.reference),
+        _ => format!(", frame of reference {}", t.reference),
+    };
+    format!(
+        "agent {} trajectory ({} keyframes): ATE odometry {:.2} m, optimised {:.2} m ({:.0} % lower), own loops only {:.2} m{frame}",
+        t.agent,
+        t.keyframes,
+        t.ate_odometry_m,
+        t.ate_optimised_m,
+        100.0 * t.ate_reduction,
+        t.ate_own_loops_m
+    )
 }
 
 /// The frame of a stamp in a sequence's `times.txt` (within a millisecond).
@@ -67,8 +85,9 @@ fn tum_with_truth(path: &Path, seq: &Sequence) -> Result<Vec<(Isometry3<f64>, Is
         .collect()
 }
 
-/// Write `agent_<a>_truth.tum` beside each agent's map trajectory: the true poses at its
-/// keyframes' stamps, for `evo_ape tum agent_0_truth.tum agent_0.tum --align`.
+/// Write `agent_<a>_truth.tum` and `agent_<a>_truth_kitti.txt` beside each agent's map
+/// trajectory: the true poses at its keyframes' stamps, for
+/// `evo_ape tum agent_0_truth.tum agent_0.tum --align` (or `evo_ape kitti`).
 pub fn write_truth(map: &Path, datasets: &[std::path::PathBuf], agents: &[AgentFile]) -> Result<()> {
     for a in agents {
         let seq = Sequence::open(&datasets[a.agent as usize])?;
@@ -78,13 +97,18 @@ pub fn write_truth(map: &Path, datasets: &[std::path::PathBuf], agents: &[AgentF
         let pairs = tum_with_truth(&path, &seq)?;
         let truth: Vec<(f64, Isometry3<f64>)> = stamps.into_iter().zip(pairs.into_iter().map(|(_, t)| t)).collect();
         write_tum(&map.join(format!("agent_{}_truth.tum", a.agent)), &truth)?;
+        write_kitti(&map.join(format!("agent_{}_truth_kitti.txt", a.agent)), &truth)?;
     }
     Ok(())
 }
 
 /// The stored graph, each stored loop passed through `edit` (None: left out), optimised.
-fn offline_graph(stored: &StoredGraph, edit: &mut dyn FnMut(Loop) -> Option<Loop>) -> Result<PoseGraph> {
-    let mut g = PoseGraph::new(GraphConfig::default());
+fn offline_graph(
+    stored: &StoredGraph,
+    cfg: &GraphConfig,
+    edit: &mut dyn FnMut(Loop) -> Option<Loop>,
+) -> Result<PoseGraph> {
+    let mut g = PoseGraph::new(cfg.clone());
     for (id, node) in &stored.nodes {
         g.add_node(*id, *node)?;
     }
@@ -118,6 +142,14 @@ fn aligned(pairs: &[(Isometry3<f64>, Isometry3<f64>)]) -> f64 {
     ate_rmse(&est, &truth, true).unwrap_or(f64::NAN)
 }
 
+/// How far a frame error `e` moves the keyframes at `poses` (RMS, m): its translation where
+/// the agent flies, not at the world's origin, which may be hundreds of metres away.
+fn displacement(e: &Isometry3<f64>, poses: &[Isometry3<f64>]) -> f64 {
+    let moved = |p: &Isometry3<f64>| e.transform_point(&p.translation.vector.into()).coords - p.translation.vector;
+    let sq: f64 = poses.iter().map(|p| moved(p).norm_squared()).sum();
+    (sq / poses.len().max(1) as f64).sqrt()
+}
+
 /// Score every agent's trajectories. `map` is the broker's map folder.
 pub fn score(
     map: &Path,
@@ -129,34 +161,98 @@ pub fn score(
         let p = map.join("frames.json");
         serde_json::from_str(&std::fs::read_to_string(&p).with_context(|| p.display().to_string())?)?
     };
-    let own = offline_graph(stored, &mut |l| (l.query.agent == l.matched.agent).then_some(l))?;
-    let mut seqs = Vec::new();
-    for d in datasets {
-        seqs.push(Sequence::open(d).with_context(|| d.display().to_string())?);
-    }
-    let mut optimised = BTreeMap::new();
-    let mut out = Vec::new();
+    let own = offline_graph(stored, &GraphConfig::default(), &mut |l| (l.query.agent == l.matched.agent).then_some(l))?;
+    let seqs = open_all(datasets)?;
+    let mut runs = Vec::new();
     for a in agents {
         let seq = &seqs[a.agent as usize];
-        let opt = tum_with_truth(&map.join(format!("agent_{}.tum", a.agent)), seq)?;
-        let odo = tum_with_truth(&map.join(format!("agent_{}_odometry.tum", a.agent)), seq)?;
-        let truth = seq.poses.as_deref().unwrap_or_default();
-        let own_pairs: Vec<_> = own
-            .trajectory(a.agent)
-            .into_iter()
-            .filter_map(|(NodeId { seq: s, .. }, p)| Some((p, *truth.get(*a.keyframe_frames.get(s as usize)?)?)))
-            .collect();
         let reference =
             frames.get(&a.agent.to_string()).and_then(|f| f["reference"].as_u64()).unwrap_or(a.agent.into());
-        let (ate_odometry_m, ate_optimised_m) = (aligned(&odo), aligned(&opt));
-        optimised.insert(a.agent, opt);
-        out.push(TrajectoryScore {
+        runs.push(AgentRun {
             agent: a.agent,
-            keyframes: odo.len(),
             reference: reference as u32,
+            odometry: tum_with_truth(&map.join(format!("agent_{}_odometry.tum", a.agent)), seq)?,
+            optimised: tum_with_truth(&map.join(format!("agent_{}.tum", a.agent)), seq)?,
+            own_loops: with_truth(&own.trajectory(a.agent), seq, a),
+        });
+    }
+    Ok(scores_of(runs))
+}
+
+/// Optimise the graph a run stored (its place database) with the settings `cfg`, and score
+/// it as [`score`] scores the broker's map: for choosing the graph's settings on the
+/// development world without flying the swarm again. With `out`, the map files go there
+/// (as the broker writes them, with the truth beside them).
+pub fn rescore(
+    stored: &StoredGraph,
+    cfg: &GraphConfig,
+    datasets: &[std::path::PathBuf],
+    agents: &[AgentFile],
+    out: Option<&Path>,
+) -> Result<Vec<TrajectoryScore>> {
+    let all = offline_graph(stored, cfg, &mut Some)?;
+    if let Some(dir) = out {
+        findernet_broker::map::write_map(dir, &all)?;
+        write_truth(dir, datasets, agents)?;
+    }
+    let own = offline_graph(stored, cfg, &mut |l| (l.query.agent == l.matched.agent).then_some(l))?;
+    let seqs = open_all(datasets)?;
+    let mut runs = Vec::new();
+    for a in agents {
+        let seq = &seqs[a.agent as usize];
+        let odometry: Vec<_> =
+            all.nodes().filter(|(id, _)| id.agent == a.agent).map(|(id, n)| (id, n.odometry)).collect();
+        runs.push(AgentRun {
+            agent: a.agent,
+            reference: all.frame(a.agent).map_or(a.agent, |f| f.reference),
+            odometry: with_truth(&odometry, seq, a),
+            optimised: with_truth(&all.trajectory(a.agent), seq, a),
+            own_loops: with_truth(&own.trajectory(a.agent), seq, a),
+        });
+    }
+    Ok(scores_of(runs))
+}
+
+fn open_all(datasets: &[std::path::PathBuf]) -> Result<Vec<Sequence>> {
+    datasets.iter().map(|d| Sequence::open(d).with_context(|| d.display().to_string())).collect()
+}
+
+/// Keyframe poses of an agent, each with its true pose.
+fn with_truth(
+    poses: &[(NodeId, Isometry3<f64>)],
+    seq: &Sequence,
+    a: &AgentFile,
+) -> Vec<(Isometry3<f64>, Isometry3<f64>)> {
+    let truth = seq.poses.as_deref().unwrap_or_default();
+    poses
+        .iter()
+        .filter_map(|(NodeId { seq: s, .. }, p)| Some((*p, *truth.get(*a.keyframe_frames.get(*s as usize)?)?)))
+        .collect()
+}
+
+/// One agent's trajectories, each pose with its true pose.
+struct AgentRun {
+    agent: u32,
+    reference: u32,
+    odometry: Vec<(Isometry3<f64>, Isometry3<f64>)>,
+    optimised: Vec<(Isometry3<f64>, Isometry3<f64>)>,
+    own_loops: Vec<(Isometry3<f64>, Isometry3<f64>)>,
+}
+
+/// ATE of each agent's trajectories, and each agent's frame against its reference agent's.
+fn scores_of(runs: Vec<AgentRun>) -> Vec<TrajectoryScore> {
+    let mut optimised = BTreeMap::new();
+    let mut out = Vec::new();
+    for r in runs {
+        let (ate_odometry_m, ate_optimised_m) = (aligned(&r.odometry), aligned(&r.optimised));
+        optimised.insert(r.agent, r.optimised);
+        out.push(TrajectoryScore {
+            agent: r.agent,
+            keyframes: r.odometry.len(),
+            reference: r.reference,
             ate_odometry_m,
             ate_optimised_m,
-            ate_own_loops_m: aligned(&own_pairs),
+            ate_own_loops_m: aligned(&r.own_loops),
             ate_reduction: 1.0 - ate_optimised_m / ate_odometry_m,
             frame_te_m: None,
             frame_re_deg: None,
@@ -166,14 +262,15 @@ pub fn score(
         if s.reference == s.agent {
             continue;
         }
-        let (Some(me), Some(r)) = (optimised[&s.agent].first(), optimised.get(&s.reference).and_then(|t| t.first()))
-        else {
-            continue;
-        };
-        let (te, _, re) = errors(&(r.0.inverse() * me.0), &(r.1.inverse() * me.1));
-        (s.frame_te_m, s.frame_re_deg) = (Some(te), Some(re));
+        let (Some(me), Some(r)) = (optimised.get(&s.agent), optimised.get(&s.reference)) else { continue };
+        let split = |t: &[(Isometry3<f64>, Isometry3<f64>)]| -> (Vec<_>, Vec<_>) { t.iter().copied().unzip() };
+        let ((me_est, me_truth), (r_est, r_truth)) = (split(me), split(r));
+        if let Some(e) = frame_error((&r_est, &r_truth), (&me_est, &me_truth)) {
+            let (_, _, re) = errors(&e, &Isometry3::identity());
+            (s.frame_te_m, s.frame_re_deg) = (Some(displacement(&e, &me_truth)), Some(re));
+        }
     }
-    Ok(out)
+    out
 }
 
 /// The stored graph with one loop in `every` made wrong, against the same graph as stored.
@@ -206,10 +303,11 @@ pub fn wrong_loop_check(
     truth: &dyn Fn(NodeId) -> Option<Isometry3<f64>>,
 ) -> Result<WrongLoopScore> {
     use rand::{Rng, SeedableRng};
-    let clean = offline_graph(stored, &mut Some)?;
+    let cfg = GraphConfig::default();
+    let clean = offline_graph(stored, &cfg, &mut Some)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(16);
     let (mut n, mut wrong) = (0usize, Vec::new());
-    let dirty = offline_graph(stored, &mut |mut l| {
+    let dirty = offline_graph(stored, &cfg, &mut |mut l| {
         if n % every.max(1) == every.max(1) / 2 {
             let (dist, dir) =
                 (rng.random_range(10.0..30.0), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
