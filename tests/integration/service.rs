@@ -320,11 +320,43 @@ fn short_swarm_reports_every_figure() {
             "{a}"
         );
     }
-    for f in
-        ["map/agent_0.tum", "map/agent_1_odometry.tum", "map/agent_1_truth.tum", "map/graph.g2o", "trajectories.svg"]
-    {
+    for f in [
+        "map/agent_0.tum",
+        "map/agent_1_odometry.tum",
+        "map/agent_1_truth.tum",
+        "map/agent_0_kitti.txt",
+        "map/agent_1_truth_kitti.txt",
+        "map/graph.g2o",
+        "trajectories.svg",
+    ] {
         assert!(out.join(f).is_file(), "no {f}");
     }
+    // `swarm-map` optimises the stored graph again with other settings, writes the map, and
+    // scores the same keyframes against the same truth (the odometry's ATE is the run's).
+    let remapped = dir.path().join("remapped");
+    let s = crate::util::run_ok(
+        "findernet-sim",
+        &[
+            "swarm-map",
+            out.to_str().unwrap(),
+            "--set",
+            "odometry_scale_sigma = 0",
+            "--out",
+            remapped.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    let again: Vec<serde_json::Value> = serde_json::from_str(&s).unwrap();
+    assert_eq!(again.len(), 2, "{s}");
+    for (a, b) in t.iter().zip(&again) {
+        assert_eq!(a["keyframes"], b["keyframes"], "{s}");
+        let (x, y) = (a["ate_odometry_m"].as_f64().unwrap(), b["ate_odometry_m"].as_f64().unwrap());
+        assert!((x - y).abs() < 1e-9, "odometry ATE {x} in the run, {y} re-scored");
+    }
+    assert!(remapped.join("graph.g2o").is_file() && remapped.join("agent_1_truth.tum").is_file());
+    let bad =
+        crate::util::run_err("findernet-sim", &["swarm-map", out.to_str().unwrap(), "--set", "no_such_setting = 1"]);
+    assert!(bad.contains("graph settings"), "{bad}");
 }
 
 /// Write `points` (x, y, z) as a KITTI .bin scan.
