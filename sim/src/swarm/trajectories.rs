@@ -135,6 +135,11 @@ impl StoredGraph {
         let replies = db.loops()?.into_iter().filter_map(|b| findernet::codec::LoopReply::decode(&b).ok());
         Ok(Self { nodes, loops: replies.map(|r| loop_of(&r)).collect() })
     }
+
+    /// The odometry of `agent`'s keyframes as stored (full precision, unlike the TUM files).
+    fn odometry(&self, agent: u32) -> Vec<(NodeId, Isometry3<f64>)> {
+        self.nodes.iter().filter(|(id, _)| id.agent == agent).map(|(id, n)| (*id, n.odometry)).collect()
+    }
 }
 
 fn aligned(pairs: &[(Isometry3<f64>, Isometry3<f64>)]) -> f64 {
@@ -171,7 +176,7 @@ pub fn score(
         runs.push(AgentRun {
             agent: a.agent,
             reference: reference as u32,
-            odometry: tum_with_truth(&map.join(format!("agent_{}_odometry.tum", a.agent)), seq)?,
+            odometry: with_truth(&stored.odometry(a.agent), seq, a),
             optimised: tum_with_truth(&map.join(format!("agent_{}.tum", a.agent)), seq)?,
             own_loops: with_truth(&own.trajectory(a.agent), seq, a),
         });
@@ -200,12 +205,10 @@ pub fn rescore(
     let mut runs = Vec::new();
     for a in agents {
         let seq = &seqs[a.agent as usize];
-        let odometry: Vec<_> =
-            all.nodes().filter(|(id, _)| id.agent == a.agent).map(|(id, n)| (id, n.odometry)).collect();
         runs.push(AgentRun {
             agent: a.agent,
             reference: all.frame(a.agent).map_or(a.agent, |f| f.reference),
-            odometry: with_truth(&odometry, seq, a),
+            odometry: with_truth(&stored.odometry(a.agent), seq, a),
             optimised: with_truth(&all.trajectory(a.agent), seq, a),
             own_loops: with_truth(&own.trajectory(a.agent), seq, a),
         });
