@@ -229,6 +229,12 @@ impl BrokerConfig {
                 "[map]: loop_sigma, consistency_chi2 and cauchy_scale must be positive; odometry_scale_sigma, min_loop_separation_m and interval_s not negative".into(),
             ));
         }
+        if !(0..=19).contains(&self.map.nice) {
+            return Err(BrokerConfigError::Invalid(format!(
+                "[map] nice must be 0 (the broker's priority) to 19 (the lowest), not {}",
+                self.map.nice
+            )));
+        }
         Ok(db)
     }
 }
@@ -268,5 +274,18 @@ mod tests {
             ..BrokerConfig::default()
         };
         assert!(c.check().unwrap_err().to_string().contains("--keys"));
+    }
+
+    /// A map thread priority outside the nice range is refused with the setting named.
+    #[test]
+    fn a_map_nice_outside_0_to_19_is_refused() {
+        for nice in [-1, 20] {
+            let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
+            c.map.nice = nice;
+            assert!(c.check().unwrap_err().to_string().contains("[map] nice"), "{nice}");
+        }
+        let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
+        c.map.nice = 19;
+        assert!(c.check().is_ok());
     }
 }

@@ -29,13 +29,17 @@ pub struct MapConfig {
     pub out: Option<PathBuf>,
     /// Fewest seconds between two optimisations.
     pub interval_s: f64,
+    /// Nice value of the map's thread (0-19; 0: the priority of the loop search). The map
+    /// only refines poses, so on a busy machine it yields the cores to the loop search and
+    /// the agents, but at 10 it still gets about a tenth of a contended core.
+    pub nice: i32,
     /// The graph's loop noise, consistency check and solver.
     pub graph: GraphConfig,
 }
 
 impl Default for MapConfig {
     fn default() -> Self {
-        Self { enabled: true, out: None, interval_s: 1.0, graph: GraphConfig::default() }
+        Self { enabled: true, out: None, interval_s: 1.0, nice: 10, graph: GraphConfig::default() }
     }
 }
 
@@ -60,6 +64,8 @@ pub struct MapStats {
     pub without_odometry: u64,
     /// Keyframes or loops the graph refused (a reason is logged).
     pub refused: u64,
+    /// The nice value the map's thread runs at, as read back from the kernel.
+    pub nice: i32,
 }
 
 enum Event {
@@ -109,6 +115,10 @@ impl SwarmMap {
         let (tx, rx) = mpsc::channel();
         let shared = Arc::new(Mutex::new(Shared::default()));
         let theirs = shared.clone();
+        // Threads inherit their creator's nice value: the global thread pool the model's
+        // tensors and the solver share is made here, at the broker's priority, never by the
+        // map's thread after it lowered its own.
+        let _ = rayon::current_num_threads();
         let worker = std::thread::Builder::new()
             .name("swarm-map".into())
             .spawn(move || serve(&cfg, &rx, &theirs))
@@ -193,9 +203,11 @@ fn updates(g: &PoseGraph, n: u64) -> BTreeMap<u32, PoseUpdate> {
     out
 }
 
-fn optimise(g: &mut PoseGraph, shared: &Mutex<Shared>) {
+/// Optimise `g` (to convergence with `fully`, else one incremental step) and leave the
+/// agents' pose updates and the counters for the broker.
+fn optimise(g: &mut PoseGraph, shared: &Mutex<Shared>, fully: bool) {
     let t = Instant::now();
-    let result = g.optimise();
+    let result = if fully { g.optimise() } else { g.update() };
     let ms = t.elapsed().as_secs_f64() * 1e3;
     let mut sh = shared.lock().expect("map lock");
     if result.is_ok() {
@@ -218,8 +230,22 @@ fn optimise(g: &mut PoseGraph, shared: &Mutex<Shared>) {
     s.loops = g.loops().count() as u64;
 }
 
-/// The map thread: take events, optimise when loops came in, finish when the broker hangs up.
+/// Set the calling thread's nice value (on Linux each thread has its own) and return the
+/// one it then has. A refusal is logged: the map then runs at the loop search's priority.
+fn lower_priority(nice: i32) -> i32 {
+    let me = Some(rustix::thread::gettid());
+    if nice != 0
+        && let Err(e) = rustix::process::setpriority_process(me, nice)
+    {
+        tracing::warn!(nice, error = %e, "the map thread keeps the broker's priority");
+    }
+    rustix::process::getpriority_process(me).unwrap_or_default()
+}
+
+/// The map thread: take events, update the graph when loops came in (one incremental step),
+/// optimise it to convergence when the broker hangs up, and write the map.
 fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
+    stats.lock().expect("map lock").stats.nice = lower_priority(cfg.nice);
     let mut g = PoseGraph::new(cfg.graph.clone());
     let interval = Duration::from_secs_f64(cfg.interval_s.max(0.0));
     let mut pending = false;
@@ -234,7 +260,7 @@ fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
             pending |= apply(&mut g, e, stats);
         }
         if pending && last.elapsed() >= interval {
-            optimise(&mut g, stats);
+            optimise(&mut g, stats, false);
             pending = false;
             last = Instant::now();
         }
@@ -242,7 +268,7 @@ fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
     if g.is_empty() {
         return;
     }
-    optimise(&mut g, stats);
+    optimise(&mut g, stats, true);
     if let Some(dir) = &cfg.out {
         match write_map(dir, &g) {
             Ok(()) => tracing::info!(dir = %dir.display(), "trajectories and pose graph written"),
@@ -277,4 +303,24 @@ pub fn write_map(dir: &Path, g: &PoseGraph) -> Result<(), GraphFileError> {
     std::fs::write(dir.join("graph.g2o"), g2o_text(g)).map_err(io)?;
     let json = serde_json::to_string_pretty(&serde_json::Value::Object(frames)).expect("frames serialise");
     std::fs::write(dir.join("frames.json"), json).map_err(io)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The map's thread runs at the nice value of its settings, and only it: the thread
+    /// that started it keeps its own.
+    #[test]
+    fn the_map_thread_runs_at_its_nice_value() {
+        let me = Some(rustix::thread::gettid());
+        let before = rustix::process::getpriority_process(me).unwrap();
+        let mut map = SwarmMap::start(MapConfig { nice: 7, ..MapConfig::default() });
+        let got = map.finish().nice;
+        // Without privilege a thread cannot take a nice value below the one it has.
+        assert!(got == 7 || (before > 7 && got == before), "map thread at nice {got}, the test at {before}");
+        assert_eq!(rustix::process::getpriority_process(me).unwrap(), before);
+        let pool = rayon::broadcast(|_| rustix::process::getpriority_process(Some(rustix::thread::gettid())).unwrap());
+        assert!(pool.iter().all(|&n| n == before), "the thread pool runs at {pool:?}, the broker at {before}");
+    }
 }

@@ -1,7 +1,8 @@
 //! The swarm pose graph at 10,000 keyframes (4 robots x 2,500, a loop to robot 0 every 10
-//! keyframes): one new loop and the incremental optimisation after it (target: <= 50 ms),
-//! against the same with every keyframe solved (no condensed chains: the baseline it
-//! replaces) and against optimising the graph from its odometry (the cold start it avoids).
+//! keyframes): one new loop and the incremental update after it (`PoseGraph::update`: one
+//! Gauss-Newton step from the last solution; target: <= 50 ms), against the same with every
+//! keyframe solved (no condensed chains: the baseline it replaces) and against optimising
+//! the graph to convergence from its odometry (the cold start it avoids).
 //!
 //! Run: `cargo bench --workspace --bench graph`.
 
@@ -39,7 +40,7 @@ fn bench(c: &mut Criterion) {
                     w.add_loop(new_loop).expect("held keyframes");
                     w
                 },
-                |mut w| black_box(w.optimise().expect("optimises")),
+                |mut w| black_box(w.update().expect("optimises")),
                 BatchSize::LargeInput,
             )
         });

@@ -106,6 +106,7 @@ pub fn write_kitti_layout(
         write_kitti_bin(&velo.join(format!("{k:06}.bin")), &cloud)?;
         progress(k + 1);
     }
+    remove_scans_from(&velo, poses.len()).map_err(io(&velo))?;
     let iso: Vec<_> = poses.iter().map(|p| p.pose).collect();
     write_kitti_poses(&out.join("poses.txt"), &iso, None)?;
     let drift = write_odometry(out, spec, agent, &iso)?;
@@ -131,6 +132,19 @@ pub fn write_kitti_layout(
     Ok(revisits)
 }
 
+/// Remove the scans numbered `first` and on from `velo`: a folder written again with fewer
+/// poses must not keep the scans of its longer past (the sequence would not open).
+fn remove_scans_from(velo: &Path, first: usize) -> std::io::Result<()> {
+    for entry in std::fs::read_dir(velo)? {
+        let path = entry?.path();
+        let frame = path.file_stem().and_then(|s| s.to_str()).and_then(|s| s.parse::<usize>().ok());
+        if path.extension().is_some_and(|e| e == "bin") && frame.is_some_and(|f| f >= first) {
+            std::fs::remove_file(&path)?;
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,10 +153,25 @@ mod tests {
     /// The first scans of agent 1 in world `seq`, flown low (without the geometry factor,
     /// whose high flights see little within a realistic sensor's range).
     fn write(dir: &Path, seq: u32) {
+        write_frames(dir, seq, 3);
+    }
+
+    fn write_frames(dir: &Path, seq: u32, frames: usize) {
         let spec = luf_with(seq, Realism::all().without("geometry").unwrap()).unwrap();
         let world = build_world(&spec).unwrap();
         let poses = agent_poses(&spec, &world, 1, None);
-        write_kitti_layout(dir, &spec, &world, 1, &poses[..3], &|_| {}).unwrap();
+        write_kitti_layout(dir, &spec, &world, 1, &poses[..frames], &|_| {}).unwrap();
+    }
+
+    /// A folder written again with fewer poses holds only the new scans, and opens.
+    #[test]
+    fn a_shorter_rewrite_leaves_no_stale_scans() {
+        let dir = tempfile::tempdir().unwrap();
+        write_frames(dir.path(), 3, 3);
+        write_frames(dir.path(), 3, 2);
+        let scans: Vec<String> = files(dir.path()).into_iter().map(|f| f.0).filter(|n| n.ends_with(".bin")).collect();
+        assert_eq!(scans, ["000000.bin", "000001.bin"]);
+        assert_eq!(findernet::dataset::Sequence::open(dir.path()).unwrap().len(), 2);
     }
 
     fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {

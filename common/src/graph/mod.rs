@@ -350,15 +350,28 @@ impl PoseGraph {
         Some(AgentFrame { reference, transform: self.pose(last)? * node.odometry.inverse() })
     }
 
-    /// Select the consistent loops, place new keyframes, and optimise.
+    /// Select the consistent loops, place new keyframes, and optimise to convergence.
     pub fn optimise(&mut self) -> Result<Summary, GraphError> {
+        self.solve(false)
+    }
+
+    /// The incremental update after new keyframes and loops: as [`PoseGraph::optimise`], but
+    /// from the last solution one Gauss-Newton step only (as iSAM2 updates; the next update
+    /// goes on from there). Without a last solution, or when the step does not lower the
+    /// error, it optimises to convergence.
+    pub fn update(&mut self) -> Result<Summary, GraphError> {
+        self.solve(true)
+    }
+
+    fn solve(&mut self, one_step: bool) -> Result<Summary, GraphError> {
         if self.nodes.is_empty() {
             return Ok(Summary::default());
         }
         self.accepted = self.consistency.update(&self.nodes, &self.loops, &self.cfg);
         let reference = self.groups();
         let warm = self.initialise(&reference);
-        let solved = solve::optimise(self, &reference, warm)?;
+        let budget = if one_step { 1 } else { self.cfg.max_iterations.max(1) };
+        let solved = solve::optimise(self, &reference, warm.then_some(budget))?;
         self.estimate = solved.poses;
         self.scale = solved.scales;
         self.reference = reference;

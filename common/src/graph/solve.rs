@@ -102,11 +102,16 @@ pub(super) struct Solution {
     pub iterations: usize,
 }
 
-/// Solve from `values`. A warm start (the last solution, new keyframes placed by odometry)
-/// is near the answer, and Gauss-Newton steps converge from there at the least cost per
-/// step; a cold one, or a Gauss-Newton run that ends worse than it began, gets
-/// Levenberg-Marquardt's damping.
-fn run(graph: Graph, values: Values, warm: bool, max_iterations: usize) -> Result<(Values, usize), GraphError> {
+/// Solve from `values`. A warm start (the last solution, new keyframes placed by odometry;
+/// `warm` is its budget of steps) is near the answer, and Gauss-Newton steps converge from
+/// there at the least cost per step; a cold one, or a Gauss-Newton run that ends worse than
+/// it began, gets Levenberg-Marquardt's damping, up to `max_iterations`.
+fn run(
+    mut graph: Graph,
+    values: Values,
+    warm: Option<usize>,
+    max_iterations: usize,
+) -> Result<(Values, usize), GraphError> {
     let start = graph.error(&values);
     let progress = Rc::new(Progress::default());
     // The iteration cap is a time budget, and a step that no damping makes lower is a
@@ -117,11 +122,14 @@ fn run(graph: Graph, values: Values, warm: bool, max_iterations: usize) -> Resul
         Err(OptError::FailedToStep) => Ok(progress.last.borrow_mut().take().unwrap_or_else(|| from.clone())),
         Err(e) => Err(GraphError::Solve(format!("{e:?}"))),
     };
-    if warm {
-        let params = BaseOptParams { max_iterations, ..BaseOptParams::default() };
-        let mut gn = GaussNewton::new(params, graph.clone());
+    if let Some(steps) = warm {
+        let params = BaseOptParams { max_iterations: steps.max(1), ..BaseOptParams::default() };
+        // The graph goes to Gauss-Newton and comes back (no copy of its factors).
+        let mut gn = GaussNewton::new(params, graph);
         gn.observers_mut().add(Steps(progress.clone()));
-        if let Ok(v) = reached(gn.optimize(values.clone()), &values)
+        let stepped = reached(gn.optimize(values.clone()), &values);
+        graph = std::mem::take(gn.graph_mut());
+        if let Ok(v) = stepped
             && graph.error(&v) <= start
         {
             return Ok((v, progress.steps.get()));
@@ -143,9 +151,14 @@ fn covariance_noise(c: &nalgebra::Matrix6<f64>) -> Result<GaussianNoise<6>, Grap
         .ok_or_else(|| GraphError::Solve("an odometry chain's covariance is not positive definite".into()))
 }
 
-/// Optimise `g` from its current estimate: the kept keyframes with the condensed chains
-/// between them ([`condense`]), then the keyframes inside the chains put back.
-pub(super) fn optimise(g: &PoseGraph, reference: &BTreeMap<u32, u32>, warm: bool) -> Result<Solution, GraphError> {
+/// Optimise `g` from its current estimate (`warm`: from its last solution, with this budget
+/// of Gauss-Newton steps): the kept keyframes with the condensed chains between them
+/// ([`condense`]), then the keyframes inside the chains put back.
+pub(super) fn optimise(
+    g: &PoseGraph,
+    reference: &BTreeMap<u32, u32>,
+    warm: Option<usize>,
+) -> Result<Solution, GraphError> {
     let keep = if g.cfg.condense_chains { condense::kept(g) } else { g.nodes.keys().copied().collect() };
     let chains = condense::chains(g, &keep);
     let index: BTreeMap<NodeId, u32> = keep.iter().enumerate().map(|(k, id)| (*id, k as u32)).collect();

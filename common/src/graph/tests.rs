@@ -330,3 +330,34 @@ fn tum_and_g2o_round_trip() {
     assert!(io::parse_tum("t.tum", "0 1 2 3 0 0 0").is_err());
     assert!(io::parse_g2o("g.g2o", "EDGE_SE3:QUAT 0 1 0 0 0 0 0 0 1").is_err());
 }
+
+/// Loops arriving one batch at a time, each followed by one incremental step
+/// ([`PoseGraph::update`]), end where optimising the whole graph at once ends: every
+/// agent's ATE within 5 % (and 2 cm) of the converged answer, and under half its odometry's.
+#[test]
+fn incremental_updates_track_the_converged_graph() {
+    let (whole, truth) = synthetic::square_swarm(3, 240, 6);
+    let mut converged = whole.clone();
+    converged.optimise().unwrap();
+    let mut g = PoseGraph::new(GraphConfig::default());
+    for (id, n) in whole.nodes() {
+        g.add_node(id, *n).unwrap();
+    }
+    let loops: Vec<Loop> = whole.loops().map(|(l, _)| *l).collect();
+    for batch in loops.chunks(5) {
+        for l in batch {
+            g.add_loop(*l).unwrap();
+        }
+        let s = g.update().unwrap();
+        assert_eq!(s.accepted, s.loops, "{s:?}");
+    }
+    for a in 0..3u32 {
+        let (odometry, stepped, best) = (
+            ate(&whole, a, &truth[a as usize]),
+            ate(&g, a, &truth[a as usize]),
+            ate(&converged, a, &truth[a as usize]),
+        );
+        assert!(stepped <= best * 1.05 + 0.02, "agent {a}: {stepped} m stepped, {best} m converged");
+        assert!(stepped < 0.5 * odometry, "agent {a}: {odometry} m odometry, {stepped} m stepped");
+    }
+}
