@@ -208,7 +208,27 @@ def swarm_map():
     return "\n".join(rows + wrong) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map}
+def swarm_latency():
+    """The same swarm with the map off, and on at two thread priorities: scan-to-reply latency
+    on the agents, arrival-to-acknowledgement time in the broker, and CPU."""
+    reports = load("swarm_latency_*.json")
+    if not reports:
+        return None
+    rows = ["| run | map | loops | latency p50 / p99 (ms) | broker handling p50 / p99 (ms) | broker CPU (ms / keyframe) "
+            "| agent CPU (s, mean) | map optimisations (slowest, ms) |", "|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        p = r["processes"]
+        agents = [v["cpu_s"] for k, v in p.items() if k.startswith("agent_")]
+        cpu = 1e3 * p["broker"]["cpu_s"] / max(r["keyframes_stored"], 1)
+        m = r["map"]
+        mapped = f"{m['optimisations']} ({num(m['max_optimise_ms'], 0)})" if m["optimisations"] else "-"
+        rows.append(f"| {name} | {r['map_setting']} | {r['loops_found']} | {num(r['latency_p50_ms'], 0)} / {num(r['latency_p99_ms'], 0)} | "
+                    f"{num(r['handle_ms_p50'], 0)} / {num(r['handle_ms_p99'], 0)} | {num(cpu, 1)} | "
+                    f"{num(sum(agents) / max(len(agents), 1), 1)} | {mapped} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency}
 
 
 def main():
