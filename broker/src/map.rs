@@ -310,7 +310,8 @@ mod tests {
     use super::*;
 
     /// The map's thread runs at the nice value of its settings, and only it: the thread
-    /// that started it keeps its own.
+    /// that started it keeps its own. (That the shared thread pool is made at the broker's
+    /// priority is not checked here: another test may have made it first.)
     #[test]
     fn the_map_thread_runs_at_its_nice_value() {
         let me = Some(rustix::thread::gettid());
@@ -320,7 +321,5 @@ mod tests {
         // Without privilege a thread cannot take a nice value below the one it has.
         assert!(got == 7 || (before > 7 && got == before), "map thread at nice {got}, the test at {before}");
         assert_eq!(rustix::process::getpriority_process(me).unwrap(), before);
-        let pool = rayon::broadcast(|_| rustix::process::getpriority_process(Some(rustix::thread::gettid())).unwrap());
-        assert!(pool.iter().all(|&n| n == before), "the thread pool runs at {pool:?}, the broker at {before}");
     }
 }

@@ -150,12 +150,8 @@ mod tests {
     use super::*;
     use crate::sequence::{Realism, agent_poses, build_world, luf_with};
 
-    /// The first scans of agent 1 in world `seq`, flown low (without the geometry factor,
+    /// The first `frames` scans of agent 1 in world `seq`, flown low (without the geometry factor,
     /// whose high flights see little within a realistic sensor's range).
-    fn write(dir: &Path, seq: u32) {
-        write_frames(dir, seq, 3);
-    }
-
     fn write_frames(dir: &Path, seq: u32, frames: usize) {
         let spec = luf_with(seq, Realism::all().without("geometry").unwrap()).unwrap();
         let world = build_world(&spec).unwrap();
@@ -193,9 +189,9 @@ mod tests {
     #[test]
     fn same_seed_gives_identical_bytes() {
         let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        write(a.path(), 3);
-        write(b.path(), 3);
-        write(c.path(), 2);
+        write_frames(a.path(), 3, 3);
+        write_frames(b.path(), 3, 3);
+        write_frames(c.path(), 2, 3);
         let fa = files(a.path());
         let names: Vec<&str> = fa.iter().map(|f| f.0.as_str()).collect();
         assert_eq!(
