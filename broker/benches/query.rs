@@ -1,6 +1,9 @@
-//! The broker's query time against place databases of 1k, 10k and 100k keyframes: prepare
-//! the query (decode, keypoints), retrieval pre-filter, DYT + learned distance on the
-//! candidates, decoding and registering the best ones. Prints p50 / p99 per size.
+//! The broker's query time against place databases of 1k, 10k and 100k keyframes: retrieval
+//! pre-filter, DYT + learned distance on the candidates, then (when one passes) decoding the
+//! query and the best candidates and registering them. Prints p50 / p99 per size and the
+//! mean time per stage.
+//!
+//! Not yet the benchmark the broker issue asks for: the places are copies of one keyframe.
 //!
 //! The places are the real KITTI 00 frame 95 keyframe under many yaws (each turned latent
 //! quantised as an agent does), stored in a real place database (redb, in a temporary
@@ -20,9 +23,9 @@ use findernet::model::dyt::rotate;
 use findernet::model::{latent_tensor, latents_to_vecs};
 use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
 use findernet_broker::db::PlaceDb;
-use findernet_broker::places::{PlaceConfig, Places};
+use findernet_broker::places::{PlaceConfig, Places, SearchCost};
 
-const QUERIES: usize = 30;
+const QUERIES: usize = 200;
 
 fn sample(name: &str) -> std::path::PathBuf {
     let root = std::env::var_os("FINDERNET_REAL_DATA")
@@ -45,7 +48,7 @@ fn main() {
                 .0
         })
         .collect();
-    let mut places = Places::new(model.clone(), keynet, PlaceConfig::default(), device.clone());
+    let mut places = Places::new(model.clone(), keynet, PlaceConfig::default());
     let dir = tempfile::tempdir().expect("temporary folder");
     let db = PlaceDb::open(&dir.path().join("places.redb")).expect("place database");
     let fetch = |id: KeyframeId| db.keyframe(id.agent, id.seq).ok().flatten().and_then(|b| Keyframe::decode(&b).ok());
@@ -77,20 +80,35 @@ fn main() {
                 kfs.iter().zip(&bytes).map(|(k, b)| (k.agent, k.seq, b.as_slice())).collect();
             db.insert_keyframes(&rows).expect("stored");
             for kf in &kfs {
-                places.insert(KeyframeId { agent: 9, seq: kf.seq }, kf);
+                places.insert(KeyframeId { agent: 9, seq: kf.seq }, kf, None);
             }
             stored += n;
         }
         let mut times = Vec::with_capacity(QUERIES);
         let mut found = 0;
+        let mut cost = SearchCost::default();
         for q in 0..QUERIES {
             let kf = Keyframe { agent: 1, seq: q as u64, ..real[2 * (q % 2)].clone() };
             let t = Instant::now();
-            let prepared = places.prepare(&kf).expect("fits the model");
-            found += usize::from(places.search(KeyframeId { agent: 1, seq: kf.seq }, &prepared, &fetch).is_some());
+            let answer = places.search(KeyframeId { agent: 1, seq: kf.seq }, &kf, &fetch);
+            found += usize::from(answer.reply.is_some());
+            cost.add(&answer.cost);
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
         let (p50, p99) = (quantile(&mut times, 0.5), quantile(&mut times, 0.99));
         println!("{size:>7} places: query p50 {p50:.1} ms, p99 {p99:.1} ms ({found}/{QUERIES} found their loop)");
+        let per = |v: f64| v / QUERIES as f64;
+        println!(
+            "         mean ms per query: pre-filter {:.2}, fetch {:.2}, head {:.2}, decode {:.2}, query keypoints {:.2}, \
+             verify {:.2}; {} decoded ({} cache hits)",
+            per(cost.prefilter_ms),
+            per(cost.fetch_ms),
+            per(cost.head_ms),
+            per(cost.decode_ms),
+            per(cost.keypoints_ms),
+            per(cost.verify_ms),
+            cost.decoded,
+            cost.cache_hits
+        );
     }
 }

@@ -46,7 +46,7 @@ fn main() -> Result<()> {
         .as_ref()
         .map(|p| std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| p.display().to_string()))
         .transpose()?;
-    let places = Places::new(model, keynet, cfg.places, device);
+    let places = Places::new(model, keynet, cfg.places);
     match keyring.clone().filter(|_| !cfg.zenoh.listen.is_empty()) {
         None => serve(Broker::new(ipc, db, places, loop_log, &cfg.map)?, keyring, &cfg),
         Some(ring) => {

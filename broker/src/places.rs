@@ -2,24 +2,29 @@
 //! (about 100 bytes), so memory stays flat as the database grows; the keyframes themselves
 //! stay in the database and are read back for the few candidates of a query, and a keyframe
 //! found at a place already indexed is not indexed again (see `PlaceConfig::merge_radius`).
-//! A query is prepared once (decoded, keypoints found); it runs the retrieval pre-filter,
-//! re-ranks the candidates with the DYT and the learned distance, and verifies the best ones
-//! geometrically: each is decoded when its turn comes and registered, and the first with
-//! enough inliers is the loop. Keeping decoded DEMs of every place instead would cost 130 KB
-//! each (13 GB at 100k keyframes), keeping the keyframes 4 KB each.
+//!
+//! A query runs the retrieval pre-filter, then scores the candidates with the DYT and the
+//! learned distance (on the CPU, [`findernet::infer::PairScorer`]), and verifies the best
+//! ones geometrically with the DYT's yaw. The query is decoded and its keypoints found only
+//! when a candidate passes the distance; each candidate is decoded when its turn comes (the
+//! first usually verifies). Decoded DEMs of recent places are kept in a least-recently-used
+//! cache (`PlaceConfig::dem_cache`, about 150 KB each): a place matched again, or a query
+//! that becomes a place, is not decoded twice. Keeping decoded DEMs of every place instead
+//! would cost 13 GB at 100k keyframes, keeping the keyframes 4 KB each.
 
 use std::collections::HashMap;
+use std::num::NonZeroUsize;
+use std::sync::Arc;
+use std::time::Instant;
 
-use burn::prelude::*;
 use findernet::codec::Keyframe;
 use findernet::codec::reply::{KeyframeId, LoopReply};
 use findernet::index::{KEY_DIM, KeyIndex, ring_key};
+use findernet::infer::PairScorer;
 use findernet::keynet::net::KeyNet;
-use findernet::model::{FinderNet, latent_tensor};
-use findernet::register::{
-    Keypoints, PreparedKeyframe, RegisterConfig, RegisterError, prepare_candidates, prepare_keyframes,
-    register_prepared,
-};
+use findernet::model::FinderNet;
+use findernet::register::{Keypoints, PreparedKeyframe, RegisterConfig, prepare_candidates, register_given_yaws};
+use lru::LruCache;
 use serde::{Deserialize, Serialize};
 
 /// How loops are searched and accepted.
@@ -40,6 +45,8 @@ pub struct PlaceConfig {
     /// place already indexed: it is stored but not indexed again, so the index grows with
     /// the area seen, not with time spent (0 indexes every keyframe).
     pub merge_radius: f64,
+    /// Decoded DEMs of recent places kept in memory (about 150 KB each; at least 1).
+    pub dem_cache: usize,
     /// Registration settings.
     pub register: RegisterConfig,
 }
@@ -53,26 +60,99 @@ impl Default for PlaceConfig {
             min_inliers: 8,
             own_recent: 50,
             merge_radius: 1.0,
+            dem_cache: 256,
             register: RegisterConfig::default(),
         }
     }
+}
+
+/// What one search did and where its time went (milliseconds per stage).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct SearchCost {
+    /// Retrieval key and nearest neighbours in the index.
+    pub prefilter_ms: f64,
+    /// Reading the candidates' keyframes back from the database.
+    pub fetch_ms: f64,
+    /// DYT yaw and learned distance of every candidate.
+    pub head_ms: f64,
+    /// Decoding latents to DEMs (the query's and the verified candidates').
+    pub decode_ms: f64,
+    /// The query's keypoints (the network on its upright DEM).
+    pub keypoints_ms: f64,
+    /// Registering the candidates: each one's keypoints on its DEM turned by the DYT yaw,
+    /// matching, RANSAC, the dense refinement and the lift to SE(3).
+    pub verify_ms: f64,
+    /// Candidates scored by the head.
+    pub candidates: u64,
+    /// Candidates registered.
+    pub verified: u64,
+    /// Latents decoded (the query's included).
+    pub decoded: u64,
+    /// Verified candidates whose decoded DEM came from the cache.
+    pub cache_hits: u64,
+    /// Searches whose query had to be decoded (a candidate passed the distance).
+    pub queries_decoded: u64,
+}
+
+impl SearchCost {
+    /// Add another search's cost to this one.
+    pub fn add(&mut self, o: &SearchCost) {
+        self.prefilter_ms += o.prefilter_ms;
+        self.fetch_ms += o.fetch_ms;
+        self.head_ms += o.head_ms;
+        self.decode_ms += o.decode_ms;
+        self.keypoints_ms += o.keypoints_ms;
+        self.verify_ms += o.verify_ms;
+        self.candidates += o.candidates;
+        self.verified += o.verified;
+        self.decoded += o.decoded;
+        self.cache_hits += o.cache_hits;
+        self.queries_decoded += o.queries_decoded;
+    }
+}
+
+/// The answer of a search: the loop, if any, what it cost, and the query's decoded DEM if it
+/// was needed (to be cached when the query becomes a place).
+pub struct Found {
+    /// The loop.
+    pub reply: Option<LoopReply>,
+    /// Where the time went.
+    pub cost: SearchCost,
+    /// The query made ready for registration, when a candidate passed the distance.
+    pub prepared: Option<Arc<PreparedKeyframe>>,
 }
 
 /// The place index.
 pub struct Places {
     model: FinderNet,
     keynet: KeyNet,
-    device: Device,
+    scorer: PairScorer,
     cfg: PlaceConfig,
     places: Vec<KeyframeId>,
     index: KeyIndex<KEY_DIM>,
     by_id: HashMap<KeyframeId, usize>,
+    dems: LruCache<KeyframeId, Arc<PreparedKeyframe>>,
+}
+
+fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1e3
 }
 
 impl Places {
-    /// An empty index using `model` and `keynet`.
-    pub fn new(model: FinderNet, keynet: KeyNet, cfg: PlaceConfig, device: Device) -> Self {
-        Self { model, keynet, device, cfg, places: Vec::new(), index: KeyIndex::new(), by_id: HashMap::new() }
+    /// An empty index using `model` and `keynet` (the search runs them on the CPU).
+    pub fn new(model: FinderNet, keynet: KeyNet, cfg: PlaceConfig) -> Self {
+        let scorer = PairScorer::of(&model);
+        let cache = NonZeroUsize::new(cfg.dem_cache).unwrap_or(NonZeroUsize::MIN);
+        Self {
+            model,
+            keynet,
+            scorer,
+            cfg,
+            places: Vec::new(),
+            index: KeyIndex::new(),
+            by_id: HashMap::new(),
+            dems: LruCache::new(cache),
+        }
     }
 
     /// Places held.
@@ -101,71 +181,173 @@ impl Places {
         kf.latent.shape == [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16]
     }
 
-    /// Decode a query keyframe and find its keypoints (fails if its latent does not fit
-    /// the model).
-    pub fn prepare(&self, kf: &Keyframe) -> Result<PreparedKeyframe, RegisterError> {
-        let keypoints = Keypoints::Learned(&self.keynet);
-        Ok(prepare_keyframes(&self.model, &[kf], &self.cfg.register, keypoints, &self.device)?.remove(0))
-    }
-
-    /// The loop of a prepared keyframe among the places held (it is not added): the best
-    /// candidate by learned distance that registers with enough inliers. `fetch` reads a
-    /// held keyframe back from where it is stored (a candidate it cannot give is skipped).
-    pub fn search(
-        &self,
-        id: KeyframeId,
-        q: &PreparedKeyframe,
-        fetch: &dyn Fn(KeyframeId) -> Option<Keyframe>,
-    ) -> Option<LoopReply> {
+    /// The loop of keyframe `id` (which fits the model) among the places held (it is not
+    /// added): the best candidate by learned distance that registers with enough inliers.
+    /// `fetch` reads a held keyframe back from where it is stored (a candidate it cannot
+    /// give is skipped).
+    pub fn search(&mut self, id: KeyframeId, kf: &Keyframe, fetch: &dyn Fn(KeyframeId) -> Option<Keyframe>) -> Found {
+        let mut cost = SearchCost::default();
         let c = &self.model.config;
-        let key = ring_key(&q.latent, c.latent_channels, c.latent_side());
+        let latent = kf.latent.dequantise();
+        let t = Instant::now();
+        let key = ring_key(&latent, c.latent_channels, c.latent_side());
         let eligible = |p: &KeyframeId| p.agent != id.agent || p.seq + self.cfg.own_recent <= id.seq;
         // Ask for more neighbours than needed: an agent's own recent keyframes are dropped.
         let wanted = self.cfg.candidates + self.cfg.own_recent as usize;
-        let (cands, keyframes): (Vec<KeyframeId>, Vec<Keyframe>) = self
+        let near: Vec<KeyframeId> = self
             .index
             .nearest(&key, self.index.len(), wanted)
             .into_iter()
             .map(|j| self.places[j])
             .filter(eligible)
-            .filter_map(|p| fetch(p).map(|kf| (p, kf)))
-            .take(self.cfg.candidates)
-            .unzip();
-        if cands.is_empty() {
-            return None;
-        }
-        let latents: Vec<Vec<f32>> = keyframes.iter().map(|k| k.latent.dequantise()).collect();
-        let qs = latent_tensor(c, &vec![q.latent.as_slice(); cands.len()], &self.device);
-        let cs = latent_tensor(c, &latents.iter().map(Vec::as_slice).collect::<Vec<_>>(), &self.device);
-        let d = self.model.pair(qs, cs).distance.into_data().try_into_vec::<f32>().expect("f32 distances");
-        let mut ranked: Vec<(usize, f32)> =
-            d.into_iter().enumerate().filter(|&(_, d)| d <= self.cfg.max_distance).collect();
+            .collect();
+        cost.prefilter_ms = ms(t);
+        let t = Instant::now();
+        let cands: Vec<(KeyframeId, Keyframe)> =
+            near.into_iter().filter_map(|p| fetch(p).map(|kf| (p, kf))).take(self.cfg.candidates).collect();
+        cost.fetch_ms = ms(t);
+        let t = Instant::now();
+        let query = self.scorer.query(&latent);
+        let mut ranked: Vec<(usize, f32, Vec<f32>)> = cands
+            .iter()
+            .enumerate()
+            .map(|(k, (_, kf))| (k, self.scorer.score(&query, &kf.latent.dequantise())))
+            .filter(|(_, s)| s.distance <= self.cfg.max_distance)
+            .map(|(k, s)| {
+                (k, s.distance, self.cfg.register.with_fan(s.yaw.hypotheses(self.cfg.register.yaw_hypotheses)))
+            })
+            .collect();
         ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
         ranked.truncate(self.cfg.verify);
-        // The candidates' side of a registration needs only their decoded DEMs (the learned
-        // features of a candidate come from its DEM turned by the yaw, per pair). Each is
-        // decoded only when its turn comes: the first usually verifies.
-        let keypoints = Keypoints::Learned(&self.keynet);
-        ranked.iter().find_map(|&(k, distance)| {
-            let p = prepare_candidates(&self.model, &self.keynet, &[&keyframes[k]], &self.cfg.register, &self.device)
-                .ok()?
-                .pop()?;
-            let r = register_prepared(&self.model, q, &p, &self.cfg.register, keypoints, &self.device).ok()?;
-            (r.planar.inliers >= self.cfg.min_inliers).then(|| LoopReply {
-                query: id,
-                matched: cands[k],
-                transform: r.transform,
-                distance,
-                inliers: r.planar.inliers as u32,
-            })
-        })
+        cost.candidates = cands.len() as u64;
+        cost.head_ms = ms(t);
+        if ranked.is_empty() {
+            return Found { reply: None, cost, prepared: None };
+        }
+        let Some(q) = self.prepare_query(kf, &mut cost) else { return Found { reply: None, cost, prepared: None } };
+        let resolution = c.dem.resolution;
+        let mut reply = None;
+        for (k, distance, yaws) in ranked {
+            let (matched, kf) = &cands[k];
+            let Some(p) = self.candidate(*matched, kf, &mut cost) else { continue };
+            cost.verified += 1;
+            let keypoints = Keypoints::Learned(&self.keynet);
+            let t = Instant::now();
+            let r = register_given_yaws(resolution, &q, &p, &yaws, &self.cfg.register, keypoints);
+            cost.verify_ms += ms(t);
+            if let Some(r) = r.ok().filter(|r| r.planar.inliers >= self.cfg.min_inliers) {
+                let inliers = r.planar.inliers as u32;
+                reply = Some(LoopReply { query: id, matched: *matched, transform: r.transform, distance, inliers });
+                break;
+            }
+        }
+        Found { reply, cost, prepared: Some(q) }
     }
 
-    /// Add a keyframe (already checked to fit the model): its id and retrieval key.
-    pub fn insert(&mut self, id: KeyframeId, keyframe: &Keyframe) {
+    /// The query decoded, with its keypoints (None if it does not fit the model).
+    fn prepare_query(&self, kf: &Keyframe, cost: &mut SearchCost) -> Option<Arc<PreparedKeyframe>> {
+        let t = Instant::now();
+        let mut q = prepare_candidates(&self.model, &self.keynet, &[kf], &self.cfg.register).ok()?.pop()?;
+        cost.decode_ms += ms(t);
+        let t = Instant::now();
+        let upright = [(&q.dem.raw, 0.0)];
+        q.dem.learned = findernet::keynet::features_turned(&self.keynet, &upright, &self.cfg.register.learned).pop();
+        cost.keypoints_ms += ms(t);
+        cost.decoded += 1;
+        cost.queries_decoded += 1;
+        Some(Arc::new(q))
+    }
+
+    /// A candidate's decoded DEM, from the cache or decoded now (and cached).
+    fn candidate(&mut self, id: KeyframeId, kf: &Keyframe, cost: &mut SearchCost) -> Option<Arc<PreparedKeyframe>> {
+        if let Some(p) = self.dems.get(&id) {
+            cost.cache_hits += 1;
+            return Some(p.clone());
+        }
+        let t = Instant::now();
+        let p = Arc::new(prepare_candidates(&self.model, &self.keynet, &[kf], &self.cfg.register).ok()?.pop()?);
+        cost.decode_ms += ms(t);
+        cost.decoded += 1;
+        self.dems.put(id, p.clone());
+        Some(p)
+    }
+
+    /// Add a keyframe (already checked to fit the model): its id and retrieval key, and its
+    /// decoded DEM to the cache when its search decoded it.
+    pub fn insert(&mut self, id: KeyframeId, keyframe: &Keyframe, prepared: Option<Arc<PreparedKeyframe>>) {
         let c = &self.model.config;
         self.index.add(ring_key(&keyframe.latent.dequantise(), c.latent_channels, c.latent_side()));
         self.by_id.insert(id, self.places.len());
         self.places.push(id);
+        if let Some(p) = prepared {
+            self.dems.put(id, p);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::prelude::*;
+    use findernet::cloud::read_cloud;
+    use findernet::pipeline::{DEFAULT_BITS, keyframe_of};
+
+    use super::*;
+
+    /// Keyframes of KITTI 00 frames 94 and 95 (one place, 1 m apart) as agents make them.
+    fn real_pair() -> (Places, Keyframe, Keyframe) {
+        let device = Device::flex();
+        let model = findernet::model::weights::embedded(&device).unwrap();
+        let keynet = findernet::keynet::embedded(&device).unwrap();
+        let root = std::env::var_os("FINDERNET_REAL_DATA")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into())
+            .join("kitti00_samples");
+        let kf = |f: &str, agent, seq| Keyframe {
+            agent,
+            seq,
+            ..keyframe_of(&model, &read_cloud(&root.join(f)).unwrap().cloud, DEFAULT_BITS, &device).unwrap().0
+        };
+        let (a, b) = (kf("000095.bin", 2, 0), kf("000094.bin", 1, 0));
+        (Places::new(model, keynet, PlaceConfig::default()), a, b)
+    }
+
+    fn id(k: &Keyframe) -> KeyframeId {
+        KeyframeId { agent: k.agent, seq: k.seq }
+    }
+
+    /// A search whose candidates all fail the learned distance decodes nothing and finds no
+    /// loop; the same search with the default distance decodes the query and the candidate,
+    /// and finds the loop.
+    #[test]
+    fn nothing_is_decoded_unless_a_candidate_passes_the_distance() {
+        let (mut places, place, query) = real_pair();
+        places.insert(id(&place), &place, None);
+        let fetch = |_: KeyframeId| Some(place.clone());
+        places.cfg.max_distance = -1.0;
+        let none = places.search(id(&query), &query, &fetch);
+        assert!(none.reply.is_none() && none.prepared.is_none());
+        assert_eq!((none.cost.candidates, none.cost.decoded, none.cost.verified), (1, 0, 0));
+        places.cfg.max_distance = PlaceConfig::default().max_distance;
+        let found = places.search(id(&query), &query, &fetch);
+        assert_eq!(found.reply.map(|r| r.matched), Some(id(&place)), "frames 94 and 95 are a loop");
+        assert_eq!((found.cost.decoded, found.cost.verified, found.cost.queries_decoded), (2, 1, 1));
+    }
+
+    /// A place verified again comes from the cache, and gives the same loop as when it was
+    /// decoded; a query decoded by its search and then indexed is cached as well.
+    #[test]
+    fn a_place_verified_twice_is_decoded_once() {
+        let (mut places, place, query) = real_pair();
+        places.insert(id(&place), &place, None);
+        let fetch = |_: KeyframeId| Some(place.clone());
+        let first = places.search(id(&query), &query, &fetch);
+        let again = places.search(id(&query), &query, &fetch);
+        assert_eq!((first.cost.cache_hits, again.cost.cache_hits), (0, 1));
+        assert_eq!(again.cost.decoded, 1, "only the query is decoded again");
+        let (a, b) = (first.reply.unwrap(), again.reply.unwrap());
+        assert_eq!((a.transform, a.inliers), (b.transform, b.inliers));
+        // The query becomes a place with the DEM its search decoded.
+        places.insert(id(&query), &query, first.prepared);
+        assert!(places.dems.contains(&id(&query)));
     }
 }

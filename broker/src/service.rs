@@ -14,7 +14,30 @@ use serde::Serialize;
 
 use crate::db::{DbError, PlaceDb};
 use crate::map::{MapConfig, MapStats, SwarmMap};
-use crate::places::Places;
+use crate::places::{Places, SearchCost};
+
+/// A query's decoded DEM, if its search needed it.
+type Prepared = Option<std::sync::Arc<findernet::register::PreparedKeyframe>>;
+
+/// The cost of this run's loop searches, summed ([`SearchCost`]), and of the database
+/// commits (the batches' keyframes and the loops).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct SearchTotals {
+    /// Searches run.
+    pub searches: u64,
+    /// Summed stage times and counts.
+    #[serde(flatten)]
+    pub cost: SearchCost,
+    /// Durable commits of keyframes and loops (ms).
+    pub commit_ms: f64,
+}
+
+impl SearchTotals {
+    fn add(&mut self, c: &SearchCost) {
+        self.searches += 1;
+        self.cost.add(c);
+    }
+}
 
 /// What the broker found in its database when it started.
 #[derive(Clone, Copy, Debug, Default, Serialize, PartialEq, Eq)]
@@ -79,6 +102,8 @@ pub struct BrokerStats {
     pub pose_updates_sent: u64,
     /// Pose updates that reached no agent.
     pub pose_updates_undelivered: u64,
+    /// The loop searches of this run: what they did and where the time went.
+    pub search: SearchTotals,
     /// This process's CPU time and peak memory.
     pub usage: Option<findernet_link::procstats::ProcessUsage>,
 }
@@ -135,7 +160,6 @@ struct Accepted {
     arrived: Instant,
     id: KeyframeId,
     keyframe: Keyframe,
-    prepared: findernet::register::PreparedKeyframe,
     bytes: Vec<u8>,
 }
 
@@ -163,7 +187,7 @@ impl<L: BrokerLink> Broker<L> {
                         m.add_keyframe(&kf);
                     }
                     if !merged.contains(&(*agent, *seq)) {
-                        places.insert(KeyframeId { agent: *agent, seq: *seq }, &kf)
+                        places.insert(KeyframeId { agent: *agent, seq: *seq }, &kf, None)
                     }
                 }
                 Ok(_) => {
@@ -291,23 +315,22 @@ impl<L: BrokerLink> Broker<L> {
                 in_batch.push(id);
                 continue;
             }
-            match self.places.prepare(&keyframe) {
-                Ok(prepared) => valid.push(Accepted { arrived, id, keyframe, prepared, bytes }),
-                Err(e) => {
-                    self.reject(
-                        "does_not_fit_model",
-                        &format!("agent {} keyframe {}: {e}", id.agent, id.seq),
-                        bytes.len(),
-                    );
-                    self.acknowledge(id, AckStatus::Refused);
-                }
+            if self.places.fits(&keyframe) {
+                valid.push(Accepted { arrived, id, keyframe, bytes });
+            } else {
+                let detail =
+                    format!("agent {} keyframe {}: latent of shape {:?}", id.agent, id.seq, keyframe.latent.shape);
+                self.reject("does_not_fit_model", &format!("{detail} does not fit the model"), bytes.len());
+                self.acknowledge(id, AckStatus::Refused);
             }
         }
         if valid.is_empty() {
             return Ok(());
         }
         let rows: Vec<(u32, u64, &[u8])> = valid.iter().map(|a| (a.id.agent, a.id.seq, a.bytes.as_slice())).collect();
+        let t = Instant::now();
         self.db.insert_keyframes(&rows)?;
+        self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
         self.stats.stored += valid.len() as u64;
         for id in in_batch {
             self.acknowledge(id, AckStatus::Duplicate);
@@ -316,8 +339,8 @@ impl<L: BrokerLink> Broker<L> {
             if let Some(map) = &self.map {
                 map.add_keyframe(&a.keyframe);
             }
-            if !self.search_and_reply(a.id, &a.prepared)? {
-                self.places.insert(a.id, &a.keyframe);
+            if let Some(prepared) = self.search_and_reply(a.id, &a.keyframe)? {
+                self.places.insert(a.id, &a.keyframe, prepared);
             }
             self.acknowledge(a.id, AckStatus::Stored);
             if self.handle_ms.len() == HANDLE_WINDOW {
@@ -365,14 +388,11 @@ impl<L: BrokerLink> Broker<L> {
         }
     }
 
-    /// Look for the loop of a stored keyframe; store it and send it to both agents. True when
+    /// Look for the loop of a stored keyframe; store it and send it to both agents. None when
     /// the keyframe is at its matched place (within the merge radius): it is then recorded
-    /// as merged and must not be indexed.
-    fn search_and_reply(
-        &mut self,
-        id: KeyframeId,
-        prepared: &findernet::register::PreparedKeyframe,
-    ) -> Result<bool, BrokerError> {
+    /// as merged and must not be indexed. Otherwise it is a new place, with its decoded DEM
+    /// when the search decoded it.
+    fn search_and_reply(&mut self, id: KeyframeId, keyframe: &Keyframe) -> Result<Option<Prepared>, BrokerError> {
         let db = &self.db;
         let fetch = |k: KeyframeId| match db.keyframe(k.agent, k.seq) {
             Ok(Some(bytes)) => Keyframe::decode(&bytes).ok(),
@@ -382,13 +402,17 @@ impl<L: BrokerLink> Broker<L> {
                 None
             }
         };
-        let Some(reply) = self.places.search(id, prepared, &fetch) else { return Ok(false) };
+        let found = self.places.search(id, keyframe, &fetch);
+        self.stats.search.add(&found.cost);
+        let Some(reply) = found.reply else { return Ok(Some(found.prepared)) };
         self.stats.loops += 1;
         let bytes = reply.encode();
         let at_place = reply.transform.translation.vector.norm() <= self.places.config().merge_radius;
         let m = reply.matched;
         let merged = at_place.then_some(((id.agent, id.seq), (m.agent, m.seq)));
+        let t = Instant::now();
         self.db.insert_loop(self.next_loop, &bytes, merged)?;
+        self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
         if let Some(map) = &self.map {
             map.add_loop(&reply);
         }
@@ -411,7 +435,7 @@ impl<L: BrokerLink> Broker<L> {
                 }
             }
         }
-        Ok(at_place)
+        Ok((!at_place).then_some(found.prepared))
     }
 
     /// Send each agent the corrected pose the latest map optimisation gave it.

@@ -1,4 +1,5 @@
-//! Model speed on this machine: encode one DEM, score one pair (DYT + distance), and answer
+//! Model speed on this machine: encode one DEM, score one pair and five (DYT + distance) in burn
+//! and on the CPU without burn, decode one latent both ways, and answer
 //! one query against a database of 10,000 keyframes (ring-key pre-filter + re-rank of K).
 //!
 //! Run: `cargo bench -p findernet --bench model`. Uses the shipped model and real KITTI DEMs
@@ -17,6 +18,7 @@ use findernet::canon::canonicalise;
 use findernet::cloud::read_cloud;
 use findernet::dem::Dem;
 use findernet::index::{KEY_DIM, KeyIndex, ring_key};
+use findernet::infer::{DecoderCpu, PairScorer};
 use findernet::model::dyt::rotate;
 use findernet::model::{latent_tensor, latents_to_vecs, weights};
 
@@ -40,6 +42,28 @@ fn bench(c: &mut Criterion) {
     let cand = latent_tensor(&cfg, &[&base[1]], &device);
     c.bench_function("score_one_pair", |b| {
         b.iter(|| model.pair(q.clone(), black_box(cand.clone())).distance.into_data())
+    });
+    let q5 = latent_tensor(&cfg, &vec![base[0].as_slice(); 5], &device);
+    let c5 = latent_tensor(&cfg, &vec![base[1].as_slice(); 5], &device);
+    c.bench_function("score_five_pairs", |b| {
+        b.iter(|| model.pair(q5.clone(), black_box(c5.clone())).distance.into_data())
+    });
+    // The same on the CPU without burn (what the broker runs): the query's side once, then
+    // one candidate, or five.
+    let scorer = PairScorer::of(&model);
+    c.bench_function("score_one_pair_cpu", |b| b.iter(|| scorer.score(&scorer.query(&base[0]), black_box(&base[1]))));
+    c.bench_function("score_five_pairs_cpu", |b| {
+        b.iter(|| {
+            let query = scorer.query(&base[0]);
+            (0..5).map(|_| scorer.score(&query, black_box(&base[1])).distance).sum::<f32>()
+        })
+    });
+    c.bench_function("decode_one_latent", |b| {
+        b.iter(|| model.decode(latent_tensor(&cfg, &[black_box(&base[0])], &device)).into_data())
+    });
+    let decoder = DecoderCpu::of(&model.decoder);
+    c.bench_function("decode_one_latent_cpu", |b| {
+        b.iter(|| decoder.forward(black_box(&base[0]), cfg.latent_channels, cfg.latent_side()))
     });
 
     // A database of 10,000 latents: the four samples turned by 2,500 yaws each.

@@ -55,7 +55,7 @@ fn bench(c: &mut Criterion) {
             })
         });
         // The broker's case: both keyframes decoded and prepared once, when stored.
-        let prepared = prepare_keyframes(&model, &[&kfs[0], &kfs[1]], &cfg, keypoints, &device).expect("prepares");
+        let prepared = prepare_keyframes(&model, &[&kfs[0], &kfs[1]], &cfg, keypoints).expect("prepares");
         c.bench_function(&format!("register_pair_prepared_keyframes_{name}"), |b| {
             b.iter(|| {
                 register_prepared(&model, black_box(&prepared[0]), black_box(&prepared[1]), &cfg, keypoints, &device)
@@ -64,14 +64,13 @@ fn bench(c: &mut Criterion) {
         });
     }
     // The keypoint network alone on decoded DEMs, one DEM and two in a batch (a pair).
-    let dems =
-        decode_dems(&model, &[kfs[0].latent.dequantise().as_slice(), kfs[1].latent.dequantise().as_slice()], &device);
-    c.bench_function("keynet_dense_1", |b| b.iter(|| net.dense(&[black_box(&dems[0])], &device)));
-    c.bench_function("keynet_dense_2", |b| b.iter(|| net.dense(&[black_box(&dems[0]), black_box(&dems[1])], &device)));
+    let dems = decode_dems(&model, &[kfs[0].latent.dequantise().as_slice(), kfs[1].latent.dequantise().as_slice()]);
+    c.bench_function("keynet_dense_1", |b| b.iter(|| net.dense(&[black_box(&dems[0])])));
+    c.bench_function("keynet_dense_2", |b| b.iter(|| net.dense(&[black_box(&dems[0]), black_box(&dems[1])])));
     // The other stages of a learned registration, one by one.
     let latents: Vec<Vec<f32>> = kfs.iter().map(|k| k.latent.dequantise()).collect();
     let refs: Vec<&[f32]> = latents.iter().map(Vec::as_slice).collect();
-    c.bench_function("stage_decode_2", |b| b.iter(|| decode_dems(&model, black_box(&refs), &device)));
+    c.bench_function("stage_decode_2", |b| b.iter(|| decode_dems(&model, black_box(&refs))));
     let mc = &model.config;
     c.bench_function("stage_dyt_yaw", |b| {
         b.iter(|| {
@@ -84,7 +83,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     let yaw = model.yaw(latent_tensor(mc, &[refs[0]], &device), latent_tensor(mc, &[refs[1]], &device)).radians()[0];
-    let features = features_turned(&net, &[(&dems[0], 0.0), (&dems[1], yaw)], &cfg.learned, &device);
+    let features = features_turned(&net, &[(&dems[0], 0.0), (&dems[1], yaw)], &cfg.learned);
     c.bench_function("stage_match_learned", |b| {
         b.iter(|| match_learned(black_box(&features[0]), black_box(&features[1]), &cfg.learned))
     });

@@ -23,6 +23,7 @@ pub mod eval;
 pub mod geom;
 pub mod graph;
 pub mod index;
+pub mod infer;
 pub mod keynet;
 pub mod logging;
 pub mod model;

@@ -33,6 +33,31 @@ pub(crate) fn bilinear(plane: &[f32], side: usize, row: f32, col: f32) -> f32 {
         + at(r0 + 1.0, c0 + 1.0) * fr * fc
 }
 
+/// The four cells and weights [`bilinear`] reads at `(row, col)`: cells outside the grid
+/// get weight 0 (and index 0), so `sum w * plane[i]` is the same value.
+pub(crate) fn bilinear_taps(side: usize, row: f32, col: f32) -> [(usize, f32); 4] {
+    let (r0, c0) = (row.floor(), col.floor());
+    let (fr, fc) = (row - r0, col - c0);
+    let tap = |r: f32, c: f32, w: f32| {
+        if r < 0.0 || c < 0.0 || r >= side as f32 || c >= side as f32 {
+            (0, 0.0)
+        } else {
+            (r as usize * side + c as usize, w)
+        }
+    };
+    [
+        tap(r0, c0, (1.0 - fr) * (1.0 - fc)),
+        tap(r0, c0 + 1.0, (1.0 - fr) * fc),
+        tap(r0 + 1.0, c0, fr * (1.0 - fc)),
+        tap(r0 + 1.0, c0 + 1.0, fr * fc),
+    ]
+}
+
+/// `sum w * plane[i]` over bilinear taps.
+pub(crate) fn gather(plane: &[f32], taps: &[(usize, f32); 4]) -> f32 {
+    taps.iter().map(|&(i, w)| w * plane[i]).sum()
+}
+
 /// The key of a latent of `channels` planes of `side x side` (row-major, channel first),
 /// normalised to unit length (all zeros stays zero).
 pub fn ring_key(latent: &[f32], channels: usize, side: usize) -> RingKey {

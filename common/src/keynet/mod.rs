@@ -71,18 +71,13 @@ pub fn from_bytes(config_json: &[u8], weights: &[u8], name: &str, device: &Devic
 }
 
 /// Learned features of DEMs, each first turned by its yaw (radians: the rotation that takes
-/// that DEM into the reference orientation, 0 for the reference itself). One batched
-/// forward pass; keypoint positions are in each DEM's own frame.
-pub fn features_turned(
-    net: &KeyNet,
-    dems: &[(&Grid, f32)],
-    cfg: &LearnedConfig,
-    device: &Device,
-) -> Vec<LearnedFeatures> {
+/// that DEM into the reference orientation, 0 for the reference itself); keypoint positions
+/// are in each DEM's own frame.
+pub fn features_turned(net: &KeyNet, dems: &[(&Grid, f32)], cfg: &LearnedConfig) -> Vec<LearnedFeatures> {
     let turned: Vec<Grid> =
         dems.iter().map(|&(g, yaw)| if yaw == 0.0 { g.clone() } else { Warp { yaw, t: [0.0, 0.0] }.grid(g) }).collect();
     let refs: Vec<&Grid> = turned.iter().collect();
-    net.dense(&refs, device)
+    net.dense(&refs)
         .iter()
         .zip(dems)
         .map(|(dense, &(_, yaw))| {

@@ -9,7 +9,6 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{PaddingConfig2d, Relu};
 use burn::prelude::*;
-use burn::tensor::activation::softmax;
 use serde::{Deserialize, Serialize};
 
 use crate::register::grid::Grid;
@@ -41,12 +40,12 @@ impl Default for KeyNetConfig {
 /// The keypoint network.
 #[derive(Module, Debug)]
 pub struct KeyNet {
-    conv1: Conv2d,
-    conv2: Conv2d,
-    conv3: Conv2d,
-    conv4: Conv2d,
-    detector: Conv2d,
-    descriptor: Conv2d,
+    pub(crate) conv1: Conv2d,
+    pub(crate) conv2: Conv2d,
+    pub(crate) conv3: Conv2d,
+    pub(crate) conv4: Conv2d,
+    pub(crate) detector: Conv2d,
+    pub(crate) descriptor: Conv2d,
     pool: MaxPool2d,
     act: Relu,
     /// Shapes and normalisation.
@@ -118,14 +117,23 @@ impl KeyNet {
         KeyNetOutput { logits, descriptors: d / norm }
     }
 
-    /// Heatmaps and descriptors of DEM grids (one batched forward pass).
-    pub fn dense(&self, dems: &[&Grid], device: &Device) -> Vec<DenseKeypoints> {
+    /// Heatmaps and descriptors of DEM grids, computed on the CPU without burn
+    /// ([`crate::infer::KeyNetCpu`], the same outputs as [`KeyNet::forward`]).
+    pub fn dense(&self, dems: &[&Grid]) -> Vec<DenseKeypoints> {
+        let cpu = crate::infer::KeyNetCpu::of(self);
+        dems.iter().map(|g| cpu.dense(g)).collect()
+    }
+
+    /// [`KeyNet::dense`] through burn's forward pass (one batch): the reference of the tests.
+    #[cfg(test)]
+    pub(crate) fn dense_burn(&self, dems: &[&Grid], device: &Device) -> Vec<DenseKeypoints> {
         if dems.is_empty() {
             return Vec::new();
         }
         let n = dems[0].n;
         let out = self.forward(self.input(dems, device));
-        let probs = softmax(out.logits, 1).into_data().try_into_vec::<f32>().expect("f32 logits");
+        let probs =
+            burn::tensor::activation::softmax(out.logits, 1).into_data().try_into_vec::<f32>().expect("f32 logits");
         let desc = out.descriptors.into_data().try_into_vec::<f32>().expect("f32 descriptors");
         let s = n / BLOCK;
         let dim = self.config.descriptor_dim;
@@ -142,7 +150,7 @@ impl KeyNet {
 
 /// Full-resolution heatmap from the block probabilities `[17, s, s]` (the last class, "no
 /// keypoint", is dropped).
-fn depth_to_space(probs: &[f32], s: usize) -> Vec<f32> {
+pub(crate) fn depth_to_space(probs: &[f32], s: usize) -> Vec<f32> {
     let n = s * BLOCK;
     let mut heat = vec![0.0; n * n];
     for k in 0..BLOCK * BLOCK {
@@ -180,7 +188,7 @@ mod tests {
         let device = Device::flex();
         let net = KeyNet::new(KeyNetConfig::default(), &device);
         let g = Grid { n: 32, data: (0..32 * 32).map(|i| ((i * 7919) % 97) as f32 * 0.05).collect() };
-        let d = &net.dense(&[&g], &device)[0];
+        let d = &net.dense(&[&g])[0];
         assert_eq!(d.heat.len(), 32 * 32);
         assert!(d.heat.iter().all(|&p| (0.0..=1.0).contains(&p)));
         let s = 8 * 8;

@@ -239,7 +239,6 @@ pub fn match_benchmark(
     pairs: &[WarpedPair],
     learned: &LearnedConfig,
     kp: &KeypointConfig,
-    device: &Device,
 ) -> MatchStats {
     let mut s = MatchStats { pairs: pairs.len(), ..MatchStats::default() };
     for p in pairs {
@@ -247,7 +246,7 @@ pub fn match_benchmark(
         let yaw = -p.warp.yaw;
         let (pa, pb, matches, keypoints) = match net {
             Some(net) => {
-                let f = features_turned(net, &[(&p.a, 0.0), (&p.b, yaw)], learned, device);
+                let f = features_turned(net, &[(&p.a, 0.0), (&p.b, yaw)], learned);
                 let m = match_learned(&f[0], &f[1], learned);
                 (f[0].points.clone(), f[1].points.clone(), m, f[0].len() + f[1].len())
             }
@@ -421,7 +420,6 @@ pub fn train_keynet(
     let started = Instant::now();
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
-    let plain = Device::flex();
     let labels: Vec<Vec<[f32; 2]>> = train
         .iter()
         .enumerate()
@@ -456,7 +454,7 @@ pub fn train_keynet(
         net = optim.step(cfg.lr, net, grads);
         on_step(step, total);
         if step % cfg.eval_every.max(1) == 0 || step == cfg.steps {
-            let val = match_benchmark(Some(&net.valid()), &pairs, &learned, kp, &plain);
+            let val = match_benchmark(Some(&net.valid()), &pairs, &learned, kp);
             let c = count.max(1) as f64;
             let r = KeyTrainRecord {
                 step,

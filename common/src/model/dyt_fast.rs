@@ -11,7 +11,7 @@ use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 
 use super::ModelConfig;
-use crate::index::ringkey::bilinear;
+use crate::index::ringkey::{bilinear, bilinear_taps, gather};
 
 /// A latent's standardised polar map, Fourier-transformed along the angles.
 #[derive(Clone, Debug)]
@@ -24,29 +24,42 @@ pub struct PolarSpectrum {
     spectrum: Vec<Complex32>,
 }
 
-/// The FFT plans of one polar size.
+/// The FFT plans of one polar size, and where the polar map samples a latent of the
+/// model's side (bilinear taps per radius and angle, computed once).
 pub struct PolarFft {
     forward: Arc<dyn Fft<f32>>,
     inverse: Arc<dyn Fft<f32>>,
     angles: usize,
     radii: usize,
+    side: usize,
+    taps: Vec<[(usize, f32); 4]>,
 }
 
 impl PolarFft {
     /// Plans for the model's polar map.
     pub fn new(cfg: &ModelConfig) -> Self {
         let mut planner = FftPlanner::new();
+        let (radii, angles, side) = (cfg.polar_radii, cfg.polar_angles, cfg.latent_side());
+        let taps = polar_points(side, radii, angles).map(|(row, col)| bilinear_taps(side, row, col)).collect();
         Self {
-            forward: planner.plan_fft_forward(cfg.polar_angles),
-            inverse: planner.plan_fft_inverse(cfg.polar_angles),
-            angles: cfg.polar_angles,
-            radii: cfg.polar_radii,
+            forward: planner.plan_fft_forward(angles),
+            inverse: planner.plan_fft_inverse(angles),
+            angles,
+            radii,
+            side,
+            taps,
         }
     }
 
     /// The spectrum of a flat latent `[channels, side, side]`.
     pub fn spectrum(&self, latent: &[f32], channels: usize, side: usize) -> PolarSpectrum {
-        let mut polar = polar_map(latent, channels, side, self.radii, self.angles);
+        let mut polar = if side == self.side {
+            assert_eq!(latent.len(), channels * side * side, "latent of channels * side^2 values");
+            let planes = latent.chunks_exact(side * side);
+            planes.flat_map(|p| self.taps.iter().map(move |t| gather(p, t))).collect()
+        } else {
+            polar_map(latent, channels, side, self.radii, self.angles)
+        };
         standardise(&mut polar);
         let mut spectrum: Vec<Complex32> = polar.iter().map(|&v| Complex32::new(v, 0.0)).collect();
         for row in spectrum.chunks_exact_mut(self.angles) {
@@ -110,20 +123,24 @@ pub fn yaw_of(fft: &PolarFft, query: &PolarSpectrum, cand: &PolarSpectrum, tempe
 /// [`super::dyt::polar_grid`] samples it (normalised coordinates with aligned corners).
 pub fn polar_map(latent: &[f32], channels: usize, side: usize, radii: usize, angles: usize) -> Vec<f32> {
     assert_eq!(latent.len(), channels * side * side, "latent of channels * side^2 values");
-    let half = (side - 1) as f32 * 0.5;
     let mut out = Vec::with_capacity(channels * radii * angles);
-    for c in 0..channels {
-        let plane = &latent[c * side * side..(c + 1) * side * side];
-        for j in 0..radii {
-            let r = (j as f32 + 0.5) / radii as f32;
-            for k in 0..angles {
-                let t = std::f32::consts::TAU * k as f32 / angles as f32;
-                let (x, y) = (-r * t.sin(), -r * t.cos());
-                out.push(bilinear(plane, side, (y + 1.0) * half, (x + 1.0) * half));
-            }
-        }
+    for plane in latent.chunks_exact(side * side) {
+        out.extend(polar_points(side, radii, angles).map(|(row, col)| bilinear(plane, side, row, col)));
     }
     out
+}
+
+/// The (row, col) cell coordinates the polar map samples, radius-major.
+fn polar_points(side: usize, radii: usize, angles: usize) -> impl Iterator<Item = (f32, f32)> {
+    let half = (side - 1) as f32 * 0.5;
+    (0..radii).flat_map(move |j| {
+        let r = (j as f32 + 0.5) / radii as f32;
+        (0..angles).map(move |k| {
+            let t = std::f32::consts::TAU * k as f32 / angles as f32;
+            let (x, y) = (-r * t.sin(), -r * t.cos());
+            ((y + 1.0) * half, (x + 1.0) * half)
+        })
+    })
 }
 
 /// Zero mean, unit norm (the norm's root taken of the sum plus 1e-12, as in burn).

@@ -49,12 +49,12 @@ impl Encoder {
 /// output cell sees a neighbourhood of latent cells, and a final 3x3 convolution to heights.
 #[derive(Module, Debug)]
 pub struct Decoder {
-    expand: Conv2d,
-    upsample1: ConvTranspose2d,
-    smooth1: Conv2d,
-    upsample2: ConvTranspose2d,
-    smooth2: Conv2d,
-    to_height: Conv2d,
+    pub(crate) expand: Conv2d,
+    pub(crate) upsample1: ConvTranspose2d,
+    pub(crate) smooth1: Conv2d,
+    pub(crate) upsample2: ConvTranspose2d,
+    pub(crate) smooth2: Conv2d,
+    pub(crate) to_height: Conv2d,
     act: Relu,
 }
 

@@ -12,12 +12,12 @@ use burn::tensor::activation::softplus;
 /// Distance head over latents of `latent` channels and side `side` (divisible by 4).
 #[derive(Module, Debug)]
 pub struct DistanceHead {
-    feat1: Conv2d,
-    feat2: Conv2d,
-    diff1: Conv2d,
-    diff2: Conv2d,
-    fc1: Linear,
-    fc2: Linear,
+    pub(crate) feat1: Conv2d,
+    pub(crate) feat2: Conv2d,
+    pub(crate) diff1: Conv2d,
+    pub(crate) diff2: Conv2d,
+    pub(crate) fc1: Linear,
+    pub(crate) fc2: Linear,
     pool: MaxPool2d,
     act: Relu,
 }

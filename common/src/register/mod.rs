@@ -206,9 +206,9 @@ pub struct PreparedDem {
 impl PreparedDem {
     /// Prepare DEMs: smooth each, detect and describe its classical keypoints upright and,
     /// with a network, its learned features (one batched forward pass).
-    pub fn prepare(dems: Vec<Grid>, cfg: &RegisterConfig, keypoints: Keypoints, device: &Device) -> Vec<Self> {
+    pub fn prepare(dems: Vec<Grid>, cfg: &RegisterConfig, keypoints: Keypoints) -> Vec<Self> {
         let n = dems.len();
-        Self::prepare_first(dems, cfg, keypoints, n, device)
+        Self::prepare_first(dems, cfg, keypoints, n)
     }
 
     /// As [`PreparedDem::prepare`], with learned features for the first `learned` DEMs only
@@ -218,12 +218,11 @@ impl PreparedDem {
         cfg: &RegisterConfig,
         keypoints: Keypoints,
         learned: usize,
-        device: &Device,
     ) -> Vec<Self> {
         let mut learned: Vec<Option<LearnedFeatures>> = match keypoints {
             Keypoints::Learned(net) => {
                 let upright: Vec<(&Grid, f32)> = dems.iter().take(learned).map(|g| (g, 0.0)).collect();
-                features_turned(net, &upright, &cfg.learned, device).into_iter().map(Some).collect()
+                features_turned(net, &upright, &cfg.learned).into_iter().map(Some).collect()
             }
             Keypoints::Classical => Vec::new(),
         };
@@ -254,14 +253,13 @@ pub fn register_prepared_dems(
     resolution: f32,
     cfg: &RegisterConfig,
     keypoints: Keypoints,
-    device: &Device,
 ) -> Result<PlanarMatch, RegisterError> {
     let Keypoints::Learned(net) = keypoints else { return planar_classical(a, b, yaw, resolution, cfg) };
     let (fa, fb) = match &a.learned {
-        Some(fa) => (fa.clone(), features_turned(net, &[(&b.raw, yaw)], &cfg.learned, device).remove(0)),
+        Some(fa) => (fa.clone(), features_turned(net, &[(&b.raw, yaw)], &cfg.learned).remove(0)),
         // Both sides in one batched pass of the network.
         None => {
-            let mut f = features_turned(net, &[(&a.raw, 0.0), (&b.raw, yaw)], &cfg.learned, device);
+            let mut f = features_turned(net, &[(&a.raw, 0.0), (&b.raw, yaw)], &cfg.learned);
             let fb = f.pop().expect("two feature sets");
             (f.pop().expect("two feature sets"), fb)
         }
@@ -346,12 +344,11 @@ pub fn register_hypotheses(
     resolution: f32,
     cfg: &RegisterConfig,
     keypoints: Keypoints,
-    device: &Device,
 ) -> Result<(f32, PlanarMatch), RegisterError> {
     let mut best: Option<(f32, PlanarMatch)> = None;
     let mut first_error = None;
     for &yaw in yaws {
-        match register_prepared_dems(a, b, yaw, resolution, cfg, keypoints, device) {
+        match register_prepared_dems(a, b, yaw, resolution, cfg, keypoints) {
             Ok(m) if best.as_ref().is_none_or(|(_, b)| m.inliers > b.inliers) => best = Some((yaw, m)),
             Ok(_) => {}
             Err(e) => {
@@ -384,20 +381,18 @@ pub fn prepare_candidates(
     keynet: &KeyNet,
     keyframes: &[&Keyframe],
     cfg: &RegisterConfig,
-    device: &Device,
 ) -> Result<Vec<PreparedKeyframe>, RegisterError> {
-    prepare_first_keyframes(model, keyframes, cfg, Keypoints::Learned(keynet), 0, device)
+    prepare_first_keyframes(model, keyframes, cfg, Keypoints::Learned(keynet), 0)
 }
 
-/// Prepare keyframes (one batched decode); fails if a latent does not fit the model.
+/// Prepare keyframes (decode, smooth, keypoints); fails if a latent does not fit the model.
 pub fn prepare_keyframes(
     model: &FinderNet,
     keyframes: &[&Keyframe],
     cfg: &RegisterConfig,
     keypoints: Keypoints,
-    device: &Device,
 ) -> Result<Vec<PreparedKeyframe>, RegisterError> {
-    prepare_first_keyframes(model, keyframes, cfg, keypoints, keyframes.len(), device)
+    prepare_first_keyframes(model, keyframes, cfg, keypoints, keyframes.len())
 }
 
 fn prepare_first_keyframes(
@@ -406,7 +401,6 @@ fn prepare_first_keyframes(
     cfg: &RegisterConfig,
     keypoints: Keypoints,
     learned: usize,
-    device: &Device,
 ) -> Result<Vec<PreparedKeyframe>, RegisterError> {
     let c = &model.config;
     let expected = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
@@ -415,7 +409,7 @@ fn prepare_first_keyframes(
     }
     let latents: Vec<Vec<f32>> = keyframes.iter().map(|k| k.latent.dequantise()).collect();
     let refs: Vec<&[f32]> = latents.iter().map(Vec::as_slice).collect();
-    let dems = PreparedDem::prepare_first(decode_dems(model, &refs, device), cfg, keypoints, learned, device);
+    let dems = PreparedDem::prepare_first(decode_dems(model, &refs), cfg, keypoints, learned);
     Ok(latents
         .into_iter()
         .zip(dems)
@@ -439,25 +433,48 @@ pub fn register_prepared(
     let estimate = model.yaw(latent_tensor(c, &[&a.latent], device), latent_tensor(c, &[&b.latent], device));
     let yaws = cfg.yaw_hypotheses_of(&estimate).swap_remove(0);
     let dyt = ms(start);
-    let t = Instant::now();
-    let (yaw, planar) = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints, device)?;
-    let planar_ms = ms(t);
+    let mut r = register_given_yaws(c.dem.resolution, a, b, &yaws, cfg, keypoints)?;
+    r.timings.dyt = dyt;
+    r.timings.total = ms(start);
+    Ok(r)
+}
+
+/// [`register_prepared`] with the DYT's yaw hypotheses already known (most likely first), as
+/// a caller that scored the pair has them; `resolution` is the DEM's metres per cell.
+pub fn register_given_yaws(
+    resolution: f32,
+    a: &PreparedKeyframe,
+    b: &PreparedKeyframe,
+    yaws: &[f32],
+    cfg: &RegisterConfig,
+    keypoints: Keypoints,
+) -> Result<Registration, RegisterError> {
+    let start = Instant::now();
+    let (yaw, planar) = register_hypotheses(&a.dem, &b.dem, yaws, resolution, cfg, keypoints)?;
+    let planar_ms = ms(start);
     let m = planar.motion;
     let transform = lift(&a.ground, &b.ground, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]);
     Ok(Registration {
         transform,
         dyt_yaw: yaw,
         planar,
-        timings: Timings { decode: 0.0, dyt, planar: planar_ms, total: ms(start) },
+        timings: Timings { decode: 0.0, dyt: 0.0, planar: planar_ms, total: planar_ms },
     })
 }
 
 /// Decode latents (flat, the model's latent shape) to DEM grids in metres.
-pub fn decode_dems(model: &FinderNet, latents: &[&[f32]], device: &Device) -> Vec<Grid> {
-    let n = model.config.dem.cells;
-    let out = model.decode(latent_tensor(&model.config, latents, device)).mul_scalar(model.config.height_scale);
-    let v = out.into_data().try_into_vec::<f32>().expect("f32 DEM");
-    v.chunks_exact(n * n).map(|c| Grid { n, data: c.iter().map(|h| h.max(0.0)).collect() }).collect()
+/// Computed on the CPU without burn ([`crate::infer::DecoderCpu`], the same DEMs as the
+/// model's `decode`).
+pub fn decode_dems(model: &FinderNet, latents: &[&[f32]]) -> Vec<Grid> {
+    let c = &model.config;
+    let decoder = crate::infer::DecoderCpu::of(&model.decoder);
+    latents
+        .iter()
+        .map(|l| {
+            let heights = decoder.forward(l, c.latent_channels, c.latent_side());
+            Grid { n: c.dem.cells, data: heights.iter().map(|h| (h * c.height_scale).max(0.0)).collect() }
+        })
+        .collect()
 }
 
 fn ms(since: Instant) -> f64 {
@@ -477,7 +494,7 @@ pub fn register_keyframes(
     let start = Instant::now();
     // No learned features yet: both come from one batched pass once the yaw is known (b's
     // on its DEM turned by the yaw).
-    let prepared = prepare_first_keyframes(model, &[a, b], cfg, keypoints, 0, device)?;
+    let prepared = prepare_first_keyframes(model, &[a, b], cfg, keypoints, 0)?;
     let decode = ms(start);
     let mut r = register_prepared(model, &prepared[0], &prepared[1], cfg, keypoints, device)?;
     r.timings.decode = decode;

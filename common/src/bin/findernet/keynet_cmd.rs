@@ -42,7 +42,7 @@ fn decoded(model: &FinderNet, dems: &[&[f32]], bits: u8, device: &Device) -> Vec
         let z = latents_to_vecs(model.encode(model.dem_tensor(chunk, device)));
         let wire: Vec<Vec<f32>> =
             z.iter().map(|l| QuantisedLatent::quantise_bits(l, shape, bits).dequantise()).collect();
-        out.extend(decode_dems(model, &wire.iter().map(Vec::as_slice).collect::<Vec<_>>(), device));
+        out.extend(decode_dems(model, &wire.iter().map(Vec::as_slice).collect::<Vec<_>>()));
     }
     out
 }
@@ -94,8 +94,8 @@ pub fn run_train_keypoints(model: &FinderNet, args: &KeynetArgs, cfg: &KeyTrainC
     let pairs = benchmark_pairs(&val, cfg.eval_pairs, cfg, cfg.seed + 1);
     let learned = LearnedConfig::default();
     for (name, stats) in [
-        ("learned", match_benchmark(Some(&net), &pairs, &learned, &kp, &device)),
-        ("classical", match_benchmark(None, &pairs, &learned, &kp, &device)),
+        ("learned", match_benchmark(Some(&net), &pairs, &learned, &kp)),
+        ("classical", match_benchmark(None, &pairs, &learned, &kp)),
     ] {
         println!(
             "{name:>9} on {} held-out pairs: {:.1} keypoints, {:.1} matches, {:.1} correct, precision {:.3}",

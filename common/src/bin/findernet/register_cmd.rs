@@ -141,7 +141,7 @@ pub fn run_register(
     let distance = model.pair(qa, qb).distance.into_data().try_into_vec::<f32>().expect("f32 distance")[0];
     // The pictures are written whether or not the registration succeeds.
     if let Some(dir) = &args.dump {
-        dump(dir, model, &enc.dems, &[&la, &lb], &device)?;
+        dump(dir, model, &enc.dems, &[&la, &lb])?;
     }
     let (reg, runs) = match register_repeated(model, keypoints, args, cfg, (ka, kb), &device) {
         Ok(r) => r,
@@ -261,9 +261,9 @@ fn print_text(o: &Outcome, args: &RegisterArgs) {
 }
 
 /// DEM, decoded DEM (what the broker sees) for both scans, 10 m full scale.
-fn dump(dir: &Path, model: &FinderNet, dems: &[Dem], latents: &[&[f32]], device: &Device) -> Result<()> {
+fn dump(dir: &Path, model: &FinderNet, dems: &[Dem], latents: &[&[f32]]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
-    let decoded = decode_dems(model, latents, device);
+    let decoded = decode_dems(model, latents);
     for (k, (dem, dec)) in dems.iter().zip(&decoded).enumerate() {
         let name = ["a", "b"][k];
         dem.write_png_scaled(&dir.join(format!("{name}_dem.png")), 10.0)?;

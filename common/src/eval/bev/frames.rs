@@ -104,16 +104,16 @@ pub fn prepare(
     let keys = model.keys(latent_tensor(c, &refs, device)).expect("a model with a key head");
     let [n, d] = keys.dims();
     let keys = keys.into_data().try_into_vec::<f32>().expect("f32 keys");
-    let grids: Vec<Grid> = decode_dems(model, &refs, device);
+    let grids: Vec<Grid> = decode_dems(model, &refs);
     let learned: Vec<Option<LearnedFeatures>> = match keynet {
         Some(net) => {
             let upright: Vec<(&Grid, f32)> = grids.iter().map(|g| (g, 0.0)).collect();
-            features_turned(net, &upright, &cfg.learned, device).into_iter().map(Some).collect()
+            features_turned(net, &upright, &cfg.learned).into_iter().map(Some).collect()
         }
         None => vec![None; n],
     };
     let fft = PolarFft::new(c);
-    let dems = PreparedDem::prepare(grids, cfg, Keypoints::Classical, device);
+    let dems = PreparedDem::prepare(grids, cfg, Keypoints::Classical);
     (0..n)
         .zip(dems.into_iter().zip(learned))
         .zip(latents)

@@ -250,7 +250,7 @@ fn evaluate_variant(
         let start = Instant::now();
         // Classical verification needs no learned keypoints of the query.
         let prepared = prepare(model, None, &keyframe, &reg, &device).swap_remove(0);
-        let a = answer(model, &prepared, &db, split, &cfg.search, Verify::Classical, &verify_cfg, &device);
+        let a = answer(model, &prepared, &db, split, &cfg.search, Verify::Classical, &verify_cfg);
         times.push(start.elapsed().as_secs_f64() * 1e3);
         let hit = |n: usize| a.ranked.iter().take(n).any(|j| q.positives.contains(j));
         for (h, n) in hits.iter_mut().zip([1, 5, 10]) {
@@ -319,7 +319,7 @@ fn lcdnet_ap(
         .into_par_iter()
         .map(|i| {
             let end = protocol.database_end(i)?;
-            let a = answer(model, &frames[i], &db, end, &cfg.search, Verify::Classical, verify_cfg, &Device::flex());
+            let a = answer(model, &frames[i], &db, end, &cfg.search, Verify::Classical, verify_cfg);
             a.ranked.first().map(|&j| (j, a.score))
         })
         .collect();

@@ -4,7 +4,6 @@
 
 use std::time::Instant;
 
-use burn::prelude::*;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -101,13 +100,12 @@ fn pair_errors(
     truth: (f64, [f64; 2]),
     cfg: &RegisterConfig,
     keypoints: Keypoints,
-    device: &Device,
 ) -> PairOutcome {
     let c = &model.config;
     let dyt = yaw_of(&PolarFft::new(c), &a.spectrum, &b.spectrum, c.dyt_temperature);
     let yaws = cfg.with_fan(dyt.hypotheses(cfg.yaw_hypotheses));
     let dyt = angle_diff(yaws[0] as f64, truth.0).to_degrees();
-    let found = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints, device);
+    let found = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints);
     let errs = found.ok().map(|(_, m)| {
         let te = (m.motion.t[0] as f64 - truth.1[0]).hypot(m.motion.t[1] as f64 - truth.1[1]);
         (te, angle_diff(m.motion.yaw as f64, truth.0).to_degrees())
@@ -126,11 +124,10 @@ pub fn register_pairs(
     keypoints: Keypoints,
 ) -> (RegistrationResult, Vec<PairRow>) {
     let start = Instant::now();
-    let device = Device::flex();
     let (dyt, errs): (Vec<f64>, Vec<PairErrors>) = pairs
         .par_iter()
         .zip(truth)
-        .map(|(&(a, b), &t)| pair_errors(model, &frames[a], &frames[b], t, cfg, keypoints, &device))
+        .map(|(&(a, b), &t)| pair_errors(model, &frames[a], &frames[b], t, cfg, keypoints))
         .unzip();
     let rows = pairs
         .iter()

@@ -10,7 +10,6 @@
 
 use std::time::Instant;
 
-use burn::prelude::*;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -147,7 +146,6 @@ pub fn answer(
     search: &SearchConfig,
     verify: Verify,
     cfg: &RegisterConfig,
-    device: &Device,
 ) -> Answer {
     let start = Instant::now();
     let database = db.frames;
@@ -170,8 +168,7 @@ pub fn answer(
             let dyt = yaw_of(&fft, &query.spectrum, &database[j].spectrum, c.dyt_temperature);
             let yaws = cfg.with_fan(dyt.hypotheses(cfg.yaw_hypotheses));
             let (_, m) =
-                register_hypotheses(&query.dem, &database[j].dem, &yaws, c.dem.resolution, cfg, keypoints, device)
-                    .ok()?;
+                register_hypotheses(&query.dem, &database[j].dem, &yaws, c.dem.resolution, cfg, keypoints).ok()?;
             Some(Verified {
                 frame: j,
                 inliers: m.inliers,

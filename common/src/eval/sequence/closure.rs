@@ -89,9 +89,8 @@ pub fn evaluate(
             .radians()[0];
         let a = Grid::new(n, dems.dem(i).to_vec())?;
         let b = Grid::new(n, dems.dem(j).to_vec())?;
-        let p = PreparedDem::prepare_first(vec![a, b], &cfg, learned, 0, &device);
-        let m =
-            register_prepared_dems(&p[0], &p[1], yaw, model.config.dem.resolution, &cfg, learned, &device).ok()?.motion;
+        let p = PreparedDem::prepare_first(vec![a, b], &cfg, learned, 0);
+        let m = register_prepared_dems(&p[0], &p[1], yaw, model.config.dem.resolution, &cfg, learned).ok()?.motion;
         let (ga, gb) = (dems.ground[i]?, dems.ground[j]?);
         Some(lift(&ga, &gb, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]))
     });

@@ -83,7 +83,7 @@ fn tiny_training_run_learns_to_match() {
     let untrained = {
         let _guard = crate::model::test_rng_lock();
         device.seed(cfg.seed);
-        match_benchmark(Some(&KeyNet::new(net_cfg, &device)), &pairs, &LearnedConfig::default(), &kp, &device)
+        match_benchmark(Some(&KeyNet::new(net_cfg, &device)), &pairs, &LearnedConfig::default(), &kp)
     };
     let dir = tempfile::tempdir().unwrap();
     let (_, history) = {
