@@ -228,7 +228,36 @@ def swarm_latency():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency}
+def broker_cost():
+    """The same swarm with the broker before and after the CPU networks and the lazy, cached
+    search: CPU per keyframe (broker and agents), latency, loops, and the search's time per
+    stage (from the broker's stats; the older broker has none)."""
+    reports = load("broker_cost_*.json")
+    if not reports:
+        return None
+    rows = ["| run | broker | world | keyframes | loops (between agents) | precision | latency p50 / p99 (ms) "
+            "| broker CPU (ms / keyframe) | agent CPU (ms / keyframe) | broker / agent |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    stages = ["| run | head | decode | query keypoints | verify | commit | pre-filter + fetch | decoded (cache hits) / verified |",
+              "|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        p, n = r["processes"], max(r["keyframes_stored"], 1)
+        agents = sum(v["cpu_s"] for k, v in p.items() if k.startswith("agent_"))
+        broker, agent = 1e3 * p["broker"]["cpu_s"] / n, 1e3 * agents / n
+        rows.append(f"| {name} | {r['broker']} | {r['world']} | {r['keyframes_stored']} | {r['loops_found']} ({r['loops_between_agents']}) "
+                    f"| {num(r['loop_precision'], 3)} | {num(r['latency_p50_ms'], 0)} / {num(r['latency_p99_ms'], 0)} "
+                    f"| {num(broker, 1)} | {num(agent, 1)} | {num(broker / agent, 2)} |")
+        s = r.get("search")
+        if s:
+            per = lambda k: num(s[k] / max(s["searches"], 1), 2)
+            fetch = (s["prefilter_ms"] + s["fetch_ms"]) / max(s["searches"], 1)
+            stages.append(f"| {name} | {per('head_ms')} | {per('decode_ms')} | {per('keypoints_ms')} | {per('verify_ms')} "
+                          f"| {per('commit_ms')} | {num(fetch, 2)} | {s['decoded']} ({s['cache_hits']}) / {s['verified']} |")
+    return ("\n".join(rows) + "\n\nMean milliseconds per keyframe in each stage of the search (broker stats, `search`):\n\n"
+            + "\n".join(stages) + "\n\n" + provenance(reports))
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost}
 
 
 def main():

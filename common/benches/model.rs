@@ -43,8 +43,8 @@ fn bench(c: &mut Criterion) {
     c.bench_function("score_one_pair", |b| {
         b.iter(|| model.pair(q.clone(), black_box(cand.clone())).distance.into_data())
     });
-    let q5 = latent_tensor(&cfg, &vec![base[0].as_slice(); 5], &device);
-    let c5 = latent_tensor(&cfg, &vec![base[1].as_slice(); 5], &device);
+    let q5 = latent_tensor(&cfg, &[base[0].as_slice(); 5], &device);
+    let c5 = latent_tensor(&cfg, &[base[1].as_slice(); 5], &device);
     c.bench_function("score_five_pairs", |b| {
         b.iter(|| model.pair(q5.clone(), black_box(c5.clone())).distance.into_data())
     });

@@ -80,6 +80,8 @@ pub struct Conv {
     pad: usize,
     /// `out x (inp * k * k)`, row-major.
     weight: Vec<f32>,
+    /// Per tap (`ky * k + kx`), its weights `out x inp`, row-major.
+    taps: Vec<Vec<f32>>,
     bias: Vec<f32>,
 }
 
@@ -102,7 +104,10 @@ impl Conv {
             }
         };
         let bias = layer.bias.as_ref().map_or_else(|| vec![0.0; out], |b| values(b.val()));
-        Self { out, inp, k: kh, stride: layer.stride[0], pad, weight: values(layer.weight.val()), bias }
+        let weight = values(layer.weight.val());
+        let kk = kh * kh;
+        let taps = (0..kk).map(|t| (0..out * inp).map(|j| weight[j * kk + t]).collect()).collect();
+        Self { out, inp, k: kh, stride: layer.stride[0], pad, weight, taps, bias }
     }
 
     /// Output channels.
@@ -120,11 +125,47 @@ impl Conv {
         let mut out: Vec<f32> = self.bias.iter().flat_map(|&b| std::iter::repeat_n(b, n)).collect();
         if k == 1 && s == 1 && p == 0 {
             gemm_add(&mut out, &self.weight, &x.data, self.out, self.inp, n);
+        } else if s == 1 && 2 * p + 1 == k {
+            return self.forward_shifted(x);
         } else {
             let cols = self.im2col(x, oh, ow);
             gemm_add(&mut out, &self.weight, &cols, self.out, self.inp * k * k, n);
         }
         Planes { c: self.out, h: oh, w: ow, data: out }
+    }
+
+    /// A stride-1 "same" convolution without the im2col copy: the input is padded once, and
+    /// each tap is one product of its weights (`out x inp`) with the padded maps shifted by
+    /// the tap, read in place (a strided view); outputs are computed on the padded width and
+    /// the extra columns dropped.
+    fn forward_shifted(&self, x: &Planes) -> Planes {
+        let (k, p) = (self.k, self.pad);
+        let (ph, pw) = (x.h + 2 * p, x.w + 2 * p);
+        let plane = ph * pw;
+        // Each tap's view runs k - 1 values past the last map (into columns that are dropped).
+        let mut padded = vec![0.0f32; self.inp * plane + k - 1];
+        for (c, src) in x.data.chunks_exact(x.h * x.w).enumerate() {
+            for (y, row) in src.chunks_exact(x.w).enumerate() {
+                let at = c * plane + (y + p) * pw + p;
+                padded[at..at + x.w].copy_from_slice(row);
+            }
+        }
+        let len = x.h * pw;
+        let mut wide = vec![0.0f32; self.out * len];
+        for ky in 0..k {
+            for kx in 0..k {
+                let taps = &self.taps[ky * k + kx];
+                let dst = MatMut::from_column_major_slice_mut(&mut wide, len, self.out);
+                let a = MatRef::from_column_major_slice_with_stride(&padded[ky * pw + kx..], len, self.inp, plane);
+                let b = MatRef::from_column_major_slice(taps, self.inp, self.out);
+                matmul(dst, Accum::Add, a, b, 1.0f32, Par::Seq);
+            }
+        }
+        let mut data = Vec::with_capacity(self.out * x.h * x.w);
+        for (o, map) in wide.chunks_exact(len).enumerate() {
+            data.extend(map.chunks_exact(pw).flat_map(|row| row[..x.w].iter().map(|v| v + self.bias[o])));
+        }
+        Planes { c: self.out, h: x.h, w: x.w, data }
     }
 
     /// The column matrix `(inp * k * k) x (oh * ow)`: row `(i, ky, kx)` holds input map `i`
