@@ -18,19 +18,7 @@ pub type RingKey = [f32; KEY_DIM];
 /// Bilinear sample of channel plane `plane` (`side x side`) at fractional (row, col), zero
 /// outside (burn's `grid_sample` with zero padding).
 pub(crate) fn bilinear(plane: &[f32], side: usize, row: f32, col: f32) -> f32 {
-    let (r0, c0) = (row.floor(), col.floor());
-    let (fr, fc) = (row - r0, col - c0);
-    let at = |r: f32, c: f32| -> f32 {
-        if r < 0.0 || c < 0.0 || r >= side as f32 || c >= side as f32 {
-            0.0
-        } else {
-            plane[r as usize * side + c as usize]
-        }
-    };
-    at(r0, c0) * (1.0 - fr) * (1.0 - fc)
-        + at(r0, c0 + 1.0) * (1.0 - fr) * fc
-        + at(r0 + 1.0, c0) * fr * (1.0 - fc)
-        + at(r0 + 1.0, c0 + 1.0) * fr * fc
+    gather(plane, &bilinear_taps(side, row, col))
 }
 
 /// The four cells and weights [`bilinear`] reads at `(row, col)`: cells outside the grid

@@ -2,7 +2,7 @@
 //! decoder, the keypoint network, and the pair scorer (the DYT and the distance head).
 //!
 //! The broker runs these for every keyframe; burn-flex's convolution spent most of that
-//! time copying (its im2col) and a batch of five pairs cost nine times one pair
+//! time copying (its im2col) and a batch of five pairs cost about ten times one pair
 //! (`docs/EVALUATION.md`, broker cost). Here each convolution is one im2col copy of row
 //! slices and one matrix product (faer, on the calling thread), and the DYT correlates
 //! polar spectra ([`crate::model::dyt_fast`]). Weights are read from the burn modules, so

@@ -11,7 +11,7 @@ use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 
 use super::ModelConfig;
-use crate::index::ringkey::{bilinear, bilinear_taps, gather};
+use crate::index::ringkey::{bilinear_taps, gather};
 
 /// A latent's standardised polar map, Fourier-transformed along the angles.
 #[derive(Clone, Debug)]
@@ -53,13 +53,10 @@ impl PolarFft {
 
     /// The spectrum of a flat latent `[channels, side, side]`.
     pub fn spectrum(&self, latent: &[f32], channels: usize, side: usize) -> PolarSpectrum {
-        let mut polar = if side == self.side {
-            assert_eq!(latent.len(), channels * side * side, "latent of channels * side^2 values");
-            let planes = latent.chunks_exact(side * side);
-            planes.flat_map(|p| self.taps.iter().map(move |t| gather(p, t))).collect()
-        } else {
-            polar_map(latent, channels, side, self.radii, self.angles)
-        };
+        assert_eq!(side, self.side, "a latent of the model's side");
+        assert_eq!(latent.len(), channels * side * side, "latent of channels * side^2 values");
+        let mut polar: Vec<f32> =
+            latent.chunks_exact(side * side).flat_map(|p| self.taps.iter().map(move |t| gather(p, t))).collect();
         standardise(&mut polar);
         let mut spectrum: Vec<Complex32> = polar.iter().map(|&v| Complex32::new(v, 0.0)).collect();
         for row in spectrum.chunks_exact_mut(self.angles) {
@@ -119,18 +116,8 @@ pub fn yaw_of(fft: &PolarFft, query: &PolarSpectrum, cand: &PolarSpectrum, tempe
     FastYaw { yaw: s.atan2(c), probs }
 }
 
-/// The polar map `[channels, radii, angles]` of a latent, sampled where
-/// [`super::dyt::polar_grid`] samples it (normalised coordinates with aligned corners).
-pub fn polar_map(latent: &[f32], channels: usize, side: usize, radii: usize, angles: usize) -> Vec<f32> {
-    assert_eq!(latent.len(), channels * side * side, "latent of channels * side^2 values");
-    let mut out = Vec::with_capacity(channels * radii * angles);
-    for plane in latent.chunks_exact(side * side) {
-        out.extend(polar_points(side, radii, angles).map(|(row, col)| bilinear(plane, side, row, col)));
-    }
-    out
-}
-
-/// The (row, col) cell coordinates the polar map samples, radius-major.
+/// The (row, col) cell coordinates the polar map samples, radius-major: where
+/// [`super::dyt::polar_grid`] samples a latent (normalised coordinates, aligned corners).
 fn polar_points(side: usize, radii: usize, angles: usize) -> impl Iterator<Item = (f32, f32)> {
     let half = (side - 1) as f32 * 0.5;
     (0..radii).flat_map(move |j| {
