@@ -32,6 +32,10 @@ pub struct CanonConfig {
     pub max_tilt_deg: f32,
     /// RANSAC hypotheses drawn.
     pub ransac_iterations: usize,
+    /// While no hypothesis has `min_inliers`, RANSAC goes on drawing up to this many in all
+    /// (a scan from high above sees a small share of ground: 5-15 % of its points at 20-30 m,
+    /// where 300 triples often hold no all-ground one).
+    pub ransac_max_iterations: usize,
     /// RANSAC inlier distance to the plane (metres).
     pub ransac_threshold: f32,
     /// Points used to score hypotheses (a deterministic subsample).
@@ -59,6 +63,7 @@ impl Default for CanonConfig {
             max_range: 60.0,
             max_tilt_deg: 65.0,
             ransac_iterations: 300,
+            ransac_max_iterations: 4000,
             ransac_threshold: 0.15,
             ransac_points: 3000,
             below_margin: 1.0,
@@ -205,7 +210,10 @@ fn ransac_plane(pts: &[Vector3<f64>], cfg: &CanonConfig) -> Result<Plane, CanonE
     let cos_tilt = (cfg.max_tilt_deg as f64).to_radians().cos();
     let (thr, below) = (cfg.ransac_threshold as f64, cfg.below_margin as f64);
     let mut best: Option<(i64, usize, Plane)> = None;
-    for _ in 0..cfg.ransac_iterations {
+    for it in 0..cfg.ransac_iterations.max(cfg.ransac_max_iterations) {
+        if it >= cfg.ransac_iterations && best.as_ref().is_some_and(|(_, inl, _)| *inl >= cfg.min_inliers) {
+            break;
+        }
         let [a, b, c] = [0; 3].map(|_| pts[rng.random_range(0..pts.len())]);
         let n = (b - a).cross(&(c - a));
         let norm = n.norm();
@@ -368,6 +376,29 @@ pub(crate) mod tests {
             }
         }
         assert_eq!(checked, 10, "4 samples of KITTI 00 and 6 consecutive scans");
+    }
+
+    /// From 25 m up, a tenth of the points on the ground and the rest scattered over roofs,
+    /// trees and facades below the sensor: 300 triples rarely hold an all-ground one, so the
+    /// RANSAC goes on until it has the ground (and a config stopping at 300 does not find it).
+    #[test]
+    fn finds_a_small_share_of_ground_from_high_above() {
+        use rand::Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut pts: Vec<Point> = (0..300)
+            .map(|_| Point::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0), -25.0, 0.0))
+            .collect();
+        pts.extend((0..2700).map(|_| {
+            Point::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0), rng.random_range(-22.0..-2.0), 0.0)
+        }));
+        let cloud = tilt(&pts, 0.3, -0.2);
+        let c = canonicalise(&cloud).unwrap();
+        assert!(
+            (c.ground.roll - 0.3).abs() < 0.2f64.to_radians() && (c.ground.pitch + 0.2).abs() < 0.2f64.to_radians()
+        );
+        assert!((c.ground.height - 25.0).abs() < 0.05, "height {}", c.ground.height);
+        let short = CanonConfig { ransac_max_iterations: 300, ..CanonConfig::default() };
+        assert!(matches!(canonicalise_with(&cloud, &short), Err(CanonError::NoGroundPlane { .. })));
     }
 
     #[test]

@@ -9,6 +9,25 @@ use std::fmt::Write;
 /// The colours given to series in order.
 pub const COLOURS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
 
+/// The colour of series `k` of many (agents): [`COLOURS`] first, then hues a golden angle
+/// apart, away from the pure red and green of loop edges.
+pub fn colour(k: usize) -> String {
+    if let Some(c) = COLOURS.get(k) {
+        return (*c).to_string();
+    }
+    let mut hue = (k as f64 * 137.508) % 360.0;
+    for edge in [0.0, 120.0, 360.0] {
+        if (hue - edge).abs() < 15.0 {
+            hue = (hue + 30.0) % 360.0;
+        }
+    }
+    format!("hsl({hue:.0},60%,42%)")
+}
+
+/// Legends list at most this many series of a kind (agents): beyond it the panel would be
+/// all legend, and the series stay unnamed.
+pub const LEGEND_MAX: usize = 12;
+
 /// Escape text for SVG.
 pub fn xml_escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
@@ -268,6 +287,20 @@ pub fn line_chart_svg(title: &str, x_label: &str, y_label: &str, series: &[(&str
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// 64 agents get 64 different colours: the palette first, then hues away from the red
+    /// and green of loop edges.
+    #[test]
+    fn many_series_get_distinct_colours_that_are_not_loop_colours() {
+        let colours: Vec<String> = (0..64).map(colour).collect();
+        assert_eq!(colours[..COLOURS.len()], COLOURS.map(String::from));
+        let unique: std::collections::HashSet<&String> = colours.iter().collect();
+        assert_eq!(unique.len(), 64);
+        for c in &colours[COLOURS.len()..] {
+            let hue: f64 = c.trim_start_matches("hsl(").split(',').next().unwrap().parse().unwrap();
+            assert!([0.0, 120.0, 360.0].iter().all(|e| (hue - e).abs() >= 15.0), "{c}");
+        }
+    }
 
     /// Every series becomes one polyline with its points in the plot box, names are escaped
     /// into the legend, and a non-finite point is skipped rather than written as NaN.

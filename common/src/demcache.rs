@@ -1,8 +1,8 @@
 //! The DEMs of a whole sequence, computed once (in parallel) and cached on disk, so that
 //! training epochs and evaluations do not redo the geometry.
 //!
-//! Cache file: `<sequence>/cache/dem_<cells>x<resolution mm>_v1.bin`: magic `FNDEM1\0\0`,
-//! then u32 cells, u32 resolution in mm, u32 max height in cm, u32 frames, and per frame:
+//! Cache file: `<sequence>/cache/dem_<cells>x<resolution mm>_v2.bin` (v2: since the
+//! canonicaliser's RANSAC goes on while it has no ground plane), magic `FNDEM1\0\0`, then u32 cells, u32 resolution in mm, u32 max height in cm, u32 frames, and per frame:
 //! u8 ok, f32 roll, f32 pitch, f32 ground height, then `cells^2` u16 heights in centimetres.
 //! A frame whose scan could not be canonicalised has no ground frame (`ok = 0` in the file)
 //! and an empty DEM.
@@ -115,7 +115,7 @@ impl DemSet {
     /// Where the cache of `seq` for `config` lives.
     pub fn cache_path(seq: &Sequence, config: DemConfig) -> PathBuf {
         let mm = (config.resolution * 1000.0).round() as u32;
-        seq.root.join("cache").join(format!("dem_{}x{mm}_v1.bin", config.cells))
+        seq.root.join("cache").join(format!("dem_{}x{mm}_v2.bin", config.cells))
     }
 
     /// Load the cache of `seq` if it matches, else compute and write it.

@@ -9,8 +9,8 @@ use findernet::cloud::{PoseFile, read_kitti_calib_tr, read_kitti_poses, velo_pos
 use findernet_sim::hosts::Hosts;
 use findernet_sim::render::render_world;
 use findernet_sim::sequence::{
-    FACTORS, LUF_AGENTS, Realism, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf, luf_with,
-    with_sensor,
+    FACTORS, LUF_AGENTS, MAX_AGENTS, Realism, Recorded, SequenceSpec, agent_poses, build_world, ground_vehicle, luf,
+    luf_with, with_sensor,
 };
 use findernet_sim::soak::{self, Chaos, SoakConfig};
 use findernet_sim::swarm::{SwarmConfig, SwarmLink, generate_datasets, report, run_processes};
@@ -120,7 +120,7 @@ struct GenerateArgs {
     /// Write only the first K frames.
     #[arg(long)]
     frames: Option<usize>,
-    /// Which quadrotor of the world (0-3; their routes cross).
+    /// Which quadrotor of the world (0-63; each flies its own route, the routes cross).
     #[arg(long, default_value_t = 0)]
     agent: usize,
     /// Sensor preset to use instead of the preset's own (os0-64, os1-64, hdl64).
@@ -153,8 +153,8 @@ fn generate_cmd(args: GenerateArgs) -> Result<()> {
     let realism = realism_without(&without)?;
     let (mut spec, recorded) = match preset {
         Preset::Luf => {
-            if agent >= LUF_AGENTS {
-                bail!("--agent {agent}: a LUF-like world has quadrotors 0..{}", LUF_AGENTS - 1);
+            if agent >= MAX_AGENTS {
+                bail!("--agent {agent}: a LUF-like world has quadrotors 0..{}", MAX_AGENTS - 1);
             }
             (luf_with(seq, realism).with_context(|| format!("--seq {seq}: LUF-like sequences are 1 to 5"))?, None)
         }
@@ -235,7 +235,8 @@ fn sim2real(real: &[String], sim: &[String], frames: &[usize], sensor: &str, jso
 /// found against ground truth, pose errors, latency, CPU and memory.
 #[derive(clap::Args)]
 struct SwarmArgs {
-    /// Quadrotors (agent processes), 1-4.
+    /// Quadrotors (agent processes), 1-64; each flies its own route through the world
+    /// (drawn from the world seed and its number), the routes crossing.
     #[arg(long, default_value_t = 4)]
     agents: usize,
     /// LUF-like world (sequence number 1-5; 4 is the test world, 5 the development world).

@@ -13,8 +13,13 @@ use crate::odometry::OdometryConfig;
 use crate::trajectory::{FlightConfig, TimedPose, fly, follow, grid_route};
 use crate::world::{Dynamics, RoadPlan, TerrainConfig, TownConfig, World, WorldConfig, WorldError};
 
-/// Quadrotors flying in each LUF-like world (their routes cross; each can be written).
+/// Quadrotors drawn on a LUF-like world's picture and checked to cross in tests. Every
+/// agent's route is drawn from the world seed and its own number, so any number can fly.
 pub const LUF_AGENTS: usize = 4;
+
+/// Most quadrotors of one world in a swarm or a written sequence: the shared-memory link's
+/// default number of publishers (`IpcSettings::max_agents`).
+pub const MAX_AGENTS: usize = 64;
 
 /// The realism factors of the benchmark worlds, each on or off (all on in the presets;
 /// `findernet-sim generate --without FACTOR` turns one off to measure what it does).

@@ -257,8 +257,9 @@ fn harmless_signals_do_not_stop_the_broker() {
     assert_eq!(broker.stop(d)["stored"], 1);
 }
 
-/// `findernet-sim swarm` end to end on a short flight of two quadrotors: every published
-/// keyframe is stored, none is lost, and the report has every key the issue asks for.
+/// `findernet-sim swarm` end to end on a short flight of five quadrotors (more than the four
+/// routes a world once had): every published keyframe is stored, none is lost, and the
+/// report has every key the issue asks for, with one trajectory per agent.
 #[test]
 fn short_swarm_reports_every_figure() {
     let dir = tempfile::tempdir().unwrap();
@@ -269,9 +270,9 @@ fn short_swarm_reports_every_figure() {
         &[
             "swarm",
             "--agents",
-            "2",
+            "5",
             "--duration",
-            "4",
+            "3",
             "--rate",
             "2",
             "--out",
@@ -302,18 +303,18 @@ fn short_swarm_reports_every_figure() {
     ] {
         assert!(r.get(key).is_some(), "report without {key}: {r}");
     }
-    // 8 keyframes offered per agent; a scan without ground in view (the benchmark world's
+    // 6 keyframes offered per agent; a scan without ground in view (the benchmark world's
     // high flights) is skipped by its agent, never lost: every published one is stored.
     let published = r["keyframes_published"].as_u64().unwrap();
-    assert!((8..=16).contains(&published), "{r}");
+    assert!((10..=30).contains(&published), "{r}");
     assert_eq!(r["keyframes_stored"], published, "{r}");
     assert_eq!(r["keyframes_lost"], 0, "{r}");
     assert!(r["ratio"].as_f64().unwrap() > 100.0, "{r}");
     assert!(out.join("report.svg").is_file() && out.join("report.json").is_file());
-    assert_eq!(r["processes"].as_object().unwrap().len(), 3, "two agents and the broker: {r}");
+    assert_eq!(r["processes"].as_object().unwrap().len(), 6, "five agents and the broker: {r}");
     // Each agent's trajectory is scored from the broker's map files (TUM for evo, g2o).
     let t = r["trajectories"].as_array().unwrap();
-    assert_eq!(t.len(), 2, "{r}");
+    assert_eq!(t.len(), 5, "{r}");
     for a in t {
         assert!(
             a["ate_odometry_m"].as_f64().unwrap().is_finite() && a["ate_optimised_m"].as_f64().unwrap().is_finite(),
@@ -347,7 +348,7 @@ fn short_swarm_reports_every_figure() {
         ],
     );
     let again: Vec<serde_json::Value> = serde_json::from_str(&s).unwrap();
-    assert_eq!(again.len(), 2, "{s}");
+    assert_eq!(again.len(), 5, "{s}");
     for (a, b) in t.iter().zip(&again) {
         assert_eq!(a["keyframes"], b["keyframes"], "{s}");
         let (x, y) = (a["ate_odometry_m"].as_f64().unwrap(), b["ate_odometry_m"].as_f64().unwrap());

@@ -15,7 +15,9 @@ use crate::eval::loops::{GatedProtocol, LoopProtocol, LoopReport, TopOne, gated_
 use crate::eval::stats::{Summary, summarise};
 use crate::geom::angle_diff;
 use crate::index::{KEY_DIM, KeyIndex, ring_key};
+use crate::infer::PairScorer;
 use crate::model::{FinderNet, latent_tensor};
+use rayon::prelude::*;
 
 /// Settings shared by every method.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
@@ -77,31 +79,107 @@ pub struct LatentScorer<'a> {
     pub model: &'a FinderNet,
     /// One latent per frame.
     pub latents: &'a [Vec<f32>],
+    /// Whether each frame has a keyframe (its scan had a ground plane). A frame without one
+    /// is never a candidate and never answers: as in the service, where no keyframe is made.
+    pub present: &'a [bool],
     /// Turn candidates with the DYT (false: the "no DYT" ablation).
     pub align: bool,
-    /// Inference device.
+    /// Inference device (the ablation without the DYT runs burn's forward).
     pub device: Device,
 }
 
 impl LatentScorer<'_> {
-    /// Distances and DYT yaws (radians; 0 without alignment) of the pairs.
+    /// Distances and DYT yaws (radians; 0 without alignment) of the pairs; a pair with a
+    /// frame without keyframe gets an infinite distance.
     pub fn score(&self, pairs: &[(usize, usize)]) -> (Vec<f32>, Vec<f32>) {
-        let (mut d, mut y) = (Vec::with_capacity(pairs.len()), Vec::with_capacity(pairs.len()));
+        let (mut d, mut y) = if self.align { self.score_cpu(pairs) } else { self.score_unaligned(pairs) };
+        for (k, &(i, j)) in pairs.iter().enumerate() {
+            if !(self.present[i] && self.present[j]) {
+                (d[k], y[k]) = (f32::INFINITY, 0.0);
+            }
+        }
+        (d, y)
+    }
+
+    /// The DYT and the head on the CPU ([`PairScorer`]), each query prepared once per run
+    /// of consecutive pairs, the runs in parallel.
+    fn score_cpu(&self, pairs: &[(usize, usize)]) -> (Vec<f32>, Vec<f32>) {
+        let scorer = PairScorer::of(self.model);
+        pairs
+            .par_chunk_by(|a, b| a.0 == b.0)
+            .flat_map_iter(|run| {
+                let q = scorer.query(&self.latents[run[0].0]);
+                run.iter()
+                    .map(|&(_, j)| scorer.score(&q, &self.latents[j]))
+                    .map(|s| (s.distance, s.yaw.yaw))
+                    .collect::<Vec<_>>()
+            })
+            .unzip()
+    }
+
+    fn score_unaligned(&self, pairs: &[(usize, usize)]) -> (Vec<f32>, Vec<f32>) {
+        let mut d = Vec::with_capacity(pairs.len());
         for chunk in pairs.chunks(128) {
             let q: Vec<&[f32]> = chunk.iter().map(|&(i, _)| self.latents[i].as_slice()).collect();
             let c: Vec<&[f32]> = chunk.iter().map(|&(_, j)| self.latents[j].as_slice()).collect();
             let qt = latent_tensor(&self.model.config, &q, &self.device);
             let ct = latent_tensor(&self.model.config, &c, &self.device);
-            if self.align {
-                let out = self.model.pair(qt, ct);
-                y.extend(out.yaw.radians());
-                d.extend(out.distance.into_data().try_into_vec::<f32>().expect("f32"));
-            } else {
-                d.extend(self.model.pair_unaligned(qt, ct).into_data().try_into_vec::<f32>().expect("f32"));
-                y.extend(std::iter::repeat_n(0.0, chunk.len()));
-            }
+            d.extend(self.model.pair_unaligned(qt, ct).into_data().try_into_vec::<f32>().expect("f32"));
         }
-        (d, y)
+        (d, vec![0.0; pairs.len()])
+    }
+
+    /// The pre-filter's candidates of every query: the `k` nearest learned keys (exact
+    /// search) when the model has a retrieval key, else the `k` nearest ring keys.
+    fn candidates(&self, p: &LoopProtocol, k: usize) -> Vec<(usize, Vec<usize>)> {
+        let n = self.latents.len();
+        let queries: Vec<(usize, usize)> =
+            p.queries(n).filter(|&i| self.present[i]).filter_map(|i| p.database_end(i).map(|end| (i, end))).collect();
+        if self.model.key.is_some() {
+            let keys = self.keys();
+            return queries
+                .into_par_iter()
+                .map(|(i, end)| {
+                    let mut near: Vec<(f32, usize)> = (0..end)
+                        .filter(|&j| self.present[j])
+                        .map(|j| (keys[i].iter().zip(&keys[j]).map(|(a, b)| (a - b) * (a - b)).sum(), j))
+                        .collect();
+                    let k = k.min(near.len());
+                    if k > 0 {
+                        near.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+                    }
+                    near.truncate(k);
+                    near.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    (i, near.into_iter().map(|(_, j)| j).collect())
+                })
+                .collect();
+        }
+        let mc = &self.model.config;
+        let mut index = KeyIndex::<KEY_DIM>::new();
+        for l in self.latents {
+            index.add(ring_key(l, mc.latent_channels, mc.latent_side()));
+        }
+        queries
+            .into_iter()
+            .map(|(i, end)| {
+                // Over-fetch so that frames without a keyframe can be dropped.
+                let near = index.nearest(index.key(i), end, k + 32);
+                (i, near.into_iter().filter(|&j| self.present[j]).take(k).collect())
+            })
+            .collect()
+    }
+
+    /// The retrieval key of every latent (the model must have a key head).
+    fn keys(&self) -> Vec<Vec<f32>> {
+        let mut out = Vec::with_capacity(self.latents.len());
+        for chunk in self.latents.chunks(64) {
+            let refs: Vec<&[f32]> = chunk.iter().map(Vec::as_slice).collect();
+            let keys = self.model.keys(latent_tensor(&self.model.config, &refs, &self.device)).expect("a key head");
+            let [m, d] = keys.dims();
+            let v = keys.into_data().try_into_vec::<f32>().expect("f32 keys");
+            out.extend((0..m).map(|r| v[r * d..(r + 1) * d].to_vec()));
+        }
+        out
     }
 }
 
@@ -110,7 +188,8 @@ fn per_query_ms(started: std::time::Instant, queries: usize) -> Option<f64> {
     (queries > 0).then(|| started.elapsed().as_secs_f64() * 1e3 / queries as f64)
 }
 
-/// Evaluate the learned model (pre-filter on ring keys, then DYT + distance re-ranking).
+/// Evaluate the learned model (pre-filter on its retrieval key or the ring keys, then DYT +
+/// distance re-ranking).
 pub fn evaluate_learned(
     name: &str,
     scorer: &LatentScorer<'_>,
@@ -118,19 +197,9 @@ pub fn evaluate_learned(
     cfg: &PlaceEvalConfig,
 ) -> MethodResult {
     let n = scorer.latents.len();
-    let mc = &scorer.model.config;
-    let mut index = KeyIndex::<KEY_DIM>::new();
-    for l in scorer.latents {
-        index.add(ring_key(l, mc.latent_channels, mc.latent_side()));
-    }
     let p = &cfg.protocol;
     let started = std::time::Instant::now();
-    let mut candidates: Vec<(usize, Vec<usize>)> = Vec::new();
-    for i in p.queries(n) {
-        if let Some(end) = p.database_end(i) {
-            candidates.push((i, index.nearest(index.key(i), end, cfg.k)));
-        }
-    }
+    let candidates = scorer.candidates(p, cfg.k);
     let pairs: Vec<(usize, usize)> = candidates.iter().flat_map(|(i, c)| c.iter().map(move |&j| (*i, j))).collect();
     let (dist, _) = scorer.score(&pairs);
     let score: HashMap<(usize, usize), f32> = pairs.iter().copied().zip(dist).collect();
@@ -255,6 +324,54 @@ pub fn evaluate_reference(name: &str, reference: Reference, truth: &Truth<'_>, c
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A frame without a keyframe never answers and is never a candidate, with the learned
+    /// key and with the ring keys; with a key the candidates are exactly the `k` nearest keys
+    /// among the frames old enough, nearest first; a pair with such a frame scores infinity.
+    #[test]
+    fn frames_without_a_keyframe_neither_answer_nor_are_found() {
+        use crate::model::ModelConfig;
+        use crate::model::key::KeyConfig;
+        use rand::{Rng, SeedableRng};
+        let device = Device::flex();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let with_key = ModelConfig { key: Some(KeyConfig::default()), ..ModelConfig::default() };
+        let size = with_key.latent_channels * with_key.latent_side().pow(2);
+        let n = 180;
+        let latents: Vec<Vec<f32>> = (0..n).map(|_| (0..size).map(|_| rng.random_range(0.0..1.0)).collect()).collect();
+        let present: Vec<bool> = (0..n).map(|i| i % 3 != 1).collect();
+        let p = LoopProtocol::default();
+        for config in [with_key, ModelConfig::default()] {
+            let model = FinderNet::new(config, &device);
+            let scorer = LatentScorer {
+                model: &model,
+                latents: &latents,
+                present: &present,
+                align: true,
+                device: device.clone(),
+            };
+            let cands = scorer.candidates(&p, 10);
+            assert!(!cands.is_empty());
+            for (i, c) in &cands {
+                let end = p.database_end(*i).unwrap();
+                assert!(present[*i], "query {i} has no keyframe");
+                assert_eq!(c.len(), 10.min((0..end).filter(|&j| present[j]).count()));
+                assert!(c.iter().all(|&j| present[j] && j < end), "query {i}: {c:?}");
+            }
+            assert!(p.queries(n).filter(|&i| !present[i]).all(|i| cands.iter().all(|(q, _)| *q != i)));
+            if model.key.is_some() {
+                let keys = scorer.keys();
+                let d =
+                    |i: usize, j: usize| -> f32 { keys[i].iter().zip(&keys[j]).map(|(a, b)| (a - b) * (a - b)).sum() };
+                let (i, c) = &cands[cands.len() / 2];
+                let mut all: Vec<usize> = (0..p.database_end(*i).unwrap()).filter(|&j| present[j]).collect();
+                all.sort_by(|&a, &b| d(*i, a).total_cmp(&d(*i, b)));
+                assert_eq!(&all[..10], c.as_slice());
+            }
+            let (dist, _) = scorer.score(&[(0, 2), (0, 1), (1, 0)]);
+            assert!(dist[0].is_finite() && dist[1] == f32::INFINITY && dist[2] == f32::INFINITY, "{dist:?}");
+        }
+    }
 
     /// Frames on a line out and back: every frame of the way back lies 1 m beside one of
     /// the way out. The oracle scores 1 under every protocol; the shuffled ranking scores

@@ -13,6 +13,7 @@ pub mod dyt_fast;
 pub mod encoder;
 pub mod head;
 pub mod key;
+pub mod place_data;
 pub mod train;
 pub mod train_decoder;
 pub mod train_place;

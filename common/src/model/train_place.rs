@@ -69,6 +69,9 @@ pub struct ValQuery {
     pub frame: usize,
     /// Database frames within the positive radius.
     pub positives: Vec<usize>,
+    /// Only database frames below this index are candidates (a revisit query of a sequence
+    /// searches the frames enough before it; `usize::MAX`: the whole database).
+    pub before: usize,
 }
 
 /// Validation: queries against a database, both frames of the [`PlaceFrames`].
@@ -227,7 +230,8 @@ pub fn validate(model: &FinderNet, frames: &PlaceFrames, val: &Validation, devic
     let qk = frame_keys(model, frames, &qs, device);
     let (mut r1, mut r10) = (0, 0);
     for (q, k) in val.queries.iter().zip(&qk) {
-        let mut order: Vec<(f32, usize)> = db.iter().zip(&val.database).map(|(d, &j)| (sq_dist(k, d), j)).collect();
+        let mut order: Vec<(f32, usize)> =
+            db.iter().zip(&val.database).filter(|&(_, &j)| j < q.before).map(|(d, &j)| (sq_dist(k, d), j)).collect();
         order.sort_by(|a, b| a.0.total_cmp(&b.0));
         let hit = |n: usize| order.iter().take(n).any(|(_, j)| q.positives.contains(j));
         r1 += hit(1) as usize;
@@ -495,7 +499,10 @@ mod tests {
         let out = tempfile::tempdir().unwrap();
         let cfg = PlaceTrainConfig { steps: 1, batch: 2, mine_every: 1, ..PlaceTrainConfig::default() };
         let near = line(6);
-        let val = Validation { database: vec![0, 1], queries: vec![ValQuery { frame: 5, positives: vec![4] }] };
+        let val = Validation {
+            database: vec![0, 1],
+            queries: vec![ValQuery { frame: 5, positives: vec![4], before: usize::MAX }],
+        };
         let err = train_place(small_model(), &near, &[0, 1, 2, 3, 4], &val, &cfg, out.path(), &mut |_, _, _| {});
         assert!(matches!(err, Err(TrainError::NoTriplets)), "{:?}", err.as_ref().err());
         let far = line(12);

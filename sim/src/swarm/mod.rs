@@ -16,7 +16,7 @@ use findernet::codec::seal::Keyring;
 
 use crate::hosts::{Counters, Hosts};
 use crate::procs::Proc;
-use crate::sequence::{LUF_AGENTS, Realism, agent_poses, build_world, luf_with};
+use crate::sequence::{MAX_AGENTS, Realism, agent_poses, build_world, luf_with};
 use crate::writer::{write_kitti_layout, write_odometry};
 
 /// What a swarm run does.
@@ -90,8 +90,8 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
         }
         spec.odometry.scale_error = (d, d);
     }
-    if cfg.agents == 0 || cfg.agents > LUF_AGENTS {
-        bail!("--agents {}: a LUF-like world has 1 to {LUF_AGENTS} quadrotors", cfg.agents);
+    if cfg.agents == 0 || cfg.agents > MAX_AGENTS {
+        bail!("--agents {}: a swarm has 1 to {MAX_AGENTS} quadrotors", cfg.agents);
     }
     let world = build_world(&spec)?;
     let frames = ((cfg.duration * cfg.rate).ceil() as usize).max(1) * cfg.keyframe_every.max(1);

@@ -439,9 +439,12 @@ pub fn text(r: &SwarmReport) -> String {
     s
 }
 
-/// Trajectory colours: none is the green or red of a loop edge.
-const TRACK_COLOURS: [&str; 8] =
-    ["#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#17becf", "#7f7f7f", "#bcbd22", "#e377c2"];
+/// Trajectory colours: none is the green or red of a loop edge (the chart's colours 1 and 2
+/// are, so the agents take the others, then the generated hues).
+fn track_colour(k: usize) -> String {
+    const TRACKS: [&str; 8] = ["#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#17becf", "#7f7f7f", "#bcbd22", "#e377c2"];
+    TRACKS.get(k).map_or_else(|| findernet::chart::colour(k), |c| (*c).to_string())
+}
 
 /// An SVG map of the trajectories (keyframe positions) and the loops found (green: within
 /// the positive radius, red: wrong), one metre as long on both axes.
@@ -473,7 +476,11 @@ pub fn svg(files: &RunFiles, r: &SwarmReport) -> Result<String> {
         series: tracks
             .into_iter()
             .enumerate()
-            .map(|(k, t)| Series::new(format!("agent {k}"), t).coloured(TRACK_COLOURS[k % TRACK_COLOURS.len()]))
+            .map(|(k, t)| {
+                let name =
+                    if agents.len() <= findernet::chart::LEGEND_MAX { format!("agent {k}") } else { String::new() };
+                Series::new(name, t).coloured(&track_colour(k))
+            })
             .collect(),
         segments,
         ..Panel::default()

@@ -364,14 +364,11 @@ pub fn svg(
             let seq = Sequence::open(&datasets[a.agent as usize])?;
             let pairs = tum_with_truth(&map.join(format!("agent_{}{suffix}.tum", a.agent)), &seq)?;
             let xy = |p: &Isometry3<f64>| (p.translation.x, p.translation.y);
-            series.push(
-                Series::new(format!("truth {}", a.agent), pairs.iter().map(|(_, t)| xy(t)).collect())
-                    .coloured("#bbbbbb"),
-            );
-            let colour = findernet::chart::COLOURS[a.agent as usize % findernet::chart::COLOURS.len()];
-            series.push(
-                Series::new(format!("agent {}", a.agent), pairs.iter().map(|(p, _)| xy(p)).collect()).coloured(colour),
-            );
+            let named = agents.len() <= findernet::chart::LEGEND_MAX;
+            let name = |what: &str| if named { format!("{what} {}", a.agent) } else { String::new() };
+            series.push(Series::new(name("truth"), pairs.iter().map(|(_, t)| xy(t)).collect()).coloured("#bbbbbb"));
+            let colour = findernet::chart::colour(a.agent as usize);
+            series.push(Series::new(name("agent"), pairs.iter().map(|(p, _)| xy(p)).collect()).coloured(&colour));
         }
         let ates: Vec<String> = scores
             .iter()

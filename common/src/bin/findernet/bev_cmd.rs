@@ -140,7 +140,7 @@ fn split(frames: &PlaceFrames, args: &TrainBevArgs, radius: f64) -> (Vec<usize>,
         .filter_map(|q| {
             let positives: Vec<usize> =
                 train.iter().copied().filter(|&j| j + args.val_gap <= q && frames.distance(q, j) < radius).collect();
-            (!positives.is_empty()).then_some(ValQuery { frame: q, positives })
+            (!positives.is_empty()).then_some(ValQuery { frame: q, positives, before: usize::MAX })
         })
         .collect();
     (train.clone(), Validation { database: train, queries })

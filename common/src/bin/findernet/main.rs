@@ -6,6 +6,7 @@ mod encode_cmd;
 mod keygen_cmd;
 mod keynet_cmd;
 mod model_cmds;
+mod place_cmd;
 mod register_cmd;
 mod scan_cmds;
 
@@ -119,6 +120,9 @@ enum Command {
     /// Train the model (encoder, decoder, DYT, distance head, retrieval key) on real BEV
     /// density images with their poses (BEVPlace's protocol: KITTI 00 frames 0-2999).
     TrainBev(bev_cmd::TrainBevArgs),
+    /// Train the model with its retrieval key for place recognition on simulated training
+    /// sequences (worlds 1-3), choosing the checkpoint on the development world (5).
+    TrainPlace(place_cmd::TrainPlaceArgs),
     /// Place recognition (Recall@1/5/10, plain and rotated images), LCDNet's AP and SE(2)
     /// registration of the positive pairs on BEV images, with baselines, from keyframes.
     EvalBev(bev_cmd::EvalBevArgs),
@@ -185,6 +189,7 @@ fn main() -> Result<()> {
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
         Command::Keygen { agents, out, add } => keygen_cmd::run(&agents, &out, add),
         Command::TrainBev(args) => bev_cmd::run_train_bev(&args),
+        Command::TrainPlace(args) => place_cmd::run(&args),
         Command::EvalBev(args) => bev_cmd::run_eval_bev(&args),
     }
 }

@@ -279,8 +279,9 @@ fn run_place(
     config: &SequenceEvalConfig,
     report: &mut SequenceReport,
 ) -> Result<Vec<PlaceMethod>, SequenceEvalError> {
-    let Inputs { model, seq, latents, poses, .. } = *inputs;
+    let Inputs { model, seq, latents, poses, dems, .. } = *inputs;
     let cfg = &config.place;
+    let present: Vec<bool> = dems.ground.iter().map(Option::is_some).collect();
     let device = Device::flex();
     let positions = plan_positions(poses);
     let yaws: Vec<f64> = poses.iter().map(|p| p.rotation.euler_angles().2).collect();
@@ -290,7 +291,8 @@ fn run_place(
         shuffled: (&evaluate_reference("shuffled", Reference::Shuffled(2023), &truth, cfg)).into(),
     };
     let learned = |name, latents, align| {
-        evaluate_learned(name, &LatentScorer { model, latents, align, device: device.clone() }, &truth, cfg)
+        let scorer = LatentScorer { model, latents, present: &present, align, device: device.clone() };
+        evaluate_learned(name, &scorer, &truth, cfg)
     };
     let ours = learned("findernet", latents, true);
     report.place = Some(PlaceSection { ours: (&ours).into(), protocol: *cfg, sanity });

@@ -1,0 +1,136 @@
+//! `findernet train-place`: the whole model with its retrieval key, trained for place
+//! recognition on the DEMs of simulated training sequences and validated on the revisits of
+//! the development world.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use findernet::eval::sequence::load_dems;
+use findernet::model::key::KeyConfig;
+use findernet::model::place_data::SequenceFrames;
+use findernet::model::train_place::{PlaceTrainConfig, train_place};
+use findernet::model::{ModelConfig, weights};
+
+/// Train the model (encoder, decoder, DYT, distance head and retrieval key) on simulated
+/// sequences, keeping the checkpoint with the best recall@1 on the development world.
+#[derive(clap::Args)]
+pub struct TrainPlaceArgs {
+    /// Training sequences (KITTI layout with poses.txt; the LUF-like worlds 1-3).
+    #[arg(long, num_args = 1.., required = true)]
+    pub seq: Vec<PathBuf>,
+    /// The development sequence whose revisit queries choose the checkpoint (world 5).
+    #[arg(long)]
+    pub val: PathBuf,
+    /// Output folder (model.bpk, model.json, place_metrics.csv).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Optimiser steps.
+    #[arg(long, default_value_t = 2000)]
+    pub steps: usize,
+    /// Anchors per step (each with a positive and a negative).
+    #[arg(long, default_value_t = PlaceTrainConfig::default().batch)]
+    pub batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().lr)]
+    pub lr: f64,
+    /// Steps between hard-negative minings and validations.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().mine_every)]
+    pub mine_every: usize,
+    /// Seed of everything random.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().seed)]
+    pub seed: u64,
+    /// Positives lie within this planar distance (metres): the loop label's radius.
+    #[arg(long, default_value_t = 4.0)]
+    pub positive_radius: f64,
+    /// Negatives lie beyond this planar distance (metres).
+    #[arg(long, default_value_t = PlaceTrainConfig::default().negative_radius)]
+    pub negative_radius: f64,
+    /// Validation queries: frames with an earlier frame at least this many frames back
+    /// within the positive radius (the loop label's 50 frames).
+    #[arg(long, default_value_t = 50)]
+    pub val_gap: usize,
+    /// Every N-th frame of the development world is tried as a validation query.
+    #[arg(long, default_value_t = 2)]
+    pub val_step: usize,
+    /// Latent channels.
+    #[arg(long, default_value_t = ModelConfig::default().latent_channels)]
+    pub latent_channels: usize,
+    /// Decoder channels at the DEM's resolution.
+    #[arg(long, default_value_t = 8)]
+    pub decoder_channels: usize,
+    /// Key dimension.
+    #[arg(long, default_value_t = KeyConfig::default().dim)]
+    pub key_dim: usize,
+    /// Key CNN channels.
+    #[arg(long, default_value_t = KeyConfig::default().channels)]
+    pub key_channels: usize,
+}
+
+/// Run `findernet train-place`.
+pub fn run(args: &TrainPlaceArgs) -> Result<()> {
+    if args.steps == 0 || args.batch < 2 {
+        bail!("--steps must be positive and --batch at least 2");
+    }
+    if args.negative_radius <= args.positive_radius {
+        bail!("--negative-radius must be larger than --positive-radius");
+    }
+    let key = KeyConfig { dim: args.key_dim, channels: args.key_channels, ..KeyConfig::default() };
+    let model_cfg = ModelConfig {
+        latent_channels: args.latent_channels,
+        decoder_channels: Some(args.decoder_channels),
+        key: Some(key),
+        ..ModelConfig::default()
+    };
+    let mut loaded = Vec::new();
+    for dir in args.seq.iter().chain([&args.val]) {
+        let (seq, dems) = load_dems(dir, model_cfg.dem)?;
+        let poses = seq.poses.clone().with_context(|| format!("{}: training needs poses.txt", dir.display()))?;
+        loaded.push((dems, poses));
+    }
+    let refs: Vec<_> = loaded.iter().map(|(d, p)| (d, p.as_slice())).collect();
+    let frames = SequenceFrames::collect(&refs);
+    let dev = args.seq.len();
+    let train: Vec<usize> = frames.ranges[..dev].iter().flat_map(|r| r.clone()).collect();
+    let val = frames.revisit_validation(dev, args.val_gap, args.positive_radius, args.val_step);
+    let cfg = PlaceTrainConfig {
+        steps: args.steps,
+        batch: args.batch,
+        lr: args.lr,
+        mine_every: args.mine_every,
+        seed: args.seed,
+        positive_radius: args.positive_radius,
+        negative_radius: args.negative_radius,
+        ..PlaceTrainConfig::default()
+    };
+    eprintln!(
+        "training on {} frames of {} sequences ({} without a ground plane left out); validation: {} revisit \
+         queries of {}",
+        train.len(),
+        dev,
+        frames.without_ground[..dev].iter().sum::<usize>(),
+        val.queries.len(),
+        args.val.display()
+    );
+    std::fs::create_dir_all(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
+    let bar = findernet::progress::bar(cfg.steps as u64, "training", "steps");
+    let started = std::time::Instant::now();
+    let (_, history) =
+        train_place(model_cfg, &frames.frames, &train, &val, &cfg, &args.output, &mut |step, _, loss| {
+            bar.set_position(step as u64);
+            bar.set_message(format!("training (loss {loss:.3})"));
+        })?;
+    bar.finish_and_clear();
+    let best = history.iter().max_by(|a, b| a.val_recall_1.total_cmp(&b.val_recall_1)).context("no validation ran")?;
+    let cfg_path = args.output.join("train_place.json");
+    std::fs::write(&cfg_path, serde_json::to_string_pretty(&cfg)?).with_context(|| cfg_path.display().to_string())?;
+    eprintln!(
+        "kept the model of step {} (validation recall@1 {:.3}, @10 {:.3}); {:.1} min; {}",
+        best.step,
+        best.val_recall_1,
+        best.val_recall_10,
+        started.elapsed().as_secs_f64() / 60.0,
+        args.output.display()
+    );
+    weights::load(&args.output, &burn::prelude::Device::flex()).context("reading back the kept model")?;
+    Ok(())
+}
