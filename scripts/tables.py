@@ -127,14 +127,15 @@ def bev_val_sweep():
 # `findernet eval` reports (docs/results/eval_*.json): the model's figures at the top level,
 # every peer and ablation under `baselines`.
 PLACE_ROWS = [
-    (None, "findernet (shipped model)"),
+    (None, "findernet{model}"),
+    ("map_closures", "MapClosures 2.2 (a candidate per local map; odometry: see the text)"),
     ("scancontext", "Scan Context, reference parameters (sensor frame, +2 m)"),
     ("scancontext_canonical", "Scan Context on our canonical frame"),
     ("no_canonicalisation", "findernet without canonicalisation (inference-time ablation)"),
     ("no_dyt", "findernet without DYT (inference-time ablation)"),
 ]
 CLOSURE_ROWS = [
-    (None, "findernet, from keyframes (learned keypoints, classical fallback)"),
+    (None, "findernet{model}, from keyframes (learned keypoints, classical fallback)"),
     ("closure_learned_no_fallback", "learned keypoints alone (no fallback)"),
     ("closure_classical_keypoints", "classical keypoints alone (Harris + yaw-steered BRIEF)"),
     ("closure_no_refinement", "findernet without the dense refinement"),
@@ -152,6 +153,15 @@ def seq_name(r):
     return pathlib.Path(r["sequence"]).name
 
 
+def model_label(r, label):
+    """The model's row label: `{model}` names the shipped model, or the folder given with
+    `--model`."""
+    cmd = r["provenance"]["command"].split()
+    if "--model" in cmd and cmd.index("--model") + 1 < len(cmd):
+        return label.format(model=f", model `{pathlib.Path(cmd[cmd.index('--model') + 1]).name}`")
+    return label.format(model=" (shipped model)")
+
+
 def method_table(needs, head, rows, cells):
     """One row per method of each eval report that holds the key `needs`: the model's
     figures at the top level, a peer's under `baselines`."""
@@ -163,6 +173,7 @@ def method_table(needs, head, rows, cells):
         for key, label in rows:
             m = r if key is None else r["baselines"].get(key)
             if m is not None:
+                label = model_label(r, label) if key is None else label
                 body.append(f"| {seq_name(r)} | {label} | " + " | ".join(cells(m)) + " |")
     return head + "\n".join(body) + "\n\n" + provenance(reps)
 

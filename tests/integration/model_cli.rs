@@ -73,6 +73,11 @@ fn train_then_eval_on_generated_sequences() {
         ],
     );
     assert!(log.contains("model written"), "{log}");
+    // A peer run from outside (the file scripts/peers/map_closures.sh writes) that names each
+    // query's nearest earlier frame, when it lies within the loop radius: scored with the same
+    // protocol and labels, it must score like the oracle.
+    let peer = dir.path().join("peer.json");
+    std::fs::write(&peer, oracle_peer_run(&test_seq.join("poses.txt")).to_string()).unwrap();
     let v: serde_json::Value = serde_json::from_str(&run_ok(
         "findernet",
         &[
@@ -86,9 +91,32 @@ fn train_then_eval_on_generated_sequences() {
             "20",
             "--closure-step",
             "4",
+            "--map-closures",
+            peer.to_str().unwrap(),
         ],
     ))
     .unwrap();
+    let mc = &v["baselines"]["map_closures"];
+    assert_eq!(mc["recall_at_1"], 1.0, "{mc}");
+    assert_eq!(mc["ap_fn"], 1.0, "{mc}");
+    assert_eq!(mc["queries_with_loop"], v["queries_with_loop"], "{mc}");
+    // A run made on another sequence is refused by name, before the evaluation starts.
+    let mut other = oracle_peer_run(&test_seq.join("poses.txt"));
+    other["frames"] = 169.into();
+    std::fs::write(&peer, other.to_string()).unwrap();
+    let err = crate::util::run_err(
+        "findernet",
+        &[
+            "eval",
+            "--seq",
+            test_seq.to_str().unwrap(),
+            "--model",
+            model.to_str().unwrap(),
+            "--map-closures",
+            peer.to_str().unwrap(),
+        ],
+    );
+    assert!(err.contains("ran on 169 frames, the sequence has 170"), "{err}");
     for key in ["ap_fp", "ap_fn", "ap_pairs", "yaw_err_median_deg", "recall_at_k", "gated_ap_uses_ground_truth"] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
@@ -205,4 +233,26 @@ fn register_reports_a_failed_registration() {
     assert!(v["reason"].as_str().unwrap().contains("no consensus"), "{v}");
     assert!(v["distance"].as_f64().is_some() && v["dyt_yaw_deg"].as_f64().is_some(), "{v}");
     assert!(std::fs::read_dir(&dump).unwrap().count() >= 2, "the pictures are written");
+}
+
+/// A peer run whose candidate for each query (frame >= 100, database j < i - 50) is its
+/// nearest database frame in plan, when that lies within 4 m: the labels' own answer.
+fn oracle_peer_run(poses: &std::path::Path) -> serde_json::Value {
+    let xy: Vec<(f64, f64)> = std::fs::read_to_string(poses)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|t| t.parse().unwrap()).collect();
+            (v[3], v[7])
+        })
+        .collect();
+    let dist = |i: usize, j: usize| (xy[i].0 - xy[j].0).hypot(xy[i].1 - xy[j].1);
+    let records: Vec<serde_json::Value> = (100..xy.len())
+        .filter_map(|i| {
+            let j = (0..i - 50).min_by(|&a, &b| dist(i, a).total_cmp(&dist(i, b)))?;
+            (dist(i, j) <= 4.0).then(|| serde_json::json!({"query": i, "candidate": j, "score": 1.0}))
+        })
+        .collect();
+    assert!(!records.is_empty(), "the test sequence has loops");
+    serde_json::json!({"method": "MapClosures", "frames": xy.len(), "seconds": 1.0, "records": records})
 }

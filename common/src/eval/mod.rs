@@ -4,6 +4,7 @@
 pub mod bev;
 pub mod canon;
 pub mod closure;
+pub mod external;
 pub mod loops;
 pub mod place;
 pub mod pr;

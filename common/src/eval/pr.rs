@@ -95,7 +95,8 @@ pub struct PrCurve {
 
 impl PrCurve {
     /// Sweep the threshold over every distinct finite-or-infinite score of `items`.
-    /// Empty when no item is a positive (see the module notes).
+    /// Empty when no item is a positive (see the module notes); one point at recall 0 when
+    /// there are positives but no item has a score (a method that detects nothing).
     pub fn sweep(items: &[Scored]) -> Self {
         if !items.iter().any(Scored::is_positive) {
             return Self::default();
@@ -107,6 +108,10 @@ impl PrCurve {
         }
         let mut order: Vec<&Scored> = items.iter().filter(|s| !s.score.is_nan()).collect();
         order.sort_by(|a, b| a.score.partial_cmp(&b.score).expect("NaN filtered out"));
+        if order.is_empty() {
+            // Positives, and nothing ever detected: recall 0 at every threshold (AP 0).
+            return Self { points: vec![PrPoint { threshold: f64::NEG_INFINITY, precision: 1.0, recall: 0.0 }] };
+        }
         let mut points = Vec::new();
         let mut k = 0;
         while k < order.len() {
@@ -260,6 +265,9 @@ mod tests {
         let c = PrCurve::from_labelled(&[(0.1, true), (f64::NAN, true)]);
         assert_eq!(c.points.len(), 1);
         assert!(close(c.average_precision(), 0.5));
+        let silent = PrCurve::from_labelled(&[(f64::NAN, true), (f64::NAN, false)]);
+        assert_eq!(silent.average_precision(), 0.0, "positives never detected: AP 0, not NaN");
+        assert_eq!(silent.max_f1(), 0.0);
     }
 
     #[test]

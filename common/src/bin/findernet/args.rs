@@ -95,6 +95,10 @@ pub struct EvalArgs {
     /// Keypoint network for loop closure; the shipped network by default.
     #[arg(long)]
     keynet: Option<PathBuf>,
+    /// MapClosures' run on this sequence (the JSON of `scripts/peers/map_closures.sh`),
+    /// scored as a peer with the same protocol and labels (`baselines.map_closures`).
+    #[arg(long, value_name = "FILE")]
+    map_closures: Option<PathBuf>,
     /// Print the report as JSON (the model's ap_fp, ap_fn, recall_at_1, ap_pairs,
     /// yaw_err_median_deg, ms_per_query, te_median_m, re_median_deg, success_rate, ... at the
     /// top level; every peer and ablation under baselines.<name>).
@@ -270,6 +274,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         bits,
         only_ours,
         keynet,
+        map_closures,
         json,
     } = args;
     let device = burn::prelude::Device::flex();
@@ -283,6 +288,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         closure_step,
         bits,
         only_ours,
+        map_closures,
     };
     let eval = findernet::eval::sequence::run(&seq, &model, &keynet, &config)?;
     if let Some(out) = &out {

@@ -7,7 +7,7 @@
 pub mod closure;
 pub mod report;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
 use indicatif::ProgressBar;
@@ -26,6 +26,7 @@ use crate::dataset::{DatasetError, Sequence};
 use crate::dem::Dem;
 use crate::demcache::{CacheError, DemSet};
 use crate::eval::closure::ClosureResult;
+use crate::eval::external::{PeerRun, PeerRunError};
 use crate::eval::place::{
     LatentScorer, MethodResult, PlaceEvalConfig, Reference, Truth, evaluate_learned, evaluate_reference,
     evaluate_scancontext,
@@ -36,7 +37,7 @@ use crate::model::{FinderNet, latents_to_vecs};
 use crate::progress::bar;
 
 /// What to evaluate and how.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct SequenceEvalConfig {
     /// Protocols and pre-filter of loop detection.
     pub place: PlaceEvalConfig,
@@ -50,6 +51,8 @@ pub struct SequenceEvalConfig {
     pub bits: u8,
     /// Only the method itself: no baselines or ablations (for rate-distortion sweeps).
     pub only_ours: bool,
+    /// MapClosures' per-frame candidates (`scripts/peers/map_closures.sh`), scored as a peer.
+    pub map_closures: Option<PathBuf>,
 }
 
 impl Default for SequenceEvalConfig {
@@ -61,6 +64,7 @@ impl Default for SequenceEvalConfig {
             closure_step: 1,
             bits: crate::pipeline::DEFAULT_BITS,
             only_ours: false,
+            map_closures: None,
         }
     }
 }
@@ -77,6 +81,9 @@ pub enum SequenceEvalError {
     /// A scan read for the baselines.
     #[error(transparent)]
     Cloud(#[from] CloudError),
+    /// A peer's run read from a file.
+    #[error(transparent)]
+    Peer(#[from] PeerRunError),
     /// The evaluation needs ground truth.
     #[error("{0}: evaluation needs poses.txt (ground truth)")]
     NoPoses(String),
@@ -192,7 +199,10 @@ pub fn run(
     config: &SequenceEvalConfig,
 ) -> Result<SequenceEval, SequenceEvalError> {
     let device = Device::flex();
+    // A peer's file is read first, so that a bad one fails before the long part.
+    let peer = config.map_closures.as_deref().map(PeerRun::load).transpose()?;
     let (seq, dems) = load_dems(dir, model.config.dem)?;
+    peer.as_ref().map(|p| p.check_frames(seq.len())).transpose()?;
     let poses = seq.poses.clone().ok_or_else(|| SequenceEvalError::NoPoses(dir.display().to_string()))?;
     let b = bar(dems.len() as u64, "encoding", "DEMs");
     let levelled: Vec<&[f32]> = (0..dems.len()).map(|i| dems.dem(i)).collect();
@@ -221,7 +231,7 @@ pub fn run(
         closure: None,
         baselines: Baselines::default(),
     };
-    let place = if config.run_place { run_place(&inputs, config, &mut report)? } else { Vec::new() };
+    let place = if config.run_place { run_place(&inputs, config, peer.as_ref(), &mut report)? } else { Vec::new() };
     let mut closure = Vec::new();
     if config.run_closure {
         let b = bar(0, "loop closure", "pairs");
@@ -229,7 +239,7 @@ pub fn run(
         b.finish_and_clear();
         fill_closure(&mut report, &closure, config.closure_step);
     }
-    Ok(SequenceEval { report, place, closure, config: *config })
+    Ok(SequenceEval { report, place, closure, config: config.clone() })
 }
 
 /// The closure figures of ours at the top of the report, the others under `baselines`.
@@ -272,11 +282,12 @@ fn baseline_inputs(inputs: &Inputs<'_>) -> Result<BaselineInputs, CloudError> {
     Ok(out)
 }
 
-/// Loop detection: the model, then (unless only ours) Scan Context as published and on our
-/// canonical frame and the two ablations. Fills the report's place section and baselines.
+/// Loop detection: the model, MapClosures when its run is given, then (unless only ours)
+/// Scan Context as published and on our canonical frame and the two ablations. Fills the report's place section and baselines.
 fn run_place(
     inputs: &Inputs<'_>,
     config: &SequenceEvalConfig,
+    peer: Option<&PeerRun>,
     report: &mut SequenceReport,
 ) -> Result<Vec<PlaceMethod>, SequenceEvalError> {
     let Inputs { model, seq, latents, poses, dems, .. } = *inputs;
@@ -297,6 +308,11 @@ fn run_place(
     let ours = learned("findernet", latents, true);
     report.place = Some(PlaceSection { ours: (&ours).into(), protocol: *cfg, sanity });
     let mut methods = vec![PlaceMethod { file: "findernet", legend: "findernet", result: ours }];
+    if let Some(peer) = peer {
+        let mc = peer.evaluate(&truth, cfg)?;
+        report.baselines.map_closures = Some((&mc).into());
+        methods.push(PlaceMethod { file: "map_closures", legend: "MapClosures", result: mc });
+    }
     if config.only_ours {
         return Ok(methods);
     }

@@ -160,6 +160,10 @@ pub struct Baselines {
     /// Scan Context on our canonical frame.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scancontext_canonical: Option<PlaceFigures>,
+    /// MapClosures (its own odometry, local maps, BEV density, ORB, RANSAC), run by
+    /// `scripts/peers/map_closures.sh`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub map_closures: Option<PlaceFigures>,
     /// The model on DEMs that are not levelled.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub no_canonicalisation: Option<PlaceFigures>,
