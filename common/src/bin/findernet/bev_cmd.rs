@@ -68,10 +68,17 @@ pub struct TrainBevArgs {
     /// Output folder (model.bpk, model.json, place_metrics.csv).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Optimiser steps (the shipped model: 2000, about 45 minutes on 2 cores).
+    #[command(flatten)]
+    pub training: PlaceTrainingArgs,
+}
+
+/// The optimiser and size flags shared by `train-bev` and `train-place`.
+#[derive(clap::Args)]
+pub struct PlaceTrainingArgs {
+    /// Optimiser steps (the shipped BEV model: 2000, about 45 minutes on 2 cores).
     #[arg(long, default_value_t = 2000)]
     pub steps: usize,
-    /// Anchors per step.
+    /// Anchors per step (each with a positive and a negative).
     #[arg(long, default_value_t = PlaceTrainConfig::default().batch)]
     pub batch: usize,
     /// Adam learning rate.
@@ -92,6 +99,33 @@ pub struct TrainBevArgs {
     /// Key CNN channels.
     #[arg(long, default_value_t = KeyConfig::default().channels)]
     pub key_channels: usize,
+}
+
+impl PlaceTrainingArgs {
+    /// Refuse flags no training can run with.
+    pub fn check(&self) -> Result<()> {
+        if self.steps == 0 || self.batch < 2 {
+            anyhow::bail!("--steps must be positive and --batch at least 2");
+        }
+        Ok(())
+    }
+
+    /// The place key these flags ask for.
+    pub fn key(&self) -> KeyConfig {
+        KeyConfig { dim: self.key_dim, channels: self.key_channels, ..KeyConfig::default() }
+    }
+
+    /// `base` with these flags' steps, batch, learning rate, mining period and seed.
+    pub fn apply(&self, base: PlaceTrainConfig) -> PlaceTrainConfig {
+        PlaceTrainConfig {
+            steps: self.steps,
+            batch: self.batch,
+            lr: self.lr,
+            mine_every: self.mine_every,
+            seed: self.seed,
+            ..base
+        }
+    }
 }
 
 /// The model configuration for BEV density images: the DEM slot of 128 cells of 0.4 m
@@ -148,21 +182,11 @@ fn split(frames: &PlaceFrames, args: &TrainBevArgs, radius: f64) -> (Vec<usize>,
 
 /// Run `findernet train-bev`.
 pub fn run_train_bev(args: &TrainBevArgs) -> Result<()> {
-    if args.steps == 0 || args.batch < 2 {
-        anyhow::bail!("--steps must be positive and --batch at least 2");
-    }
+    args.training.check()?;
     let seq = args.input.open()?;
-    let key = KeyConfig { dim: args.key_dim, channels: args.key_channels, ..KeyConfig::default() };
-    let model_cfg = bev_model_config(args.latent_channels, key);
+    let model_cfg = bev_model_config(args.training.latent_channels, args.training.key());
     let frames = read_frames(&seq, model_cfg.dem.cells)?;
-    let cfg = PlaceTrainConfig {
-        steps: args.steps,
-        batch: args.batch,
-        lr: args.lr,
-        mine_every: args.mine_every,
-        seed: args.seed,
-        ..PlaceTrainConfig::default()
-    };
+    let cfg = args.training.apply(PlaceTrainConfig::default());
     let (train, val) = split(&frames, args, cfg.positive_radius);
     eprintln!(
         "training on {} frames of {}; validation: {} revisit queries against them",

@@ -6,10 +6,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use findernet::eval::sequence::load_dems;
-use findernet::model::key::KeyConfig;
 use findernet::model::place_data::SequenceFrames;
 use findernet::model::train_place::{PlaceTrainConfig, train_place};
 use findernet::model::{ModelConfig, weights};
+
+use crate::bev_cmd::PlaceTrainingArgs;
 
 /// Train the model (encoder, decoder, DYT, distance head and retrieval key) on simulated
 /// sequences, keeping the checkpoint with the best recall@1 on the development world.
@@ -24,21 +25,8 @@ pub struct TrainPlaceArgs {
     /// Output folder (model.bpk, model.json, place_metrics.csv).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Optimiser steps.
-    #[arg(long, default_value_t = 2000)]
-    pub steps: usize,
-    /// Anchors per step (each with a positive and a negative).
-    #[arg(long, default_value_t = PlaceTrainConfig::default().batch)]
-    pub batch: usize,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = PlaceTrainConfig::default().lr)]
-    pub lr: f64,
-    /// Steps between hard-negative minings and validations.
-    #[arg(long, default_value_t = PlaceTrainConfig::default().mine_every)]
-    pub mine_every: usize,
-    /// Seed of everything random.
-    #[arg(long, default_value_t = PlaceTrainConfig::default().seed)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub training: PlaceTrainingArgs,
     /// Positives lie within this planar distance (metres): the loop label's radius.
     #[arg(long, default_value_t = 4.0)]
     pub positive_radius: f64,
@@ -52,33 +40,21 @@ pub struct TrainPlaceArgs {
     /// Every N-th frame of the development world is tried as a validation query.
     #[arg(long, default_value_t = 2)]
     pub val_step: usize,
-    /// Latent channels.
-    #[arg(long, default_value_t = ModelConfig::default().latent_channels)]
-    pub latent_channels: usize,
     /// Decoder channels at the DEM's resolution.
     #[arg(long, default_value_t = 8)]
     pub decoder_channels: usize,
-    /// Key dimension.
-    #[arg(long, default_value_t = KeyConfig::default().dim)]
-    pub key_dim: usize,
-    /// Key CNN channels.
-    #[arg(long, default_value_t = KeyConfig::default().channels)]
-    pub key_channels: usize,
 }
 
 /// Run `findernet train-place`.
 pub fn run(args: &TrainPlaceArgs) -> Result<()> {
-    if args.steps == 0 || args.batch < 2 {
-        bail!("--steps must be positive and --batch at least 2");
-    }
+    args.training.check()?;
     if args.negative_radius <= args.positive_radius {
         bail!("--negative-radius must be larger than --positive-radius");
     }
-    let key = KeyConfig { dim: args.key_dim, channels: args.key_channels, ..KeyConfig::default() };
     let model_cfg = ModelConfig {
-        latent_channels: args.latent_channels,
+        latent_channels: args.training.latent_channels,
         decoder_channels: Some(args.decoder_channels),
-        key: Some(key),
+        key: Some(args.training.key()),
         ..ModelConfig::default()
     };
     let mut loaded = Vec::new();
@@ -92,16 +68,11 @@ pub fn run(args: &TrainPlaceArgs) -> Result<()> {
     let dev = args.seq.len();
     let train: Vec<usize> = frames.ranges[..dev].iter().flat_map(|r| r.clone()).collect();
     let val = frames.revisit_validation(dev, args.val_gap, args.positive_radius, args.val_step);
-    let cfg = PlaceTrainConfig {
-        steps: args.steps,
-        batch: args.batch,
-        lr: args.lr,
-        mine_every: args.mine_every,
-        seed: args.seed,
+    let cfg = args.training.apply(PlaceTrainConfig {
         positive_radius: args.positive_radius,
         negative_radius: args.negative_radius,
         ..PlaceTrainConfig::default()
-    };
+    });
     eprintln!(
         "training on {} frames of {} sequences ({} without a ground plane left out); validation: {} revisit \
          queries of {}",
