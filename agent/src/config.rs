@@ -21,8 +21,14 @@ use crate::journal::unix_ms;
 pub struct AgentConfig {
     /// This agent's number (unique in the swarm).
     pub agent: Option<u32>,
-    /// The sequence folder replayed (KITTI layout: velodyne/, times.txt).
+    /// What is replayed: a sequence folder (KITTI layout: velodyne/, times.txt,
+    /// odometry.txt) or a ROS 2 bag (`.mcap`).
     pub replay: Option<PathBuf>,
+    /// The bag's point-cloud topic (`sensor_msgs/msg/PointCloud2`); its only one when not given.
+    pub topic: Option<String>,
+    /// The bag's odometry topic (`nav_msgs/msg/Odometry` or `geometry_msgs/msg/PoseStamped`);
+    /// its only `Odometry` topic when not given.
+    pub odometry_topic: Option<String>,
     /// Model folder; the shipped model when not given.
     pub model: Option<PathBuf>,
     /// Bits per latent code (1 to 8).
@@ -50,6 +56,8 @@ impl Default for AgentConfig {
         Self {
             agent: None,
             replay: None,
+            topic: None,
+            odometry_topic: None,
             model: None,
             bits: DEFAULT_BITS,
             key: None,
@@ -121,6 +129,9 @@ pub struct LinkConfig {
     pub zenoh_prefix: String,
     /// With zenoh: seconds to keep trying to reach the broker at start.
     pub connect_timeout_s: f64,
+    /// With zenoh: mutual TLS (a `tls/host:port` endpoint), the folder `findernet keygen
+    /// --tls` wrote (`ca.pem`, `agent-<N>.pem`, `agent-<N>-key.pem`).
+    pub tls: Option<PathBuf>,
 }
 
 impl Default for LinkConfig {
@@ -132,6 +143,7 @@ impl Default for LinkConfig {
             connect: z.endpoints[0].clone(),
             zenoh_prefix: z.prefix,
             connect_timeout_s: z.connect_timeout.as_secs_f64(),
+            tls: None,
         }
     }
 }
@@ -168,9 +180,18 @@ pub struct AgentFlags {
     /// This agent's number (unique in the swarm). [config: agent]
     #[arg(long)]
     pub agent: Option<u32>,
-    /// Replay this sequence folder (KITTI layout: velodyne/, times.txt). [config: replay]
+    /// Replay this sequence folder (KITTI layout: velodyne/, times.txt, odometry.txt) or
+    /// ROS 2 bag (`.mcap`). [config: replay]
     #[arg(long)]
     pub replay: Option<PathBuf>,
+    /// The bag's point-cloud topic (sensor_msgs/msg/PointCloud2), e.g. /ouster/points; its
+    /// only one by default. [config: topic]
+    #[arg(long)]
+    pub topic: Option<String>,
+    /// The bag's odometry topic (nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped);
+    /// its only Odometry topic by default. [config: odometry_topic]
+    #[arg(long)]
+    pub odometry_topic: Option<String>,
     /// Replay the sequence again and again. [config: schedule.looped]
     #[arg(long = "loop")]
     pub looped: bool,
@@ -207,6 +228,10 @@ pub struct AgentFlags {
     /// link.zenoh_prefix]
     #[arg(long)]
     pub zenoh_prefix: Option<String>,
+    /// With `--link zenoh`: mutual TLS (connect to a `tls/host:port` endpoint) with this
+    /// agent's certificate from the folder of `findernet keygen --tls`. [config: link.tls]
+    #[arg(long, value_name = "DIR")]
+    pub tls: Option<PathBuf>,
     /// Shared-memory prefix of the run (the broker's). [config: link.prefix]
     #[arg(long)]
     pub prefix: Option<String>,
@@ -266,6 +291,8 @@ impl AgentConfig {
         ] {
             over_opt(dst, flag);
         }
+        over_opt(&mut c.topic, &flags.topic);
+        over_opt(&mut c.odometry_topic, &flags.odometry_topic);
         over_opt(&mut c.agent, &flags.agent);
         over(&mut c.bits, &flags.bits);
         let s = &mut c.schedule;
@@ -280,6 +307,7 @@ impl AgentConfig {
         over(&mut l.kind, &flags.link);
         over(&mut l.connect, &flags.connect);
         over(&mut l.zenoh_prefix, &flags.zenoh_prefix);
+        over_opt(&mut l.tls, &flags.tls);
         over(&mut l.prefix, &flags.prefix);
         let d = &mut c.delivery;
         over(&mut d.ack_timeout_s, &flags.ack_timeout);
@@ -294,10 +322,13 @@ impl AgentConfig {
         let keys = [
             ("agent", self.agent.is_none()),
             ("replay", self.replay.is_none()),
+            ("topic", self.topic.is_none()),
+            ("odometry_topic", self.odometry_topic.is_none()),
             ("model", self.model.is_none()),
             ("key", self.key.is_none()),
             ("journal", self.journal.is_none()),
             ("stats", self.stats.is_none()),
+            ("link.tls", self.link.tls.is_none()),
             ("schedule.keyframes", s.keyframes.is_none()),
             ("schedule.duration_s", s.duration_s.is_none()),
             ("schedule.until_unix_ms", s.until_unix_ms.is_none()),
@@ -311,7 +342,7 @@ impl AgentConfig {
         let bad = |m: String| Err(AgentConfigError::Invalid(m));
         let Some(agent) = self.agent else { return bad("no agent number: give --agent N or `agent = N`".into()) };
         let Some(replay) = self.replay.as_deref() else {
-            return bad("nothing to replay: give --replay DIR or `replay = \"DIR\"`".into());
+            return bad("nothing to replay: give --replay DIR|BAG or `replay = \"DIR\"`".into());
         };
         if !(1..=8).contains(&self.bits) {
             return bad(format!("bits must be 1 to 8, not {}", self.bits));

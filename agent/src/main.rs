@@ -9,10 +9,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::Parser;
+use findernet::bag::BagTopics;
 use findernet::cloud::CloudError;
 use findernet::codec::seal::AgentKey;
 use findernet::codec::{EncodedKeyframe, Odometry};
-use findernet::dataset::Sequence;
+use findernet::dataset::{Recording, ScanError};
 use findernet::graph::OdometryNoise;
 use findernet::model::FinderNet;
 use findernet::pipeline::keyframe_of;
@@ -21,7 +22,7 @@ use findernet_agent::core::{Agent, AgentSettings, KeyframeSource, SystemClock};
 use findernet_agent::journal::{Journal, JournalState};
 use findernet_link::AgentLink;
 use findernet_link::ipc::{IpcAgent, IpcSettings};
-use findernet_link::zenoh::{ZenohAgent, ZenohSettings};
+use findernet_link::zenoh::{TlsFiles, ZenohAgent, ZenohSettings};
 use nalgebra::Isometry3;
 
 /// Publish one robot's keyframes to the broker, over shared memory on the broker's machine
@@ -66,7 +67,7 @@ struct Scans {
     id: u32,
     model: FinderNet,
     device: Device,
-    seq: Sequence,
+    seq: Recording,
     schedule: Schedule,
     bits: u8,
     odometry_noise: OdometryNoise,
@@ -76,7 +77,10 @@ struct Scans {
 
 /// Short name of why a scan gave no keyframe.
 fn skip_reason(e: &anyhow::Error) -> &'static str {
-    if let Some(c) = e.downcast_ref::<CloudError>() {
+    if let Some(ScanError::Bag(_)) = e.downcast_ref::<ScanError>() {
+        return "malformed";
+    }
+    if let Some(ScanError::Cloud(c)) = e.downcast_ref::<ScanError>() {
         return match c {
             CloudError::Io { .. } => "unreadable",
             CloudError::TooLarge { .. } => "too_large",
@@ -110,15 +114,15 @@ impl KeyframeSource for Scans {
     fn make(&mut self, seq: u64) -> Result<(EncodedKeyframe, u64), &'static str> {
         let frame = self.schedule.frame(seq).ok_or("unscheduled")?;
         let made = self.seq.read_scan(frame).map_err(anyhow::Error::from).and_then(|l| {
-            let raw = std::fs::metadata(&self.seq.scans[frame]).map(|m| m.len()).unwrap_or(0);
+            let raw = self.seq.raw_bytes(frame);
             keyframe_of(&self.model, &l.cloud, self.bits, &self.device).map(|kf| (kf.0, raw)).map_err(Into::into)
         });
         match made {
             Ok((mut kf, raw_bytes)) => {
                 kf.agent = self.id;
                 kf.seq = seq;
-                kf.stamp_ns = self.seq.times.as_ref().map_or(0, |t| (t[frame] * 1e9) as u64);
-                let pose = self.seq.odometry.as_ref().map(|o| o[frame]);
+                kf.stamp_ns = self.seq.times().map_or(0, |t| (t[frame] * 1e9) as u64);
+                let pose = self.seq.odometry().map(|o| o[frame]);
                 kf.odometry = pose.map(|p| self.odometry_at(&p));
                 Ok((kf.encoded(), raw_bytes))
             }
@@ -149,6 +153,7 @@ fn connect(cfg: &AgentConfig, agent: u32, key: Option<&AgentKey>) -> Result<Box<
                     endpoints: vec![l.connect.clone()],
                     prefix: l.zenoh_prefix.clone(),
                     connect_timeout: Duration::from_secs_f64(l.connect_timeout_s),
+                    tls: l.tls.as_deref().map(|d| TlsFiles::in_dir(d, &format!("agent-{agent}"))),
                     ..ZenohSettings::default()
                 },
             )?)
@@ -159,7 +164,8 @@ fn connect(cfg: &AgentConfig, agent: u32, key: Option<&AgentKey>) -> Result<Box<
 /// The keyframe source the settings describe.
 fn scans(cfg: &AgentConfig, agent: u32, replay: &Path, device: Device) -> Result<Scans> {
     let model = findernet::model::weights::load_or_embedded(cfg.model.as_deref(), &device)?;
-    let seq = Sequence::open(replay).with_context(|| replay.display().to_string())?;
+    let topics = BagTopics { points: cfg.topic.clone(), odometry: cfg.odometry_topic.clone() };
+    let seq = Recording::open(replay, &topics).with_context(|| replay.display().to_string())?;
     let s = &cfg.schedule;
     let frames: Vec<usize> = (0..seq.len()).step_by(s.keyframe_every.max(1)).collect();
     let offset = (s.phase * frames.len() as f64) as u64;

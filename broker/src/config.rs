@@ -91,11 +91,15 @@ pub struct ZenohConfig {
     pub listen: Vec<String>,
     /// First part of the key expressions of this run (agents use the same).
     pub prefix: String,
+    /// Mutual TLS on the zenoh endpoints (`tls/host:port`): the folder `findernet keygen
+    /// --tls` wrote (`ca.pem`, `broker.pem`, `broker-key.pem`); agents must hold a
+    /// certificate of the same CA.
+    pub tls: Option<PathBuf>,
 }
 
 impl Default for ZenohConfig {
     fn default() -> Self {
-        Self { listen: Vec::new(), prefix: ZenohSettings::default().prefix }
+        Self { listen: Vec::new(), prefix: ZenohSettings::default().prefix, tls: None }
     }
 }
 
@@ -123,6 +127,10 @@ pub struct BrokerFlags {
     /// zenoh.prefix, default findernet]
     #[arg(long)]
     pub zenoh_prefix: Option<String>,
+    /// Mutual TLS on the zenoh endpoints (give them as `tls/host:port`): the folder of
+    /// `findernet keygen --tls`. [config: zenoh.tls]
+    #[arg(long, value_name = "DIR")]
+    pub tls: Option<PathBuf>,
     /// Keyring file (`findernet keygen`). [config: keys]
     #[arg(long)]
     pub keys: Option<PathBuf>,
@@ -171,6 +179,7 @@ impl BrokerConfig {
             (&mut c.stats, &flags.stats),
             (&mut c.loops, &flags.loops),
             (&mut c.map.out, &flags.map_out),
+            (&mut c.zenoh.tls, &flags.tls),
         ] {
             over_opt(setting, flag);
         }
@@ -193,6 +202,7 @@ impl BrokerConfig {
             ("stats", self.stats.is_none()),
             ("loops", self.loops.is_none()),
             ("map.out", self.map.out.is_none()),
+            ("zenoh.tls", self.zenoh.tls.is_none()),
         ];
         keys.into_iter().filter(|k| k.1).map(|k| k.0).collect()
     }

@@ -13,7 +13,7 @@ use findernet_broker::service::{Broker, verified_sender};
 use findernet_link::BrokerLink;
 use findernet_link::dual::DualBroker;
 use findernet_link::ipc::IpcBroker;
-use findernet_link::zenoh::{ZenohBroker, ZenohSettings};
+use findernet_link::zenoh::{TlsFiles, ZenohBroker, ZenohSettings};
 
 /// Receive keyframes from all agents over shared memory (and over zenoh from other
 /// machines), store them durably, find loops within and between agents, and send each
@@ -53,6 +53,7 @@ fn main() -> Result<()> {
             let zs = ZenohSettings {
                 endpoints: cfg.zenoh.listen.clone(),
                 prefix: cfg.zenoh.prefix.clone(),
+                tls: cfg.zenoh.tls.as_deref().map(|d| TlsFiles::in_dir(d, "broker")),
                 ..ZenohSettings::default()
             };
             let zenoh = ZenohBroker::listen(&zs)?;

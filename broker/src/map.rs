@@ -35,11 +35,15 @@ pub struct MapConfig {
     pub nice: i32,
     /// The graph's loop noise, consistency check and solver.
     pub graph: GraphConfig,
+    /// With `out`: also write every n-th stored keyframe's DEM, decoded from its latent, as
+    /// an image for Foxglove (`dems.mcap`; 0: none). Decoding costs about 2 ms a keyframe
+    /// at stop.
+    pub dem_images_every: usize,
 }
 
 impl Default for MapConfig {
     fn default() -> Self {
-        Self { enabled: true, out: None, interval_s: 1.0, nice: 10, graph: GraphConfig::default() }
+        Self { enabled: true, out: None, interval_s: 1.0, nice: 10, graph: GraphConfig::default(), dem_images_every: 0 }
     }
 }
 
@@ -274,6 +278,9 @@ fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
             Ok(()) => tracing::info!(dir = %dir.display(), "trajectories and pose graph written"),
             Err(e) => tracing::error!(error = %e, "the map files were not written"),
         }
+        if let Err(e) = write_map_mcap(&dir.join(MAP_MCAP), &g) {
+            tracing::error!(error = %e, "the map's MCAP file was not written");
+        }
     }
 }
 
@@ -303,6 +310,99 @@ pub fn write_map(dir: &Path, g: &PoseGraph) -> Result<(), GraphFileError> {
     std::fs::write(dir.join("graph.g2o"), g2o_text(g)).map_err(io)?;
     let json = serde_json::to_string_pretty(&serde_json::Value::Object(frames)).expect("frames serialise");
     std::fs::write(dir.join("frames.json"), json).map_err(io)
+}
+
+/// The map for Foxglove, beside the other map files.
+pub const MAP_MCAP: &str = "map.mcap";
+/// The keyframes' DEMs for Foxglove, beside the map.
+pub const DEMS_MCAP: &str = "dems.mcap";
+
+/// Write every `every`-th stored keyframe (in each agent's order) as its DEM decoded from
+/// the latent, a grey image (`/map/agent_<a>/dem`, `foxglove.RawImage`, heights 0 to the
+/// model's maximum as 0-255, forward up) at the keyframe's stamp; returns the images written.
+/// Keyframes that no longer decode are skipped (the database check counted them at start).
+pub fn write_dem_images(
+    path: &Path,
+    stored: &[(u32, u64, Vec<u8>)],
+    model: &findernet::model::FinderNet,
+    every: usize,
+) -> Result<usize, findernet::bag::BagError> {
+    use findernet::bag::foxglove::FoxgloveWriter;
+    let io = |source| findernet::bag::BagError::Io { path: path.display().to_string(), source };
+    let mut w = FoxgloveWriter::new(std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?))?;
+    let max = model.config.dem.max_height.max(1e-3);
+    let mut written = 0;
+    for (k, (agent, _, bytes)) in stored.iter().enumerate() {
+        let Ok(kf) = Keyframe::decode(bytes) else { continue };
+        if k % every.max(1) != 0 || kf.latent.shape[0] as usize != model.config.latent_channels {
+            continue;
+        }
+        let latent = kf.latent.dequantise();
+        let dem = findernet::register::decode_dems(model, &[&latent]).remove(0);
+        // Row 0 of the grid is the sensor's +x edge: forward is up in the image.
+        let pixels: Vec<u8> = dem.data.iter().map(|h| (h / max * 255.0).clamp(0.0, 255.0) as u8).collect();
+        w.mono8(
+            &format!("/map/agent_{agent}/dem"),
+            kf.stamp_ns,
+            &format!("agent_{agent}_lidar"),
+            dem.n as u32,
+            &pixels,
+        )?;
+        written += 1;
+    }
+    w.finish()?;
+    Ok(written)
+}
+
+/// Write the map as an MCAP file Foxglove opens (`findernet::bag::foxglove`): per agent its
+/// pose at each keyframe over time (`/map/agent_<a>/pose`), its optimised trajectory
+/// (`/map/agent_<a>/optimised`) in its group's frame (`group_<reference agent>`) and its
+/// odometry (`/map/agent_<a>/odometry`, frame `agent_<a>_odometry`); the loops the last
+/// optimisation used (`/map/loops`, green) and those it rejected (`/map/rejected_loops`,
+/// red) as lines between the optimised keyframes, for loops within one group.
+pub fn write_map_mcap(path: &Path, g: &PoseGraph) -> Result<(), findernet::bag::BagError> {
+    use findernet::bag::foxglove::FoxgloveWriter;
+    let io = |source| findernet::bag::BagError::Io { path: path.display().to_string(), source };
+    let file = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+    let mut w = FoxgloveWriter::new(file)?;
+    let ns = |stamp: f64| (stamp.max(0.0) * 1e9).round() as u64;
+    let group = |agent: u32| g.frame(agent).map_or(agent, |f| f.reference);
+    let nodes: BTreeMap<NodeId, &Node> = g.nodes().collect();
+    let mut last = 0;
+    for agent in g.agents() {
+        let frame = format!("group_{}", group(agent));
+        let traj = g.trajectory(agent);
+        let mut odometry = Vec::with_capacity(traj.len());
+        for (id, pose) in &traj {
+            let node = nodes[id];
+            w.pose(&format!("/map/agent_{agent}/pose"), ns(node.stamp), &frame, pose)?;
+            odometry.push(node.odometry);
+            last = last.max(ns(node.stamp));
+        }
+        let poses: Vec<Isometry3<f64>> = traj.iter().map(|(_, p)| *p).collect();
+        w.path(&format!("/map/agent_{agent}/optimised"), last, &frame, &poses)?;
+        w.path(&format!("/map/agent_{agent}/odometry"), last, &format!("agent_{agent}_odometry"), &odometry)?;
+    }
+    for (accepted, topic, rgba) in
+        [(true, "/map/loops", [0.1, 0.9, 0.2, 1.0]), (false, "/map/rejected_loops", [0.9, 0.1, 0.1, 1.0])]
+    {
+        let mut by_group: BTreeMap<u32, Vec<_>> = BTreeMap::new();
+        for (l, _) in g.loops().filter(|(_, used)| *used == accepted) {
+            if group(l.query.agent) != group(l.matched.agent) {
+                continue;
+            }
+            if let (Some(a), Some(b)) = (g.pose(l.query), g.pose(l.matched)) {
+                by_group
+                    .entry(group(l.query.agent))
+                    .or_default()
+                    .push((a.translation.vector.into(), b.translation.vector.into()));
+            }
+        }
+        for (reference, segments) in by_group {
+            w.segments(topic, last, &format!("group_{reference}"), &segments, rgba)?;
+        }
+    }
+    w.finish().map(drop)
 }
 
 #[cfg(test)]

@@ -175,6 +175,11 @@ impl Places {
         &self.cfg
     }
 
+    /// The model the index searches with.
+    pub fn model(&self) -> &FinderNet {
+        &self.model
+    }
+
     /// Whether a keyframe's latent has the model's shape.
     pub fn fits(&self, kf: &Keyframe) -> bool {
         let c = &self.model.config;

@@ -153,6 +153,8 @@ pub struct Broker<L: BrokerLink> {
     loop_log: Option<std::fs::File>,
     keyring: Option<Keyring>,
     map: Option<SwarmMap>,
+    /// Where to write the keyframes' DEM images at stop, and every how many.
+    dem_images: Option<(std::path::PathBuf, usize)>,
 }
 
 /// A keyframe that passed validation, waiting for its batch's commit.
@@ -173,9 +175,9 @@ impl<L: BrokerLink> Broker<L> {
         db: PlaceDb,
         mut places: Places,
         loop_log: Option<std::fs::File>,
-        map: &MapConfig,
+        cfg: &MapConfig,
     ) -> Result<Self, BrokerError> {
-        let map = map.enabled.then(|| SwarmMap::start(map.clone()));
+        let map = cfg.enabled.then(|| SwarmMap::start(cfg.clone()));
         let stored = db.keyframes()?;
         let merged = db.merged()?;
         let mut check = DbCheck { keyframes: stored.len() as u64, ..DbCheck::default() };
@@ -217,7 +219,20 @@ impl<L: BrokerLink> Broker<L> {
             "database checked; place index rebuilt"
         );
         let next_loop = db.next_loop_id()?;
-        Ok(Self { link, db, places, stats, handle_ms: VecDeque::new(), next_loop, loop_log, keyring: None, map })
+        let dem_images =
+            cfg.out.clone().filter(|_| cfg.enabled && cfg.dem_images_every > 0).map(|d| (d, cfg.dem_images_every));
+        Ok(Self {
+            link,
+            db,
+            places,
+            stats,
+            handle_ms: VecDeque::new(),
+            next_loop,
+            loop_log,
+            keyring: None,
+            map,
+            dem_images,
+        })
     }
 
     /// Accept only messages signed by an agent of `keyring`, and sign every reply with
@@ -267,6 +282,19 @@ impl<L: BrokerLink> Broker<L> {
         }
         if let Some(map) = &mut self.map {
             map.finish();
+        }
+        if let Some((dir, every)) = &self.dem_images {
+            let path = dir.join(crate::map::DEMS_MCAP);
+            let written = match self.db.keyframes() {
+                Ok(stored) => {
+                    crate::map::write_dem_images(&path, &stored, self.places.model(), *every).map_err(|e| e.to_string())
+                }
+                Err(e) => Err(e.to_string()),
+            };
+            match written {
+                Ok(n) => tracing::info!(images = n, path = %path.display(), "keyframe DEMs written"),
+                Err(e) => tracing::error!(error = %e, "the keyframe DEMs were not written"),
+            }
         }
         on_tick(&self.stats());
         Ok(())

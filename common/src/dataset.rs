@@ -138,3 +138,92 @@ fn read_times(path: &Path) -> Result<Vec<f64>, CloudError> {
         })
         .collect()
 }
+
+/// Why a scan of a [`Recording`] could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ScanError {
+    /// A scan file of a folder.
+    #[error(transparent)]
+    Cloud(#[from] CloudError),
+    /// A message of a bag.
+    #[error(transparent)]
+    Bag(#[from] crate::bag::BagError),
+}
+
+/// Why a recording could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// A sequence folder.
+    #[error(transparent)]
+    Folder(#[from] DatasetError),
+    /// A bag.
+    #[error(transparent)]
+    Bag(#[from] crate::bag::BagError),
+}
+
+/// What a robot replays: a KITTI-layout folder or a ROS 2 bag, scan by scan, with the time
+/// and odometry of each scan where the recording has them.
+#[derive(Debug)]
+pub enum Recording {
+    /// A sequence folder.
+    Folder(Sequence),
+    /// One point-cloud topic of a bag.
+    Bag(Box<crate::bag::BagSequence>),
+}
+
+impl Recording {
+    /// A `.mcap` file is read as a bag (its topics chosen by `topics`), anything else as a
+    /// sequence folder.
+    pub fn open(path: &Path, topics: &crate::bag::BagTopics) -> Result<Self, RecordingError> {
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap")) {
+            Ok(Recording::Bag(Box::new(crate::bag::BagSequence::open(path, topics)?)))
+        } else {
+            Ok(Recording::Folder(Sequence::open(path)?))
+        }
+    }
+
+    /// Number of scans.
+    pub fn len(&self) -> usize {
+        match self {
+            Recording::Folder(s) => s.len(),
+            Recording::Bag(b) => b.len(),
+        }
+    }
+
+    /// True without scans (never, for an opened recording).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Read scan `i`.
+    pub fn read_scan(&self, i: usize) -> Result<LoadedCloud, ScanError> {
+        Ok(match self {
+            Recording::Folder(s) => s.read_scan(i)?,
+            Recording::Bag(b) => b.read_scan(i)?,
+        })
+    }
+
+    /// The size of scan `i` as recorded (its file, or its message), in bytes.
+    pub fn raw_bytes(&self, i: usize) -> u64 {
+        match self {
+            Recording::Folder(s) => std::fs::metadata(&s.scans[i]).map(|m| m.len()).unwrap_or(0),
+            Recording::Bag(b) => b.sizes[i] as u64,
+        }
+    }
+
+    /// Scan times in seconds, when recorded.
+    pub fn times(&self) -> Option<&[f64]> {
+        match self {
+            Recording::Folder(s) => s.times.as_deref(),
+            Recording::Bag(b) => Some(&b.times),
+        }
+    }
+
+    /// The robot's odometry at each scan, when recorded.
+    pub fn odometry(&self) -> Option<&[Isometry3<f64>]> {
+        match self {
+            Recording::Folder(s) => s.odometry.as_deref(),
+            Recording::Bag(b) => b.odometry.as_deref(),
+        }
+    }
+}

@@ -3,6 +3,7 @@
 //! The science lives in this crate as plain modules that do no IPC (the transports are in
 //! the `findernet-link` crate, which this one does not depend on):
 //! - [`cloud`]: point-cloud type, readers (KITTI, NCLT, PCD, PLY), KITTI poses and calibration;
+//! - [`bag`]: ROS 2 bags (MCAP, `sensor_msgs/msg/PointCloud2` in CDR) read as scan sequences and written;
 //! - [`canon`]: ground-plane canonicalisation (RANSAC, closed-form roll/pitch, Gauss-Newton);
 //! - [`dem`]: the digital elevation map of a canonical scan, with PNG and raw exports;
 //! - [`graph`]: the swarm's pose graph (odometry and loops, consistency check, optimisation);
@@ -10,6 +11,7 @@
 //!
 //! See `docs/ARCHITECTURE.md` for the code map and the invariants.
 
+pub mod bag;
 pub mod baseline;
 pub mod bev;
 pub mod canon;

@@ -1,5 +1,6 @@
 //! Fuzzing of every decoder of untrusted bytes: the keyframe message, the broker's messages
-//! (loop reply, acknowledgement) and every point-cloud and text reader.
+//! (loop reply, acknowledgement), every point-cloud and text reader, the CDR messages of a
+//! ROS 2 bag and the MCAP bag reader.
 //!
 //! Structure-aware: each case takes a valid input (a seed) and damages it with a few random
 //! edits (bit flips, byte writes, cuts, insertions, deletions, duplications); for framed
@@ -207,5 +208,47 @@ fn fuzz_pose_and_calibration_readers() {
         let text = String::from_utf8_lossy(b);
         let _ = parse_kitti_poses(&text, Path::new("fuzz.txt"));
         let _ = parse_kitti_calib_tr(&text, Path::new("fuzz.txt"), Some(1));
+    });
+}
+
+#[test]
+fn fuzz_cdr_message_decoders() {
+    use findernet::bag::ros::{Header, ODOMETRY, POSE_STAMPED};
+    use findernet::bag::{PointCloud2, StampedPose};
+    let header = Header { stamp_ns: 1_700_000_000_000_000_123, frame_id: "lidar".into() };
+    let pose = StampedPose { header: header.clone(), pose: nalgebra::Isometry3::identity() };
+    let seeds = vec![
+        PointCloud2::encode(&header, &cloud().points),
+        pose.encode_pose_stamped(),
+        pose.encode_odometry("base", [0.1; 6]),
+    ];
+    fuzz("cdr", seeds, false, |b| {
+        let _ = PointCloud2::decode(b);
+        let _ = StampedPose::decode(ODOMETRY, b);
+        let _ = StampedPose::decode(POSE_STAMPED, b);
+    });
+}
+
+#[test]
+fn fuzz_mcap_bag_reader() {
+    use findernet::bag::{BagReader, FlightTopics, FlightWriter};
+    let bag = |chunked: bool| {
+        let mut w = FlightWriter::new(std::io::Cursor::new(Vec::new()), FlightTopics::default()).expect("writer");
+        for k in 0..3u64 {
+            w.cloud(k * 100_000_000, &cloud().points).expect("cloud");
+            w.truth(k * 100_000_000, &nalgebra::Isometry3::identity()).expect("truth");
+        }
+        let bytes = w.finish().expect("finish").into_inner();
+        if chunked { bytes } else { bytes[..bytes.len() / 2].to_vec() }
+    };
+    fuzz("mcap", vec![bag(true), bag(false)], false, |b| {
+        let reader = BagReader::new(std::io::Cursor::new(b), "fuzz.mcap");
+        for m in reader.take(64) {
+            if let Ok(m) = m
+                && m.channel.topic == "/lidar/points"
+            {
+                let _ = findernet::bag::PointCloud2::decode(&m.data);
+            }
+        }
     });
 }

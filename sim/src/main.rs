@@ -14,7 +14,7 @@ use findernet_sim::sequence::{
 };
 use findernet_sim::soak::{self, Chaos, SoakConfig};
 use findernet_sim::swarm::{SwarmConfig, SwarmLink, generate_datasets, report, run_processes};
-use findernet_sim::writer::write_kitti_layout;
+use findernet_sim::writer::{ScanLayout, write_sequence};
 
 /// Synthetic worlds and 6-DOF LiDAR sequences for findernet.
 #[derive(Parser)]
@@ -141,6 +141,11 @@ struct GenerateArgs {
     /// kitti: world seed.
     #[arg(long, default_value_t = 0x5EED_00C0)]
     seed: u64,
+    /// How the scans are stored: KITTI's velodyne/ folder, or one ROS 2 bag (DIR/flight.mcap,
+    /// PointCloud2 with ground-truth poses and odometry); poses.txt, odometry.txt, times.txt
+    /// and meta.json are written beside either.
+    #[arg(long, value_enum, default_value = "kitti")]
+    format: ScanLayout,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -148,8 +153,22 @@ struct GenerateArgs {
 
 /// Run `findernet-sim generate`.
 fn generate_cmd(args: GenerateArgs) -> Result<()> {
-    let GenerateArgs { preset, seq, without, out, frames, agent, sensor, poses, calib, kitti_seq, stride, seed, json } =
-        args;
+    let GenerateArgs {
+        preset,
+        seq,
+        without,
+        out,
+        frames,
+        agent,
+        sensor,
+        poses,
+        calib,
+        kitti_seq,
+        stride,
+        seed,
+        format,
+        json,
+    } = args;
     let realism = realism_without(&without)?;
     let (mut spec, recorded) = match preset {
         Preset::Luf => {
@@ -172,7 +191,7 @@ fn generate_cmd(args: GenerateArgs) -> Result<()> {
         spec = with_sensor(spec, &name)
             .with_context(|| format!("--sensor {name}: presets are {:?}", findernet_sim::lidar::PRESETS))?;
     }
-    generate(&spec, agent, &out, frames, recorded, json)
+    generate(&spec, agent, (&out, format), frames, recorded, json)
 }
 
 /// Every realism factor on except those named (`all` turns every one off).
@@ -281,6 +300,10 @@ struct SwarmArgs {
     /// zenoh runs on loopback.
     #[arg(long)]
     hosts: Option<PathBuf>,
+    /// With `--link zenoh`: mutual TLS on the link (fresh certificates per run, in
+    /// OUT/keys/tls), the messages still signed.
+    #[arg(long)]
+    tls: bool,
     /// A found loop is correct, and a keyframe a loop opportunity, when the keyframes are at
     /// most this far apart (m; LCDNet's 4 m by default).
     #[arg(long, default_value_t = findernet::eval::loops::LoopProtocol::default().positive_radius)]
@@ -397,6 +420,7 @@ fn cmd_swarm(a: SwarmArgs) -> Result<()> {
         None => std::env::current_exe()?.parent().context("program folder")?.to_path_buf(),
     };
     let link = match (a.link.as_str(), a.hosts) {
+        ("ipc", None) if a.tls => anyhow::bail!("--tls needs --link zenoh (shared memory has no TLS)"),
         ("ipc", None) => SwarmLink::Ipc,
         ("ipc", Some(_)) => anyhow::bail!("--hosts needs --link zenoh (shared memory does not cross hosts)"),
         (_, hosts) => SwarmLink::Zenoh(hosts.as_deref().map(Hosts::load).transpose()?),
@@ -414,6 +438,7 @@ fn cmd_swarm(a: SwarmArgs) -> Result<()> {
         bin_dir,
         broker_args: a.broker_args,
         link,
+        tls: a.tls,
     };
     run_swarm(&cfg, a.radius, a.json)
 }
@@ -479,7 +504,7 @@ fn main() -> Result<()> {
 fn generate(
     spec: &SequenceSpec,
     agent: usize,
-    out: &std::path::Path,
+    (out, layout): (&std::path::Path, ScanLayout),
     frames: Option<usize>,
     recorded: Option<PoseFile>,
     json: bool,
@@ -504,7 +529,7 @@ fn generate(
         format!("{} seq {} agent {agent}", spec.preset, spec.seq),
         "scans",
     );
-    let stats = write_kitti_layout(out, spec, &world, agent, &poses, &|k| bar.set_position(k as u64))?;
+    let stats = write_sequence(out, layout, spec, &world, agent, &poses, &|k| bar.set_position(k as u64))?;
     bar.finish();
     let summary = serde_json::json!({
         "out": out.display().to_string(),

@@ -1,4 +1,5 @@
-//! Write a simulated sequence in KITTI odometry layout: `velodyne/NNNNNN.bin`, `poses.txt`
+//! Write a simulated sequence in KITTI odometry layout (or its scans as one ROS 2 bag,
+//! [`ScanLayout::Mcap`]): `velodyne/NNNNNN.bin`, `poses.txt`
 //! (the ground truth: LiDAR pose in the world frame, 12 columns), `odometry.txt` (the same
 //! trajectory as a drifting odometry would estimate it, same format), `times.txt` and
 //! `meta.json` (seed, sensor, world and motion parameters, revisit statistics, drift). The output is a pure function of the
@@ -9,7 +10,8 @@ use std::path::Path;
 use nalgebra::Isometry3;
 use serde::Serialize;
 
-use findernet::cloud::{CloudError, write_kitti_bin, write_kitti_poses};
+use findernet::bag::{BagError, FlightTopics, FlightWriter};
+use findernet::cloud::{CloudError, PointCloud, write_kitti_bin, write_kitti_poses};
 
 use rand::SeedableRng;
 
@@ -34,6 +36,9 @@ pub enum WriteError {
     /// Writing a scan or the poses failed.
     #[error(transparent)]
     Cloud(#[from] CloudError),
+    /// Writing the bag failed.
+    #[error(transparent)]
+    Bag(#[from] BagError),
 }
 
 /// The metadata written beside a sequence.
@@ -64,25 +69,99 @@ pub fn noise_seed(seed: u64, agent: usize, frame: usize) -> u64 {
     seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((agent as u64) << 48) ^ frame as u64
 }
 
-/// Write `odometry.txt` in `out`: the drifting odometry of agent `agent` flying `truth`,
-/// its drift drawn from `spec.odometry` (seeded by the world and the agent).
+/// The drifting odometry of agent `agent` flying `truth` and its drift, drawn from
+/// `spec.odometry` (seeded by the world and the agent).
+fn odometry_of(spec: &SequenceSpec, agent: usize, truth: &[Isometry3<f64>]) -> (Drift, Vec<Isometry3<f64>>) {
+    let mut odo_rng =
+        rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed(spec.world.seed ^ 0x0D0, agent, usize::MAX >> 1));
+    let drift = draw_drift(&spec.odometry, &mut odo_rng);
+    let poses = drifting(truth, &drift, &spec.odometry, &mut odo_rng);
+    (drift, poses)
+}
+
+/// Write `odometry.txt` in `out`: the drifting odometry of agent `agent` flying `truth`.
 pub fn write_odometry(
     out: &Path,
     spec: &SequenceSpec,
     agent: usize,
     truth: &[Isometry3<f64>],
 ) -> Result<Drift, WriteError> {
-    let mut odo_rng =
-        rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed(spec.world.seed ^ 0x0D0, agent, usize::MAX >> 1));
-    let drift = draw_drift(&spec.odometry, &mut odo_rng);
-    write_kitti_poses(&out.join("odometry.txt"), &drifting(truth, &drift, &spec.odometry, &mut odo_rng), None)?;
+    let (drift, poses) = odometry_of(spec, agent, truth);
+    write_kitti_poses(&out.join("odometry.txt"), &poses, None)?;
     Ok(drift)
 }
 
-/// Scan and write every pose into `out`, returning the revisit statistics. `progress` is
-/// called after each scan.
-pub fn write_kitti_layout(
+/// How the scans of a sequence are stored.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum ScanLayout {
+    /// `velodyne/NNNNNN.bin`, KITTI's layout.
+    #[default]
+    Kitti,
+    /// One ROS 2 bag, `flight.mcap`: `sensor_msgs/msg/PointCloud2` on `/lidar/points`, the
+    /// ground truth (`geometry_msgs/msg/PoseStamped`, `/ground_truth/pose`) and the drifting
+    /// odometry (`nav_msgs/msg/Odometry`, `/odometry`, covariance unknown: zeros).
+    Mcap,
+}
+
+/// The file name of a sequence's bag.
+pub const BAG_NAME: &str = "flight.mcap";
+
+/// Where the scans go as they are made.
+enum ScanSink {
+    Folder(std::path::PathBuf),
+    Bag(Box<FlightWriter<std::io::BufWriter<std::fs::File>>>, Vec<Isometry3<f64>>),
+}
+
+impl ScanSink {
+    fn open(out: &Path, layout: ScanLayout, odometry: Vec<Isometry3<f64>>) -> Result<Self, WriteError> {
+        let io = |p: &Path| {
+            let path = p.display().to_string();
+            move |source| WriteError::Io { path, source }
+        };
+        std::fs::create_dir_all(out).map_err(io(out))?;
+        Ok(match layout {
+            ScanLayout::Kitti => {
+                let velo = out.join("velodyne");
+                std::fs::create_dir_all(&velo).map_err(io(&velo))?;
+                ScanSink::Folder(velo)
+            }
+            ScanLayout::Mcap => {
+                let path = out.join(BAG_NAME);
+                let file = std::fs::File::create(&path).map_err(io(&path))?;
+                let w = FlightWriter::new(std::io::BufWriter::new(file), FlightTopics::default())?;
+                ScanSink::Bag(Box::new(w), odometry)
+            }
+        })
+    }
+
+    fn scan(&mut self, k: usize, tp: &TimedPose, cloud: &PointCloud) -> Result<(), WriteError> {
+        match self {
+            ScanSink::Folder(velo) => Ok(write_kitti_bin(&velo.join(format!("{k:06}.bin")), cloud)?),
+            ScanSink::Bag(w, odometry) => {
+                let t = (tp.time.max(0.0) * 1e9).round() as u64;
+                w.cloud(t, &cloud.points)?;
+                w.truth(t, &tp.pose)?;
+                Ok(w.odometry(t, &odometry[k], [0.0; 6])?)
+            }
+        }
+    }
+
+    /// Close the bag; a folder drops the scans of a longer past run.
+    fn finish(self, frames: usize) -> Result<(), WriteError> {
+        match self {
+            ScanSink::Folder(velo) => remove_scans_from(&velo, frames)
+                .map_err(|source| WriteError::Io { path: velo.display().to_string(), source }),
+            ScanSink::Bag(w, _) => w.finish().map(drop).map_err(WriteError::from),
+        }
+    }
+}
+
+/// Scan and write every pose into `out` (the scans as `layout` says; `poses.txt`,
+/// `odometry.txt`, `times.txt` and `meta.json` beside them either way), returning the
+/// revisit statistics. `progress` is called after each scan.
+pub fn write_sequence(
     out: &Path,
+    layout: ScanLayout,
     spec: &SequenceSpec,
     world: &World,
     agent: usize,
@@ -93,8 +172,9 @@ pub fn write_kitti_layout(
         let path = p.display().to_string();
         move |source| WriteError::Io { path, source }
     };
-    let velo = out.join("velodyne");
-    std::fs::create_dir_all(&velo).map_err(io(&velo))?;
+    let iso: Vec<_> = poses.iter().map(|p| p.pose).collect();
+    let (drift, odometry) = odometry_of(spec, agent, &iso);
+    let mut sink = ScanSink::open(out, layout, odometry.clone())?;
     let lidar: &LidarConfig = &spec.lidar;
     let dirs = lidar.directions();
     let mut points = 0usize;
@@ -103,13 +183,12 @@ pub fn write_kitti_layout(
         let cloud =
             scan_moving(&world.scene_at(tp.time), lidar, &dirs, &pose_at, noise_seed(spec.world.seed, agent, k));
         points += cloud.len();
-        write_kitti_bin(&velo.join(format!("{k:06}.bin")), &cloud)?;
+        sink.scan(k, tp, &cloud)?;
         progress(k + 1);
     }
-    remove_scans_from(&velo, poses.len()).map_err(io(&velo))?;
-    let iso: Vec<_> = poses.iter().map(|p| p.pose).collect();
+    sink.finish(poses.len())?;
     write_kitti_poses(&out.join("poses.txt"), &iso, None)?;
-    let drift = write_odometry(out, spec, agent, &iso)?;
+    write_kitti_poses(&out.join("odometry.txt"), &odometry, None)?;
     let times: String = poses.iter().map(|p| format!("{:.6}\n", p.time)).collect();
     let times_path = out.join("times.txt");
     std::fs::write(&times_path, times).map_err(io(&times_path))?;
@@ -156,7 +235,7 @@ mod tests {
         let spec = luf_with(seq, Realism::all().without("geometry").unwrap()).unwrap();
         let world = build_world(&spec).unwrap();
         let poses = agent_poses(&spec, &world, 1, None);
-        write_kitti_layout(dir, &spec, &world, 1, &poses[..frames], &|_| {}).unwrap();
+        write_sequence(dir, ScanLayout::Kitti, &spec, &world, 1, &poses[..frames], &|_| {}).unwrap();
     }
 
     /// A folder written again with fewer poses holds only the new scans, and opens.

@@ -232,6 +232,15 @@ fn the_pose_graph_survives_a_broker_restart() {
     assert_eq!((t0.len(), t1.len()), (2, 2));
     let (te, _, re) = errors(&(t0[0].1.inverse() * t1[0].1), &truth(94, 95));
     assert!(te < 0.3 && re < 1.0, "agent 1 placed {te} m / {re} deg off");
+    // The same map for Foxglove: both agents' poses in agent 0's group, the two loops as lines.
+    let mcap = std::fs::File::open(map.join("map.mcap")).unwrap();
+    let msgs: Vec<_> = findernet::bag::BagReader::new(mcap, "map.mcap").map(|m| m.unwrap()).collect();
+    let on = |t: &str| msgs.iter().filter(|m| m.channel.topic == t).collect::<Vec<_>>();
+    assert_eq!((on("/map/agent_0/pose").len(), on("/map/agent_1/pose").len()), (2, 2));
+    let loops: serde_json::Value = serde_json::from_slice(&on("/map/loops")[0].data).unwrap();
+    assert_eq!(on("/map/loops")[0].channel.schema, "foxglove.SceneUpdate");
+    assert_eq!(loops["entities"][0]["frame_id"], "group_0");
+    assert_eq!(loops["entities"][0]["lines"][0]["points"].as_array().unwrap().len(), 4, "{loops}");
 }
 
 /// Signals that ask for no stop (SIGCONT, SIGTSTP, SIGUSR1: a shell's job control, a
@@ -395,4 +404,74 @@ fn agent_skips_bad_scans_with_reasons() {
     assert_eq!(skipped["no_ground_plane"], 1, "{s}");
     assert_eq!(s["published"], 1, "{s}");
     assert_eq!(b["stored"], 1, "{b}");
+}
+
+/// A ROS 2 bag of the KITTI 00 sample scans, with their true LiDAR poses as its odometry
+/// topic (`nav_msgs/msg/Odometry`), on the topic `/ouster/points` beside a second cloud topic.
+fn bag_of(path: &Path, frames: &[usize]) -> PathBuf {
+    use findernet::bag::{FlightTopics, FlightWriter};
+    let root = real_data();
+    let cam = read_kitti_poses(&root.join("kitti_poses/00.txt")).unwrap().poses;
+    let tr = read_kitti_calib_tr(&root.join("kitti_calib/Tr_velo_to_cam.txt"), Some(0)).unwrap();
+    let velo = findernet::cloud::velo_poses_from_cam(&frames.iter().map(|f| cam[*f]).collect::<Vec<_>>(), &tr);
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let topics = FlightTopics { points: "/ouster/points".into(), truth: None, ..FlightTopics::default() };
+    let mut w = FlightWriter::new(file, topics).unwrap();
+    for (k, f) in frames.iter().enumerate() {
+        let scan = findernet::cloud::read_kitti_bin(&root.join(format!("kitti00_samples/{f:06}.bin"))).unwrap();
+        let t = 1_000_000_000 * (k as u64 + 1);
+        w.cloud(t, &scan.cloud.points).unwrap();
+        w.odometry(t, &velo[k], [0.0; 6]).unwrap();
+    }
+    w.finish().unwrap();
+    path.to_path_buf()
+}
+
+/// Agents replay ROS 2 bags as they replay folders: agent 0's bag holds KITTI 00 frames 94
+/// and 198, agent 1's frames 95 and 199 (`--topic /ouster/points`); the broker stores all
+/// four and finds both loops, and the keyframes carry the bags' odometry and stamps (the
+/// map has both agents' odometry edges, and agent 0's trajectory the bag's times).
+#[test]
+fn agents_replay_ros2_bags() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let prefix = format!("fnbag_{}_", std::process::id());
+    let (b0, b1) = (bag_of(&d.join("a0/flight.mcap"), &[94, 198]), bag_of(&d.join("a1/flight.mcap"), &[95, 199]));
+    let map = d.join("map");
+    let config = d.join("broker.toml");
+    std::fs::write(&config, "[map]\ndem_images_every = 1\n").unwrap();
+    let broker =
+        Broker::start_with(d, None, &["--prefix", &prefix, "--map-out", path(&map), "--config", path(&config)]);
+    let topic = ["--topic", "/ouster/points"];
+    let first = start_agent(d, 0, &b0, &prefix, "8", &topic);
+    wait_stored(d, 2);
+    let s1 = agent(d, 1, &b1, &prefix, "3", &topic);
+    let s0 = finish_agent(d, 0, first);
+    let b = broker.stop(d);
+    assert_eq!((s0["published"].as_u64(), s1["published"].as_u64()), (Some(2), Some(2)), "{s0} {s1}");
+    assert_eq!(b["stored"], 4, "broker stats {b}");
+    assert_eq!(b["loops"], 2, "broker stats {b}");
+    assert_eq!(s1["replies"].as_array().unwrap().len(), 2, "{s1}");
+    let g2o = std::fs::read_to_string(map.join("graph.g2o")).unwrap();
+    let g = findernet::graph::io::parse_g2o("graph.g2o", &g2o).unwrap();
+    assert_eq!((g.vertices.len(), g.edges.len()), (4, 4), "two odometry edges and two loops: {g2o}");
+    let tum = std::fs::read_to_string(map.join("agent_0.tum")).unwrap();
+    let t0 = findernet::graph::io::parse_tum("tum", &tum).unwrap();
+    let stamps: Vec<f64> = t0.iter().map(|(t, _)| *t).collect();
+    assert_eq!(stamps, [1.0, 2.0], "{tum}");
+    // Every keyframe's DEM as a Foxglove image, at the bag's stamps, and not blank.
+    let dems = std::fs::File::open(map.join("dems.mcap")).unwrap();
+    let images: Vec<serde_json::Value> = findernet::bag::BagReader::new(dems, "dems.mcap")
+        .map(|m| m.unwrap())
+        .inspect(|m| assert_eq!(m.channel.schema, "foxglove.RawImage"))
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .collect();
+    assert_eq!(images.len(), 4);
+    assert_eq!((images[0]["width"].as_u64(), images[0]["encoding"].as_str()), (Some(128), Some("mono8")));
+    assert_eq!(images[0]["timestamp"]["sec"], 1);
+    let b64 = images[0]["data"].as_str().unwrap();
+    assert_eq!(b64.len(), 128 * 128 / 3 * 4 + 4, "128 x 128 bytes in base64");
+    let symbols: std::collections::HashSet<u8> = b64.bytes().collect();
+    assert!(symbols.len() > 20, "a blank image: {} base64 symbols", symbols.len());
 }

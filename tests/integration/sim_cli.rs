@@ -117,3 +117,37 @@ fn world_png_and_argument_errors() {
         run_err("findernet-sim", &["generate", "--preset", "kitti", "--out", dir.path().join("y").to_str().unwrap()]);
     assert!(err.contains("--poses"), "{err}");
 }
+
+/// `generate --format mcap` writes the flight as one ROS 2 bag beside the text files, and
+/// the same scans as the KITTI layout: `findernet inspect` names its PointCloud2, truth and
+/// odometry topics with their counts, and the bag's second scan is the folder's second.
+#[test]
+fn generate_writes_a_ros2_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let (bag_dir, folder) = (dir.path().join("bag"), dir.path().join("kitti"));
+    for (out, format) in [(&bag_dir, "mcap"), (&folder, "kitti")] {
+        run_ok(
+            "findernet-sim",
+            &["generate", "--seq", "4", "--frames", "3", "--format", format, "--out", out.to_str().unwrap()],
+        );
+    }
+    assert!(!bag_dir.join("velodyne").exists() && bag_dir.join("poses.txt").exists());
+    let bag = bag_dir.join("flight.mcap");
+    let v: serde_json::Value =
+        serde_json::from_str(&run_ok("findernet", &["inspect", bag.to_str().unwrap(), "--json"])).unwrap();
+    let topics = v["topics"].as_array().unwrap();
+    let find = |t: &str| topics.iter().find(|x| x["topic"] == t).unwrap_or_else(|| panic!("no {t} in {v}"));
+    assert_eq!(find("/lidar/points")["schema"], "sensor_msgs/msg/PointCloud2");
+    assert_eq!(find("/lidar/points")["messages"], 3);
+    assert!((find("/lidar/points")["rate_hz"].as_f64().unwrap() - 5.0).abs() < 0.5, "{v}");
+    assert_eq!(find("/ground_truth/pose")["schema"], "geometry_msgs/msg/PoseStamped");
+    assert_eq!(find("/odometry")["schema"], "nav_msgs/msg/Odometry");
+    assert!(v["damage"].is_null(), "{v}");
+    let scan = |args: &[&str]| -> serde_json::Value { serde_json::from_str(&run_ok("findernet", args)).unwrap() };
+    let from_bag = scan(&["inspect", bag.to_str().unwrap(), "--frame", "1", "--json"]);
+    let from_file = scan(&["inspect", folder.join("velodyne/000001.bin").to_str().unwrap(), "--json"]);
+    assert_eq!(from_bag["points"], from_file["points"]);
+    assert_eq!(from_bag["range_m"], from_file["range_m"]);
+    let err = run_err("findernet", &["inspect", bag.to_str().unwrap(), "--frame", "1", "--topic", "/ouster/points"]);
+    assert!(err.contains("no topic /ouster/points") && err.contains("/lidar/points"), "{err}");
+}

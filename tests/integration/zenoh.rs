@@ -226,3 +226,78 @@ fn swarm_over_zenoh_reports_what_crossed_the_network() {
         assert!(r["wire_bytes_sent"].is_null(), "no interface counters on loopback: {r}");
     }
 }
+
+/// Mutual TLS on the zenoh link (`findernet keygen --tls`, endpoints `tls/host:port`): an
+/// agent with a certificate of the swarm's CA is stored as over TCP; an agent whose
+/// certificate another CA signed never connects (the broker refuses its certificate), though
+/// it holds a valid signing key, and nothing of it reaches the broker; nor does an agent of
+/// another swarm's CA, nor one speaking plain TCP to the TLS port.
+#[test]
+fn tls_admits_only_agents_with_the_swarms_certificate() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let net = Net::new(7);
+    let (broker_ns, agent_ns) = (net.broker_ns(), net.agent_ns(0));
+    let tls = |e: &str| e.replacen("tcp/", "tls/", 1);
+    let (listen, connect) = (tls(&net.listen), tls(&net.connect));
+    let host = connect.trim_start_matches("tls/").rsplit_once(':').unwrap().0.to_string();
+    let keys = d.join("keys");
+    run_ok("findernet", &["keygen", "1-2", "--out", path(&keys), "--tls", "--tls-name", &host]);
+    // Another swarm's CA issues a certificate for agent 2, who keeps the real signing key.
+    run_ok("findernet", &["keygen", "2", "--out", path(&d.join("other")), "--tls", "--tls-name", &host]);
+    let data = dataset(&d.join("seq"), &[94, 95]);
+    let (prefix, zenoh_prefix) = (format!("fnt_{}_", std::process::id()), format!("fnt/{}", std::process::id()));
+    let (ring, tls_dir) = (keys.join("swarm.keys"), keys.join("tls"));
+    let broker_args = [
+        "--prefix",
+        &prefix,
+        "--zenoh-listen",
+        &listen,
+        "--zenoh-prefix",
+        &zenoh_prefix,
+        "--keys",
+        path(&ring),
+        "--tls",
+        path(&tls_dir),
+    ];
+    let broker = Broker::start_with(d, broker_ns, &broker_args);
+    let config = d.join("agent.toml");
+    std::fs::write(&config, "[link]\nconnect_timeout_s = 3.0\n").unwrap();
+    let agent = |id: u32, tls_dir: Option<&Path>, connect: &str| {
+        let key = keys.join(format!("agent-{id}.key"));
+        let mut args = vec!["--rate", "5", "--link", "zenoh", "--connect", connect, "--zenoh-prefix", &zenoh_prefix];
+        args.extend(["--key", path(&key), "--config", path(&config), "--linger", "0.5", "--drain-timeout", "3"]);
+        if let Some(t) = tls_dir {
+            args.extend(["--tls", path(t)]);
+        }
+        spawn_agent(d, agent_ns, id, &data, &args)
+    };
+    let good = finish_agent(d, 1, agent(1, Some(&tls_dir), &connect));
+    // Agent 2 trusts the swarm's CA but shows the other CA's certificate: the broker refuses it.
+    let forged = d.join("forged");
+    std::fs::create_dir_all(&forged).unwrap();
+    std::fs::copy(tls_dir.join("ca.pem"), forged.join("ca.pem")).unwrap();
+    for f in ["agent-2.pem", "agent-2-key.pem"] {
+        std::fs::copy(d.join("other/tls").join(f), forged.join(f)).unwrap();
+    }
+    // Then all of the other swarm's files, and plain TCP to the TLS port: no session either.
+    let cases =
+        [(Some(forged), connect.clone()), (Some(d.join("other/tls")), connect.clone()), (None, net.connect.clone())];
+    for (tls_dir, to) in cases {
+        let id = 2;
+        let mut p = agent(id, tls_dir.as_deref(), &to);
+        let status = p.child.wait().unwrap();
+        let log = std::fs::read_to_string(d.join(format!("agent{id}.log"))).unwrap();
+        assert!(!status.success(), "an agent without the swarm's certificate connected: {log}");
+        assert!(log.contains("zenoh") || log.contains("TLS"), "{log}");
+    }
+    let b = broker.stop(d);
+    let log = std::fs::read_to_string(d.join("broker.log")).unwrap();
+    assert!(log.contains("invalid peer certificate"), "the broker did not refuse the forged certificate: {log}");
+    assert_eq!(good["acknowledged"]["stored"], 2, "{good}");
+    assert_eq!(
+        (b["stored"].as_u64(), b["received"].as_u64()),
+        (Some(2), Some(2)),
+        "only agent 1 reached the broker: {b}"
+    );
+}

@@ -39,6 +39,42 @@ pub struct ZenohSettings {
     pub max_message: usize,
     /// How long an agent tries to reach the broker at start (then the link fails).
     pub connect_timeout: Duration,
+    /// Mutual TLS (endpoints `tls/host:port`): the swarm's CA and this side's certificate.
+    pub tls: Option<TlsFiles>,
+}
+
+/// The PEM files of one side of a mutual-TLS link (`findernet keygen --tls`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TlsFiles {
+    /// The swarm's CA certificate: the other side must hold a certificate it signed.
+    pub ca: std::path::PathBuf,
+    /// This side's certificate.
+    pub certificate: std::path::PathBuf,
+    /// This side's private key.
+    pub key: std::path::PathBuf,
+}
+
+impl TlsFiles {
+    /// The files of `name` (`broker`, `agent-3`) in a folder `findernet keygen --tls` wrote.
+    pub fn in_dir(dir: &std::path::Path, name: &str) -> Self {
+        Self {
+            ca: dir.join("ca.pem"),
+            certificate: dir.join(format!("{name}.pem")),
+            key: dir.join(format!("{name}-key.pem")),
+        }
+    }
+
+    fn check(&self) -> Result<(), LinkError> {
+        for p in [&self.ca, &self.certificate, &self.key] {
+            if !p.is_file() {
+                return Err(LinkError::Setup(format!(
+                    "TLS: {} not found (make it with findernet keygen --tls)",
+                    p.display()
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for ZenohSettings {
@@ -49,6 +85,7 @@ impl Default for ZenohSettings {
             queue: 1024,
             max_message: DEFAULT_MAX_MESSAGE,
             connect_timeout: Duration::from_secs(30),
+            tls: None,
         }
     }
 }
@@ -68,6 +105,21 @@ fn config(mode: &str, settings: &ZenohSettings) -> Result<Config, LinkError> {
     set("scouting/gossip/enabled", "false".into())?;
     // One fragmented message may take a few more bytes than its payload.
     set("transport/link/rx/max_message_size", (settings.max_message + 4096).to_string())?;
+    if let Some(tls) = &settings.tls {
+        tls.check()?;
+        if let Some(e) = settings.endpoints.iter().find(|e| !e.starts_with("tls/")) {
+            return Err(LinkError::Setup(format!("TLS: endpoint {e} is not a tls/host:port one")));
+        }
+        let file = |p: &std::path::Path| serde_json::to_string(&p.display().to_string()).expect("a string serialises");
+        let side = if mode == "client" { "connect" } else { "listen" };
+        set("transport/link/tls/root_ca_certificate", file(&tls.ca))?;
+        set(&format!("transport/link/tls/{side}_certificate"), file(&tls.certificate))?;
+        set(&format!("transport/link/tls/{side}_private_key"), file(&tls.key))?;
+        set("transport/link/tls/enable_mtls", "true".into())?;
+        set("transport/link/tls/verify_name_on_connect", "true".into())?;
+    } else if let Some(e) = settings.endpoints.iter().find(|e| e.starts_with("tls/")) {
+        return Err(LinkError::Setup(format!("endpoint {e} needs TLS files (--tls DIR)")));
+    }
     if mode == "client" {
         set("connect/endpoints", endpoints)?;
         set("connect/timeout_ms", settings.connect_timeout.as_millis().to_string())?;

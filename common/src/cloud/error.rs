@@ -103,6 +103,7 @@ fn format_name(format: CloudFormat) -> &'static str {
         CloudFormat::NcltBin => "NCLT",
         CloudFormat::Pcd => "PCD",
         CloudFormat::Ply => "PLY",
+        CloudFormat::Ros2PointCloud2 => "PointCloud2",
     }
 }
 
@@ -110,7 +111,7 @@ fn record_layout(format: CloudFormat) -> &'static str {
     match format {
         CloudFormat::KittiBin => "x, y, z, intensity as f32",
         CloudFormat::NcltBin => "x, y, z as u16, intensity and laser id as u8",
-        CloudFormat::Pcd | CloudFormat::Ply => "fixed-size records",
+        CloudFormat::Pcd | CloudFormat::Ply | CloudFormat::Ros2PointCloud2 => "fixed-size records",
     }
 }
 

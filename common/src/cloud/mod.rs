@@ -126,6 +126,9 @@ pub enum CloudFormat {
     Pcd,
     /// Stanford `.ply` (ascii or binary, either endianness).
     Ply,
+    /// A `sensor_msgs/msg/PointCloud2` message of a ROS 2 bag (read through
+    /// [`crate::bag::BagSequence`]: a bag holds many scans, never read as one file).
+    Ros2PointCloud2,
 }
 
 impl CloudFormat {
@@ -200,6 +203,12 @@ pub fn read_cloud_as(path: &Path, format: CloudFormat) -> Result<LoadedCloud, Cl
         CloudFormat::NcltBin => read_nclt_bin(path)?,
         CloudFormat::Pcd => read_pcd(path)?,
         CloudFormat::Ply => read_ply(path)?,
+        CloudFormat::Ros2PointCloud2 => {
+            return Err(CloudError::Invalid {
+                path: path.to_path_buf(),
+                message: "a ROS 2 bag holds many scans: replay it (findernet-agent --replay BAG) or list it (findernet inspect BAG)".into(),
+            });
+        }
     };
     if loaded.dropped_non_finite > 0 {
         tracing::debug!(

@@ -19,6 +19,7 @@ pub mod pose;
 pub mod quantise;
 pub mod reply;
 pub mod seal;
+pub mod tls;
 
 pub use ack::{Ack, AckStatus, BrokerMessage};
 pub use keyframe::{CodecError, EncodedKeyframe, Keyframe, MAX_MESSAGE_BYTES, Odometry, WIRE_VERSION};

@@ -17,7 +17,7 @@ use findernet::codec::seal::Keyring;
 use crate::hosts::{Counters, Hosts};
 use crate::procs::Proc;
 use crate::sequence::{MAX_AGENTS, Realism, agent_poses, build_world, luf_with};
-use crate::writer::{write_kitti_layout, write_odometry};
+use crate::writer::{ScanLayout, write_odometry, write_sequence};
 
 /// What a swarm run does.
 #[derive(Clone, Debug)]
@@ -46,6 +46,8 @@ pub struct SwarmConfig {
     pub broker_args: Vec<String>,
     /// How the agents reach the broker.
     pub link: SwarmLink,
+    /// With zenoh: mutual TLS on the link (fresh certificates per run), over the signing.
+    pub tls: bool,
 }
 
 /// How a swarm's agents reach the broker.
@@ -107,7 +109,7 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
             let truth: Vec<_> = poses.iter().map(|p| p.pose).collect();
             write_odometry(&dir, &spec, a, &truth)?;
         } else {
-            write_kitti_layout(&dir, &spec, &world, a, &poses, &|k| progress(a, k, poses.len()))?;
+            write_sequence(&dir, ScanLayout::Kitti, &spec, &world, a, &poses, &|k| progress(a, k, poses.len()))?;
         }
         dirs.push(dir);
     }
@@ -134,6 +136,14 @@ struct ZenohWiring<'a> {
     hosts: Option<&'a Hosts>,
     port: u16,
     prefix: String,
+    tls: bool,
+}
+
+impl ZenohWiring<'_> {
+    /// The link's scheme: `tls` or `tcp`.
+    fn scheme(&self) -> &'static str {
+        if self.tls { "tls" } else { "tcp" }
+    }
 }
 
 /// The broker's arguments; with zenoh, fresh credentials for the run are written first
@@ -171,9 +181,23 @@ fn broker_args(
             Keyring::new([k.clone()]).save(&keys.join(format!("agent-{}.key", k.agent())))?;
         }
         let listen = if z.hosts.is_some() { "0.0.0.0" } else { "127.0.0.1" };
+        if z.tls {
+            // Fresh certificates for every run, as the keys.
+            let dir = keys.join("tls");
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir)?;
+            let ca = findernet::codec::tls::SwarmCa::generate()?;
+            ca.save(&dir)?;
+            let addr = z.hosts.map_or("127.0.0.1", |h| h.broker.addr.as_str());
+            ca.issue_broker(&dir, &[addr.to_string()])?;
+            for a in 0..agents as u32 {
+                ca.issue_agent(&dir, a)?;
+            }
+            args.extend(["--tls".into(), dir.display().to_string()]);
+        }
         args.extend([
             "--zenoh-listen".into(),
-            format!("tcp/{listen}:{}", z.port),
+            format!("{}/{listen}:{}", z.scheme(), z.port),
             "--zenoh-prefix".into(),
             z.prefix.clone(),
             "--keys".into(),
@@ -213,12 +237,15 @@ fn agent_args<'a>(
         "--link".into(),
         "zenoh".into(),
         "--connect".into(),
-        format!("tcp/{addr}:{}", z.port),
+        format!("{}/{addr}:{}", z.scheme(), z.port),
         "--zenoh-prefix".into(),
         z.prefix.clone(),
         "--key".into(),
         cfg.out.join(format!("keys/agent-{a}.key")).display().to_string(),
     ]);
+    if z.tls {
+        args.extend(["--tls".into(), cfg.out.join("keys/tls").display().to_string()]);
+    }
     (args, z.hosts.map(|h| h.agent(a).ns.as_str()))
 }
 
@@ -256,6 +283,7 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
             hosts: hosts.as_ref(),
             port: zenoh_port(),
             prefix: format!("fnsw/{}", std::process::id()),
+            tls: cfg.tls,
         }),
     };
     let hosts = zenoh.as_ref().and_then(|z| z.hosts);

@@ -4,6 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use findernet::codec::seal::{AgentKey, Keyring};
+use findernet::codec::tls::SwarmCa;
 
 /// Most agents one call makes keys for.
 const MAX_AGENTS: u64 = 65_536;
@@ -59,6 +60,30 @@ pub fn run(specs: &[String], out: &Path, add: bool) -> Result<()> {
     let ring = Keyring::new(keys);
     ring.save(&ring_path)?;
     println!("{} agent key files and the keyring {} ({} agents)", agents.len(), ring_path.display(), ring.len());
+    Ok(())
+}
+
+/// Mutual-TLS certificates in `dir`: the CA (made if missing, else loaded and added to),
+/// the broker's certificate for `names` (made again each time) and one per agent.
+pub fn run_tls(specs: &[String], dir: &Path, names: &[String]) -> Result<()> {
+    let agents = parse_agents(specs)?;
+    std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+    let ca = if dir.join("ca.pem").exists() {
+        SwarmCa::load(dir)?
+    } else {
+        let ca = SwarmCa::generate()?;
+        ca.save(dir)?;
+        ca
+    };
+    ca.issue_broker(dir, names)?;
+    for &a in &agents {
+        ca.issue_agent(dir, a)?;
+    }
+    println!(
+        "TLS: the CA, the broker's certificate for {names:?} and {} agent certificates in {}",
+        agents.len(),
+        dir.display()
+    );
     Ok(())
 }
 

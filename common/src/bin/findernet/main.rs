@@ -47,7 +47,8 @@ impl KeypointArgs {
 /// Options shared by the commands that read one scan.
 #[derive(clap::Args)]
 struct ScanArg {
-    /// Scan file: KITTI or NCLT .bin, .pcd (ascii, binary, binary_compressed), .ply.
+    /// Scan file: KITTI or NCLT .bin, .pcd (ascii, binary, binary_compressed), .ply (and for
+    /// `inspect`, a ROS 2 bag, .mcap).
     scan: PathBuf,
     /// Force the format instead of guessing from the extension (kitti, nclt, pcd, ply).
     #[arg(long)]
@@ -67,6 +68,13 @@ enum Command {
         /// Add to an existing keyring in the folder instead of refusing to overwrite it.
         #[arg(long)]
         add: bool,
+        /// Also make mutual-TLS certificates in OUT/tls: the swarm's CA (made once, then
+        /// added to), the broker's certificate and one per agent (for zenoh's tls/ endpoints).
+        #[arg(long)]
+        tls: bool,
+        /// With --tls: a name or IP address agents reach the broker at (repeat for several).
+        #[arg(long = "tls-name", value_name = "HOST", default_values_t = ["localhost".to_string(), "127.0.0.1".to_string()])]
+        tls_names: Vec<String>,
     },
     /// Find the ground plane and print the scan's roll, pitch and height above the ground.
     Canon {
@@ -100,10 +108,18 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Print point counts, extent, ranges and dropped points of a scan.
+    /// Print point counts, extent, ranges and dropped points of a scan; of a ROS 2 bag
+    /// (.mcap), its topics with their types, message counts and rates, or with --frame one
+    /// scan of its point-cloud topic.
     Inspect {
         #[command(flatten)]
         scan: ScanArg,
+        /// Bag: the point-cloud topic of --frame (its only PointCloud2 topic by default).
+        #[arg(long)]
+        topic: Option<String>,
+        /// Bag: inspect this scan (from 0) of the topic instead of listing the topics.
+        #[arg(long)]
+        frame: Option<usize>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -176,7 +192,9 @@ fn main() -> Result<()> {
             let cfg = findernet::dem::DemConfig { cells, resolution, ..Default::default() };
             scan_cmds::dem(&scan.scan, scan.format, &output, raw.as_deref(), cfg, png_scale, json)
         }
-        Command::Inspect { scan, json } => scan_cmds::inspect(&scan.scan, scan.format, json),
+        Command::Inspect { scan, topic, frame, json } => {
+            scan_cmds::inspect(&scan.scan, scan.format, &scan_cmds::BagPick { topic, frame }, json)
+        }
         Command::Train(args) => args::train(args),
         Command::Encode { scan, output, model, bits, json } => {
             let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
@@ -187,7 +205,13 @@ fn main() -> Result<()> {
         Command::TrainKeypoints(args) => args::train_keypoints(args),
         Command::Register(args) => args::register(args),
         Command::CanonEval { seq, stride, limit, json } => scan_cmds::canon_eval(&seq, stride, limit, json),
-        Command::Keygen { agents, out, add } => keygen_cmd::run(&agents, &out, add),
+        Command::Keygen { agents, out, add, tls, tls_names } => {
+            keygen_cmd::run(&agents, &out, add)?;
+            if tls {
+                keygen_cmd::run_tls(&agents, &out.join("tls"), &tls_names)?;
+            }
+            Ok(())
+        }
         Command::TrainBev(args) => bev_cmd::run_train_bev(&args),
         Command::TrainPlace(args) => place_cmd::run(&args),
         Command::EvalBev(args) => bev_cmd::run_eval_bev(&args),

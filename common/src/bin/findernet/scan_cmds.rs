@@ -5,6 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use serde_json::json;
 
+use findernet::bag::{BagSequence, BagTopics, summarise};
 use findernet::canon::{CanonConfig, canonicalise};
 use findernet::cloud::{CloudFormat, LoadedCloud, read_cloud, read_cloud_as};
 use findernet::dataset::Sequence;
@@ -109,9 +110,66 @@ pub fn dem(
     Ok(())
 }
 
-/// `findernet inspect`.
-pub fn inspect(path: &Path, format: Option<CloudFormat>, as_json: bool) -> Result<()> {
-    let loaded = load(path, format)?;
+/// Whether `path` names a ROS 2 bag.
+fn is_bag(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// `findernet inspect`: a scan file; a bag's topics; or one scan of a bag's topic.
+pub fn inspect(path: &Path, format: Option<CloudFormat>, bag: &BagPick, as_json: bool) -> Result<()> {
+    if !is_bag(path) || format.is_some() {
+        return print_cloud(&path.display().to_string(), &load(path, format)?, as_json);
+    }
+    let Some(frame) = bag.frame else { return print_topics(path, as_json) };
+    let seq = BagSequence::open(path, &BagTopics { points: bag.topic.clone(), odometry: None })?;
+    let loaded = seq.read_scan(frame)?;
+    if loaded.cloud.is_empty() {
+        bail!("{}: scan {frame} of {} has no finite points", path.display(), seq.topic);
+    }
+    print_cloud(&format!("{} {} scan {frame}", path.display(), seq.topic), &loaded, as_json)
+}
+
+/// Which scan of a bag `findernet inspect` looks at.
+pub struct BagPick {
+    /// The point-cloud topic (the bag's only one when not given).
+    pub topic: Option<String>,
+    /// The scan; none lists the topics.
+    pub frame: Option<usize>,
+}
+
+/// A bag's topics with their types, counts and rates; the damage that cut the count short.
+fn print_topics(path: &Path, as_json: bool) -> Result<()> {
+    let (topics, damage) = summarise(findernet::bag::open(path)?);
+    let damage = damage.map(|e| e.to_string());
+    if as_json {
+        let list: Vec<_> = topics
+            .iter()
+            .map(|t| {
+                let mut v = serde_json::to_value(t).expect("a topic serialises");
+                v["rate_hz"] = json!(t.rate_hz());
+                v
+            })
+            .collect();
+        println!("{}", json!({"bag": path.display().to_string(), "topics": list, "damage": damage}));
+        return Ok(());
+    }
+    println!("{}: {} topics", path.display(), topics.len());
+    println!("{:<28} {:<34} {:>9} {:>9} {:>9}", "topic", "type", "messages", "rate Hz", "span s");
+    for t in &topics {
+        let rate = t.rate_hz().map_or("-".to_string(), |r| format!("{r:.2}"));
+        let span = (t.last_ns - t.first_ns) as f64 * 1e-9;
+        let kind =
+            if t.channel.schema.is_empty() { t.channel.message_encoding.clone() } else { t.channel.schema.clone() };
+        println!("{:<28} {:<34} {:>9} {:>9} {:>9.1}", t.channel.topic, kind, t.messages, rate, span);
+    }
+    if let Some(d) = damage {
+        println!("the bag ends early (counts are of the messages before): {d}");
+    }
+    Ok(())
+}
+
+/// Point counts, extent, ranges and dropped points of one scan.
+fn print_cloud(label: &str, loaded: &LoadedCloud, as_json: bool) -> Result<()> {
     let pts = &loaded.cloud.points;
     let mut lo = [f32::INFINITY; 4];
     let mut hi = [f32::NEG_INFINITY; 4];
@@ -140,7 +198,7 @@ pub fn inspect(path: &Path, format: Option<CloudFormat>, as_json: bool) -> Resul
             })
         );
     } else {
-        println!("{} ({:?})", path.display(), loaded.format);
+        println!("{label} ({:?})", loaded.format);
         println!("points        {}", pts.len());
         println!("dropped       {} (NaN or infinite)", loaded.dropped_non_finite);
         println!("x             {:9.2} .. {:9.2} m", lo[0], hi[0]);
