@@ -268,7 +268,25 @@ def broker_cost():
             + "\n".join(stages) + "\n\n" + provenance(reports))
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost}
+def swarm_tls():
+    """The zenoh swarm between network namespaces with and without mutual TLS, in pairs run
+    one after the other on the same datasets: what was lost, latency, CPU and network bytes."""
+    reports = load("swarm_tls_*.json")
+    if not reports:
+        return None
+    rows = ["| run | link | published / stored / lost | loops (precision) | latency p50 / p99 (ms) | broker CPU (ms / keyframe) "
+            "| agent CPU (ms / keyframe) | agent hosts sent / received (bytes) |", "|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        p, n = r["processes"], max(r["keyframes_stored"], 1)
+        agents = sum(v["cpu_s"] for k, v in p.items() if k.startswith("agent_"))
+        link = "zenoh, mutual TLS + signed" if r["tls"] else "zenoh, signed"
+        rows.append(f"| {name} | {link} | {r['keyframes_published']} / {r['keyframes_stored']} / {r['keyframes_lost']} "
+                    f"| {r['loops_found']} ({num(r['loop_precision'], 3)}) | {num(r['latency_p50_ms'], 1)} / {num(r['latency_p99_ms'], 1)} "
+                    f"| {num(1e3 * p['broker']['cpu_s'] / n, 2)} | {num(1e3 * agents / n, 2)} | {r['wire_bytes_sent']:,} / {r['wire_bytes_received']:,} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls}
 
 
 def main():

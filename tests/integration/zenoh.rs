@@ -189,8 +189,9 @@ fn agents_on_two_hosts_find_the_loops_between_them() {
     }
 }
 
-/// `findernet-sim swarm --link zenoh` on the test hosts: every keyframe of every quadrotor
-/// is stored and none lost, every message signed, and the report counts what zenoh and the
+/// `findernet-sim swarm --link zenoh --tls` on the test hosts: every keyframe of every
+/// quadrotor is stored and none lost over mutual TLS (fresh certificates for the broker's
+/// address), every message signed, and the report counts what zenoh and the
 /// network carried, with raw scans over keyframe bytes at least 830x (KITTI's sensor).
 #[test]
 fn swarm_over_zenoh_reports_what_crossed_the_network() {
@@ -199,7 +200,7 @@ fn swarm_over_zenoh_reports_what_crossed_the_network() {
     let bin_dir = bin("findernet-agent").parent().unwrap().to_path_buf();
     let hosts_file = std::env::var("FINDERNET_HOSTS").ok();
     let netns = hosts().is_some();
-    let mut args = vec!["swarm", "--link", "zenoh", "--agents", "2", "--duration", "6", "--rate", "2"];
+    let mut args = vec!["swarm", "--link", "zenoh", "--tls", "--agents", "2", "--duration", "6", "--rate", "2"];
     args.extend(["--sensor", "hdl64", "--out", out.to_str().unwrap(), "--bin-dir", bin_dir.to_str().unwrap()]);
     args.push("--json");
     if let Some(h) = &hosts_file {
@@ -207,7 +208,7 @@ fn swarm_over_zenoh_reports_what_crossed_the_network() {
     }
     let r: serde_json::Value = serde_json::from_str(&run_ok("findernet-sim", &args)).unwrap();
     assert_eq!(r["link"], "zenoh", "{r}");
-    assert_eq!(r["authenticated"], true, "{r}");
+    assert_eq!((r["authenticated"].as_bool(), r["tls"].as_bool()), (Some(true), Some(true)), "{r}");
     assert_eq!(r["hosts"], if netns { "namespaces" } else { "loopback" }, "{r}");
     // 12 keyframes offered per agent; scans without ground in view are skipped, not lost.
     let published = r["keyframes_published"].as_u64().unwrap();

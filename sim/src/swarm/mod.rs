@@ -66,6 +66,9 @@ pub enum SwarmLink {
 pub struct WireRecord {
     /// Where the processes ran: `namespaces` or `loopback`.
     pub hosts: String,
+    /// Whether the link was mutual TLS.
+    #[serde(default)]
+    pub tls: bool,
     /// Bytes the agent hosts' interfaces sent during the run (None on loopback).
     pub tx_bytes: Option<u64>,
     /// Bytes they received.
@@ -321,6 +324,7 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
         };
         let wire = WireRecord {
             hosts: if hosts.is_some() { "namespaces" } else { "loopback" }.into(),
+            tls: cfg.tls,
             tx_bytes: hosts.and(sum(|c| c.tx_bytes)),
             rx_bytes: hosts.and(sum(|c| c.rx_bytes)),
         };

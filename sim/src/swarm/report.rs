@@ -154,6 +154,8 @@ pub struct SwarmReport {
     pub hosts: String,
     /// Whether every message was signed and checked.
     pub authenticated: bool,
+    /// Whether the zenoh link was mutual TLS.
+    pub tls: bool,
     /// Payload bytes each transport carried, both directions (resends, replies and
     /// signature envelopes included).
     pub link_payload_bytes: BTreeMap<String, u64>,
@@ -287,6 +289,7 @@ fn traffic_figures(
     r.link_payload_bytes = broker.traffic.iter().map(|(k, t)| (k.clone(), t.bytes_sent + t.bytes_received)).collect();
     let wire: Option<WireRecord> = files.wire.is_file().then(|| read_json(&files.wire)).transpose()?;
     r.hosts = wire.as_ref().map_or_else(|| "one machine".into(), |w| w.hosts.clone());
+    r.tls = wire.as_ref().is_some_and(|w| w.tls);
     if let Some(w) = &wire {
         r.wire_bytes_sent = w.tx_bytes;
         r.wire_bytes_received = w.rx_bytes;
@@ -379,11 +382,12 @@ pub fn text(r: &SwarmReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "swarm of {} agents over {} ({}{})",
+        "swarm of {} agents over {} ({}{}{})",
         r.agents,
         r.link,
         r.hosts,
-        if r.authenticated { ", signed messages" } else { "" }
+        if r.authenticated { ", signed messages" } else { "" },
+        if r.tls { ", mutual TLS" } else { "" }
     );
     let _ = writeln!(
         s,
