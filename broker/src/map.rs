@@ -35,9 +35,9 @@ pub struct MapConfig {
     pub nice: i32,
     /// The graph's loop noise, consistency check and solver.
     pub graph: GraphConfig,
-    /// With `out`: also write every n-th stored keyframe's DEM, decoded from its latent, as
-    /// an image for Foxglove (`dems.mcap`; 0: none). Decoding costs about 2 ms a keyframe
-    /// at stop.
+    /// With `out`: also write every n-th keyframe of each agent (by sequence number) as its
+    /// DEM decoded from the latent, an image for Foxglove (`dems.mcap`; 0: none). Decoding
+    /// costs about 2 ms a keyframe at stop.
     pub dem_images_every: usize,
 }
 
@@ -317,26 +317,25 @@ pub const MAP_MCAP: &str = "map.mcap";
 /// The keyframes' DEMs for Foxglove, beside the map.
 pub const DEMS_MCAP: &str = "dems.mcap";
 
-/// Write every `every`-th stored keyframe (in each agent's order) as its DEM decoded from
-/// the latent, a grey image (`/map/agent_<a>/dem`, `foxglove.RawImage`, heights 0 to the
-/// model's maximum as 0-255, forward up) at the keyframe's stamp; returns the images written.
-/// Keyframes that no longer decode are skipped (the database check counted them at start).
+/// Write each agent's keyframes whose sequence number is a multiple of `every` as their DEM
+/// decoded from the latent, a grey image (`/map/agent_<a>/dem`, `foxglove.RawImage`, heights
+/// 0 to the model's maximum as 0-255, forward up) at the keyframe's stamp; returns the images
+/// written. Keyframes that no longer decode or fit the model are skipped (the database check
+/// counted them at start).
 pub fn write_dem_images(
     path: &Path,
     stored: &[(u32, u64, Vec<u8>)],
-    model: &findernet::model::FinderNet,
+    places: &crate::places::Places,
     every: usize,
 ) -> Result<usize, findernet::bag::BagError> {
     use findernet::bag::foxglove::FoxgloveWriter;
     let io = |source| findernet::bag::BagError::Io { path: path.display().to_string(), source };
     let mut w = FoxgloveWriter::new(std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?))?;
+    let model = places.model();
     let max = model.config.dem.max_height.max(1e-3);
     let mut written = 0;
-    for (k, (agent, _, bytes)) in stored.iter().enumerate() {
-        let Ok(kf) = Keyframe::decode(bytes) else { continue };
-        if k % every.max(1) != 0 || kf.latent.shape[0] as usize != model.config.latent_channels {
-            continue;
-        }
+    for (agent, _, bytes) in stored.iter().filter(|(_, seq, _)| seq % every.max(1) as u64 == 0) {
+        let Some(kf) = Keyframe::decode(bytes).ok().filter(|kf| places.fits(kf)) else { continue };
         let latent = kf.latent.dequantise();
         let dem = findernet::register::decode_dems(model, &[&latent]).remove(0);
         // Row 0 of the grid is the sensor's +x edge: forward is up in the image.

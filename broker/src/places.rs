@@ -175,7 +175,7 @@ impl Places {
         &self.cfg
     }
 
-    /// The model the index searches with.
+    /// The model the index searches with (the DEM images of the map decode with it).
     pub fn model(&self) -> &FinderNet {
         &self.model
     }

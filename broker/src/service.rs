@@ -287,7 +287,7 @@ impl<L: BrokerLink> Broker<L> {
             let path = dir.join(crate::map::DEMS_MCAP);
             let written = match self.db.keyframes() {
                 Ok(stored) => {
-                    crate::map::write_dem_images(&path, &stored, self.places.model(), *every).map_err(|e| e.to_string())
+                    crate::map::write_dem_images(&path, &stored, &self.places, *every).map_err(|e| e.to_string())
                 }
                 Err(e) => Err(e.to_string()),
             };

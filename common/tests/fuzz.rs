@@ -232,14 +232,14 @@ fn fuzz_cdr_message_decoders() {
 #[test]
 fn fuzz_mcap_bag_reader() {
     use findernet::bag::{BagReader, FlightTopics, FlightWriter};
-    let bag = |chunked: bool| {
+    let bag = |whole: bool| {
         let mut w = FlightWriter::new(std::io::Cursor::new(Vec::new()), FlightTopics::default()).expect("writer");
         for k in 0..3u64 {
             w.cloud(k * 100_000_000, &cloud().points).expect("cloud");
             w.truth(k * 100_000_000, &nalgebra::Isometry3::identity()).expect("truth");
         }
         let bytes = w.finish().expect("finish").into_inner();
-        if chunked { bytes } else { bytes[..bytes.len() / 2].to_vec() }
+        if whole { bytes } else { bytes[..bytes.len() / 2].to_vec() }
     };
     fuzz("mcap", vec![bag(true), bag(false)], false, |b| {
         let reader = BagReader::new(std::io::Cursor::new(b), "fuzz.mcap");

@@ -69,26 +69,21 @@ pub fn noise_seed(seed: u64, agent: usize, frame: usize) -> u64 {
     seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((agent as u64) << 48) ^ frame as u64
 }
 
-/// The drifting odometry of agent `agent` flying `truth` and its drift, drawn from
-/// `spec.odometry` (seeded by the world and the agent).
-fn odometry_of(spec: &SequenceSpec, agent: usize, truth: &[Isometry3<f64>]) -> (Drift, Vec<Isometry3<f64>>) {
-    let mut odo_rng =
-        rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed(spec.world.seed ^ 0x0D0, agent, usize::MAX >> 1));
-    let drift = draw_drift(&spec.odometry, &mut odo_rng);
-    let poses = drifting(truth, &drift, &spec.odometry, &mut odo_rng);
-    (drift, poses)
-}
-
-/// Write `odometry.txt` in `out`: the drifting odometry of agent `agent` flying `truth`.
+/// Write `odometry.txt` in `out`: the drifting odometry of agent `agent` flying `truth`, its
+/// drift drawn from `spec.odometry` (seeded by the world and the agent); returns the drift
+/// and the poses.
 pub fn write_odometry(
     out: &Path,
     spec: &SequenceSpec,
     agent: usize,
     truth: &[Isometry3<f64>],
-) -> Result<Drift, WriteError> {
-    let (drift, poses) = odometry_of(spec, agent, truth);
+) -> Result<(Drift, Vec<Isometry3<f64>>), WriteError> {
+    let mut odo_rng =
+        rand_chacha::ChaCha8Rng::seed_from_u64(noise_seed(spec.world.seed ^ 0x0D0, agent, usize::MAX >> 1));
+    let drift = draw_drift(&spec.odometry, &mut odo_rng);
+    let poses = drifting(truth, &drift, &spec.odometry, &mut odo_rng);
     write_kitti_poses(&out.join("odometry.txt"), &poses, None)?;
-    Ok(drift)
+    Ok((drift, poses))
 }
 
 /// How the scans of a sequence are stored.
@@ -109,39 +104,51 @@ pub const BAG_NAME: &str = "flight.mcap";
 /// Where the scans go as they are made.
 enum ScanSink {
     Folder(std::path::PathBuf),
-    Bag(Box<FlightWriter<std::io::BufWriter<std::fs::File>>>, Vec<Isometry3<f64>>),
+    Bag(Box<FlightWriter<std::io::BufWriter<std::fs::File>>>),
 }
 
 impl ScanSink {
-    fn open(out: &Path, layout: ScanLayout, odometry: Vec<Isometry3<f64>>) -> Result<Self, WriteError> {
+    /// Start the scans of `layout` in `out`, removing those of the other layout a past run
+    /// left there (the folder would hold two flights).
+    fn open(out: &Path, layout: ScanLayout) -> Result<Self, WriteError> {
         let io = |p: &Path| {
             let path = p.display().to_string();
             move |source| WriteError::Io { path, source }
         };
-        std::fs::create_dir_all(out).map_err(io(out))?;
+        let (velo, bag) = (out.join("velodyne"), out.join(BAG_NAME));
         Ok(match layout {
             ScanLayout::Kitti => {
-                let velo = out.join("velodyne");
+                if bag.exists() {
+                    std::fs::remove_file(&bag).map_err(io(&bag))?;
+                }
                 std::fs::create_dir_all(&velo).map_err(io(&velo))?;
                 ScanSink::Folder(velo)
             }
             ScanLayout::Mcap => {
-                let path = out.join(BAG_NAME);
-                let file = std::fs::File::create(&path).map_err(io(&path))?;
-                let w = FlightWriter::new(std::io::BufWriter::new(file), FlightTopics::default())?;
-                ScanSink::Bag(Box::new(w), odometry)
+                if velo.exists() {
+                    std::fs::remove_dir_all(&velo).map_err(io(&velo))?;
+                }
+                let file = std::fs::File::create(&bag).map_err(io(&bag))?;
+                ScanSink::Bag(Box::new(FlightWriter::new(std::io::BufWriter::new(file), FlightTopics::default())?))
             }
         })
     }
 
-    fn scan(&mut self, k: usize, tp: &TimedPose, cloud: &PointCloud) -> Result<(), WriteError> {
+    /// Scan `k`, taken at `tp`, with the odometry's pose then.
+    fn scan(
+        &mut self,
+        k: usize,
+        tp: &TimedPose,
+        cloud: &PointCloud,
+        odometry: &Isometry3<f64>,
+    ) -> Result<(), WriteError> {
         match self {
             ScanSink::Folder(velo) => Ok(write_kitti_bin(&velo.join(format!("{k:06}.bin")), cloud)?),
-            ScanSink::Bag(w, odometry) => {
+            ScanSink::Bag(w) => {
                 let t = (tp.time.max(0.0) * 1e9).round() as u64;
                 w.cloud(t, &cloud.points)?;
                 w.truth(t, &tp.pose)?;
-                Ok(w.odometry(t, &odometry[k], [0.0; 6])?)
+                Ok(w.odometry(t, odometry, [0.0; 6])?)
             }
         }
     }
@@ -151,7 +158,7 @@ impl ScanSink {
         match self {
             ScanSink::Folder(velo) => remove_scans_from(&velo, frames)
                 .map_err(|source| WriteError::Io { path: velo.display().to_string(), source }),
-            ScanSink::Bag(w, _) => w.finish().map(drop).map_err(WriteError::from),
+            ScanSink::Bag(w) => w.finish().map(drop).map_err(WriteError::from),
         }
     }
 }
@@ -172,9 +179,10 @@ pub fn write_sequence(
         let path = p.display().to_string();
         move |source| WriteError::Io { path, source }
     };
+    std::fs::create_dir_all(out).map_err(io(out))?;
     let iso: Vec<_> = poses.iter().map(|p| p.pose).collect();
-    let (drift, odometry) = odometry_of(spec, agent, &iso);
-    let mut sink = ScanSink::open(out, layout, odometry.clone())?;
+    let (drift, odometry) = write_odometry(out, spec, agent, &iso)?;
+    let mut sink = ScanSink::open(out, layout)?;
     let lidar: &LidarConfig = &spec.lidar;
     let dirs = lidar.directions();
     let mut points = 0usize;
@@ -183,12 +191,11 @@ pub fn write_sequence(
         let cloud =
             scan_moving(&world.scene_at(tp.time), lidar, &dirs, &pose_at, noise_seed(spec.world.seed, agent, k));
         points += cloud.len();
-        sink.scan(k, tp, &cloud)?;
+        sink.scan(k, tp, &cloud, &odometry[k])?;
         progress(k + 1);
     }
     sink.finish(poses.len())?;
     write_kitti_poses(&out.join("poses.txt"), &iso, None)?;
-    write_kitti_poses(&out.join("odometry.txt"), &odometry, None)?;
     let times: String = poses.iter().map(|p| format!("{:.6}\n", p.time)).collect();
     let times_path = out.join("times.txt");
     std::fs::write(&times_path, times).map_err(io(&times_path))?;

@@ -431,7 +431,8 @@ fn bag_of(path: &Path, frames: &[usize]) -> PathBuf {
 /// Agents replay ROS 2 bags as they replay folders: agent 0's bag holds KITTI 00 frames 94
 /// and 198, agent 1's frames 95 and 199 (`--topic /ouster/points`); the broker stores all
 /// four and finds both loops, and the keyframes carry the bags' odometry and stamps (the
-/// map has both agents' odometry edges, and agent 0's trajectory the bag's times).
+/// map has both agents' odometry edges, and agent 0's trajectory the bag's times); with
+/// `dem_images_every = 2` the map's DEM images are each agent's first keyframe.
 #[test]
 fn agents_replay_ros2_bags() {
     let dir = tempfile::tempdir().unwrap();
@@ -440,7 +441,7 @@ fn agents_replay_ros2_bags() {
     let (b0, b1) = (bag_of(&d.join("a0/flight.mcap"), &[94, 198]), bag_of(&d.join("a1/flight.mcap"), &[95, 199]));
     let map = d.join("map");
     let config = d.join("broker.toml");
-    std::fs::write(&config, "[map]\ndem_images_every = 1\n").unwrap();
+    std::fs::write(&config, "[map]\ndem_images_every = 2\n").unwrap();
     let broker =
         Broker::start_with(d, None, &["--prefix", &prefix, "--map-out", path(&map), "--config", path(&config)]);
     let topic = ["--topic", "/ouster/points"];
@@ -460,14 +461,15 @@ fn agents_replay_ros2_bags() {
     let t0 = findernet::graph::io::parse_tum("tum", &tum).unwrap();
     let stamps: Vec<f64> = t0.iter().map(|(t, _)| *t).collect();
     assert_eq!(stamps, [1.0, 2.0], "{tum}");
-    // Every keyframe's DEM as a Foxglove image, at the bag's stamps, and not blank.
+    // Every 2nd keyframe of each agent (sequence numbers 0 and 1 each) as a Foxglove image,
+    // at the bag's stamp, and not blank.
     let dems = std::fs::File::open(map.join("dems.mcap")).unwrap();
-    let images: Vec<serde_json::Value> = findernet::bag::BagReader::new(dems, "dems.mcap")
+    let (topics, images): (Vec<String>, Vec<serde_json::Value>) = findernet::bag::BagReader::new(dems, "dems.mcap")
         .map(|m| m.unwrap())
         .inspect(|m| assert_eq!(m.channel.schema, "foxglove.RawImage"))
-        .map(|m| serde_json::from_slice(&m.data).unwrap())
-        .collect();
-    assert_eq!(images.len(), 4);
+        .map(|m| (m.channel.topic.clone(), serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()))
+        .unzip();
+    assert_eq!(topics, ["/map/agent_0/dem", "/map/agent_1/dem"]);
     assert_eq!((images[0]["width"].as_u64(), images[0]["encoding"].as_str()), (Some(128), Some("mono8")));
     assert_eq!(images[0]["timestamp"]["sec"], 1);
     let b64 = images[0]["data"].as_str().unwrap();

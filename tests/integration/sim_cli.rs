@@ -120,7 +120,8 @@ fn world_png_and_argument_errors() {
 
 /// `generate --format mcap` writes the flight as one ROS 2 bag beside the text files, and
 /// the same scans as the KITTI layout: `findernet inspect` names its PointCloud2, truth and
-/// odometry topics with their counts, and the bag's second scan is the folder's second.
+/// odometry topics with their counts, and the bag's second scan is the folder's second;
+/// the other layout written into the same folder replaces the bag.
 #[test]
 fn generate_writes_a_ros2_bag() {
     let dir = tempfile::tempdir().unwrap();
@@ -150,4 +151,7 @@ fn generate_writes_a_ros2_bag() {
     assert_eq!(from_bag["range_m"], from_file["range_m"]);
     let err = run_err("findernet", &["inspect", bag.to_str().unwrap(), "--frame", "1", "--topic", "/ouster/points"]);
     assert!(err.contains("no topic /ouster/points") && err.contains("/lidar/points"), "{err}");
+    // Written again in the other layout, the folder holds one flight, not two.
+    run_ok("findernet-sim", &["generate", "--seq", "4", "--frames", "1", "--out", bag_dir.to_str().unwrap()]);
+    assert!(!bag.exists() && bag_dir.join("velodyne/000000.bin").exists());
 }

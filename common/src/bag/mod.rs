@@ -288,8 +288,14 @@ impl BagSequence {
         let (reader, next) = cursor.as_mut().expect("opened");
         loop {
             let m = match reader.next_message() {
-                Some(m) => m?,
+                Some(Ok(m)) => m,
+                // The reader stopped there: the next read starts the bag again.
+                Some(Err(e)) => {
+                    *cursor = None;
+                    return Err(e);
+                }
                 None => {
+                    *cursor = None;
                     return Err(BagError::Malformed {
                         path: name,
                         message: format!("scan {i} of {} vanished", self.topic),
