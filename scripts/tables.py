@@ -286,7 +286,50 @@ def swarm_tls():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls}
+def query_scale():
+    """The broker's query against databases of distinct places (`cargo bench --workspace
+    --bench query` with FINDERNET_BENCH_JSON): latency per kind of query, where the time went
+    and how the answers compare with the truth."""
+    reports = load("query_places*.json")
+    if not reports:
+        return None
+    rows = ["| places | queries (with a loop / without) | p50 / p99 (ms) | with a loop p50 / p99 | without p50 / p99 "
+            "| pre-filter | fetch | head | decode | query keypoints | verify | loops answered within 4 m | answers farther |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in reports.values():
+        for z in r["sizes"]:
+            st = z["stage_ms"]
+            rows.append(f"| {z['places']:,} | {z['queries_with_loop']} / {z['queries_without_loop']} "
+                        f"| {num(z['p50_ms'], 1)} / {num(z['p99_ms'], 1)} | {num(z['with_loop_p50_ms'], 1)} / {num(z['with_loop_p99_ms'], 1)} "
+                        f"| {num(z['without_loop_p50_ms'], 1)} / {num(z['without_loop_p99_ms'], 1)} "
+                        f"| {num(st['prefilter_ms'], 2)} | {num(st['fetch_ms'], 2)} | {num(st['head_ms'], 2)} | {num(st['decode_ms'], 2)} "
+                        f"| {num(st['keypoints_ms'], 2)} | {num(st['verify_ms'], 2)} | {z['answered_within_4m']} of {z['queries_with_loop']} "
+                        f"| {z['answered_farther']} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+def swarm_scale():
+    """Long and large swarms: what was lost, loops, every keyframe's acknowledgement latency
+    (overall, first and last minute), the loop replies' latency and the CPU per keyframe."""
+    reports = load("swarm_scale_*.json")
+    if not reports:
+        return None
+    rows = ["| run | agents x keyframes/s | world | published / stored / lost | loops (between agents) | precision "
+            "| acknowledgement p50 / p99 (ms) | p99 first / last minute (ms) | loop reply p50 / p99 (ms) "
+            "| broker CPU (ms / keyframe) | agent CPU (ms / keyframe) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        p, n = r["processes"], max(r["keyframes_stored"], 1)
+        agents = sum(v["cpu_s"] for k, v in p.items() if k.startswith("agent_"))
+        m = r["ack_latency_by_minute"]
+        rows.append(f"| {name} | {r['agents']} x {r['rate']:g} | {r['world']} | {r['keyframes_published']} / {r['keyframes_stored']} / {r['keyframes_lost']} "
+                    f"| {r['loops_found']} ({r['loops_between_agents']}) | {num(r['loop_precision'], 3)} "
+                    f"| {num(r['ack_latency_p50_ms'], 1)} / {num(r['ack_latency_p99_ms'], 1)} | {num(m[0]['p99_ms'], 1)} / {num(m[-1]['p99_ms'], 1)} "
+                    f"| {num(r['latency_p50_ms'], 1)} / {num(r['latency_p99_ms'], 1)} "
+                    f"| {num(1e3 * p['broker']['cpu_s'] / n, 2)} | {num(1e3 * agents / n, 2)} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale}
 
 
 def main():

@@ -6,10 +6,12 @@
 //! - [`db`]: the redb place database;
 //! - [`places`]: the in-memory index and the loop search;
 //! - [`map`]: the swarm's pose graph on its own thread, and the trajectories it writes;
-//! - [`service`]: the receive / store / search / reply loop and its counters.
+//! - [`service`]: the receive / store / search / reply loop and its counters;
+//! - [`verified`]: signatures checked once when the dual link has checked them.
 
 pub mod config;
 pub mod db;
 pub mod map;
 pub mod places;
 pub mod service;
+pub mod verified;

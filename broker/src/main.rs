@@ -9,7 +9,8 @@ use findernet::codec::seal::Keyring;
 use findernet_broker::config::{BrokerConfig, BrokerFlags};
 use findernet_broker::db::PlaceDb;
 use findernet_broker::places::Places;
-use findernet_broker::service::{Broker, verified_sender};
+use findernet_broker::service::Broker;
+use findernet_broker::verified::{VerifiedMessages, verified_sender};
 use findernet_link::BrokerLink;
 use findernet_link::dual::DualBroker;
 use findernet_link::ipc::IpcBroker;
@@ -58,8 +59,10 @@ fn main() -> Result<()> {
             };
             let zenoh = ZenohBroker::listen(&zs)?;
             tracing::info!(endpoints = ?cfg.zenoh.listen, prefix = %cfg.zenoh.prefix, "listening on zenoh");
-            let link = DualBroker::new(ipc, zenoh, verified_sender(ring));
-            serve(Broker::new(link, db, places, loop_log, &cfg.map)?, keyring, &cfg)
+            // The routing's signature checks are the service's: no message is verified twice.
+            let verified = VerifiedMessages::default();
+            let link = DualBroker::new(ipc, zenoh, verified_sender(ring, verified.clone()));
+            serve(Broker::new(link, db, places, loop_log, &cfg.map)?.with_verified(verified), keyring, &cfg)
         }
     }
 }

@@ -15,6 +15,7 @@ use serde::Serialize;
 use crate::db::{DbError, PlaceDb};
 use crate::map::{MapConfig, MapStats, SwarmMap};
 use crate::places::{Places, SearchCost};
+use crate::verified::VerifiedMessages;
 
 /// A query's decoded DEM, if its search needed it.
 type Prepared = Option<std::sync::Arc<findernet::register::PreparedKeyframe>>;
@@ -152,6 +153,7 @@ pub struct Broker<L: BrokerLink> {
     next_loop: u64,
     loop_log: Option<std::fs::File>,
     keyring: Option<Keyring>,
+    verified: Option<VerifiedMessages>,
     map: Option<SwarmMap>,
     /// Where to write the keyframes' DEM images at stop, and every how many.
     dem_images: Option<(std::path::PathBuf, usize)>,
@@ -230,6 +232,7 @@ impl<L: BrokerLink> Broker<L> {
             next_loop,
             loop_log,
             keyring: None,
+            verified: None,
             map,
             dem_images,
         })
@@ -241,6 +244,13 @@ impl<L: BrokerLink> Broker<L> {
         tracing::info!(agents = keyring.len(), "only agents of the keyring are accepted");
         self.stats.authenticated = true;
         self.keyring = Some(keyring);
+        self
+    }
+
+    /// Take the messages the link already verified with the same keyring from `verified`
+    /// instead of checking their signatures again.
+    pub fn with_verified(mut self, verified: VerifiedMessages) -> Self {
+        self.verified = Some(verified);
         self
     }
 
@@ -383,6 +393,9 @@ impl<L: BrokerLink> Broker<L> {
     /// The signing agent (with a keyring) and where the message inside `bytes` starts, or
     /// why they are refused.
     fn authenticate(&self, bytes: &[u8]) -> Result<(Option<u32>, usize), (&'static str, String)> {
+        if let Some((agent, inner)) = self.verified.as_ref().and_then(|v| v.take(bytes)) {
+            return Ok((Some(agent), inner));
+        }
         match &self.keyring {
             Some(ring) => ring
                 .open(bytes)
@@ -504,32 +517,8 @@ pub fn loop_json(r: &findernet::codec::reply::LoopReply) -> serde_json::Value {
     })
 }
 
-/// Which agent a message comes from, for the dual link's reply routing: the agent whose key
-/// in `ring` verifies it. An unsigned or forged message names no one, whatever its header
-/// says, so nobody can draw another agent's replies to the end they listen on.
-pub fn verified_sender(ring: Keyring) -> impl Fn(&[u8]) -> Option<u32> + Send + 'static {
-    move |message| ring.open(message).ok().map(|(agent, _)| agent)
-}
-
 #[cfg(test)]
 mod tests {
-    use findernet::codec::seal::AgentKey;
-
-    use super::*;
-
-    /// Only a message signed with the agent's own key is attributed to it: the same bytes
-    /// unsigned, or signed with another key for the same agent number, are not.
-    #[test]
-    fn only_signed_messages_have_a_sender() {
-        let key = AgentKey::generate(1);
-        let sender = verified_sender(Keyring::new([key.clone()]));
-        let message = b"a keyframe from agent 1".to_vec();
-        assert_eq!(sender(&key.seal(Direction::ToBroker, &message)), Some(1));
-        assert_eq!(sender(&message), None);
-        assert_eq!(sender(&AgentKey::generate(1).seal(Direction::ToBroker, &message)), None);
-        assert_eq!(sender(&key.seal(Direction::ToAgent, &message)), None, "a reply is not an agent's message");
-    }
-
     /// The links carry the wire format's largest message in its signature envelope.
     #[test]
     fn the_links_carry_the_largest_signed_message() {

@@ -13,13 +13,17 @@
 //!   and restarted processes) and a rogue publisher;
 //! - [`procs`]: child processes (start, ready line, stop, kill, memory), optionally in a
 //!   network namespace;
+//! - [`latency`]: latency percentiles per minute of a run;
 //! - [`hosts`]: test hosts in network namespaces and their interfaces' byte counters;
-//! - [`accounting`]: every published keyframe against the database after a run.
+//! - [`accounting`]: every published keyframe against the database after a run;
+//! - [`places`]: distinct places (keyframes of many worlds) cached for the query benchmark.
 
 pub mod accounting;
 pub mod hosts;
+pub mod latency;
 pub mod lidar;
 pub mod odometry;
+pub mod places;
 pub mod procs;
 pub mod render;
 pub mod sequence;

@@ -86,6 +86,11 @@ enum Command {
         #[arg(long)]
         stats: Option<PathBuf>,
     },
+    /// Make (or complete) the cached set of distinct places the broker's query benchmark
+    /// reads (`cargo bench --workspace --bench query`): keyframes as agents make them, of
+    /// many quadrotors over many generated worlds, each with where it was taken; the
+    /// quadrotors of one world more, and a last world, give queries with and without a loop.
+    Places(PlacesArgs),
     /// Draw a LUF-like world from above with the routes of its quadrotors.
     World {
         /// LUF-like sequence number (1-5).
@@ -98,6 +103,26 @@ enum Command {
         #[arg(long, default_value_t = 0.5)]
         mpp: f32,
     },
+}
+
+/// `findernet-sim places`.
+#[derive(clap::Args)]
+struct PlacesArgs {
+    /// The set's folder (worlds already in it with the same settings are kept).
+    #[arg(long, default_value = "target/bench-places")]
+    out: PathBuf,
+    /// Stored places wanted (worlds are added until there are this many).
+    #[arg(long, default_value_t = 100_000)]
+    places: usize,
+    /// Quadrotors per world whose keyframes are stored.
+    #[arg(long, default_value_t = 16)]
+    stored_agents: usize,
+    /// Quadrotors per world whose keyframes are queries.
+    #[arg(long, default_value_t = 1)]
+    query_agents: usize,
+    /// One keyframe every this many scans (0.2 s of flight apart).
+    #[arg(long, default_value_t = 5)]
+    keyframe_every: usize,
 }
 
 /// `findernet-sim generate`.
@@ -497,8 +522,47 @@ fn main() -> Result<()> {
             let shape = [c.latent_channels as u16, c.latent_side() as u16, c.latent_side() as u16];
             soak::rogue::run(&prefix, rate, until_unix_ms, shape, stats.as_deref())
         }
+        Command::Places(args) => cmd_places(args),
         Command::World { seq, output, mpp } => world(seq, &output, mpp),
     }
+}
+
+/// Run `findernet-sim places`.
+fn cmd_places(args: PlacesArgs) -> Result<()> {
+    let spec = findernet_sim::places::PlaceSetSpec {
+        places: args.places,
+        stored_agents: args.stored_agents,
+        query_agents: args.query_agents,
+        keyframe_every: args.keyframe_every,
+        ..Default::default()
+    };
+    let bar = std::sync::Mutex::new(None::<(usize, indicatif::ProgressBar)>);
+    let progress = |w: usize, done: usize, total: usize| {
+        let mut b = bar.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if b.as_ref().is_none_or(|(at, _)| *at != w) {
+            if let Some((_, old)) = b.take() {
+                old.finish();
+            }
+            *b = Some((w, findernet::progress::bar(total as u64, format!("world {w}"), "scans")));
+        }
+        if let Some((_, pb)) = b.as_ref() {
+            pb.set_position(done as u64);
+        }
+    };
+    let set = findernet_sim::places::open_or_generate(&args.out, &spec, &progress)?;
+    if let Some((_, pb)) = bar.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take() {
+        pb.finish();
+    }
+    let worlds = set.stored.last().map_or(0, |p| p.world + 1) + 1;
+    let bytes: usize = set.stored.iter().map(|p| p.keyframe.len()).sum();
+    eprintln!(
+        "{}: {} stored places and {} queries from {worlds} worlds, {:.0} bytes per keyframe",
+        args.out.display(),
+        set.stored.len(),
+        set.queries.len(),
+        bytes as f64 / set.stored.len().max(1) as f64
+    );
+    Ok(())
 }
 
 fn generate(

@@ -319,6 +319,14 @@ fn short_swarm_reports_every_figure() {
     assert_eq!(r["keyframes_stored"], published, "{r}");
     assert_eq!(r["keyframes_lost"], 0, "{r}");
     assert!(r["ratio"].as_f64().unwrap() > 100.0, "{r}");
+    // Every acknowledged keyframe's latency, overall and per minute (a 3 s run has one
+    // minute, holding every acknowledgement; a resend's counts too).
+    let minutes = r["ack_latency_by_minute"].as_array().unwrap();
+    assert_eq!(minutes.len(), 1, "{r}");
+    let acknowledged = published - r["keyframes_unacknowledged"].as_u64().unwrap();
+    assert!(minutes[0]["count"].as_u64().unwrap() >= acknowledged, "{r}");
+    let (p50, p99) = (r["ack_latency_p50_ms"].as_f64().unwrap(), r["ack_latency_p99_ms"].as_f64().unwrap());
+    assert!(p50 > 0.0 && p50 <= p99 && p99 < 10_000.0, "{r}");
     assert!(out.join("report.svg").is_file() && out.join("report.json").is_file());
     assert_eq!(r["processes"].as_object().unwrap().len(), 6, "five agents and the broker: {r}");
     // Each agent's trajectory is scored from the broker's map files (TUM for evo, g2o).

@@ -14,20 +14,8 @@ use serde::Serialize;
 use super::rogue::RogueStats;
 use super::{RunRecord, SoakFiles};
 use crate::accounting::{Accounting, account, stored_ids};
+use crate::latency::{MinuteLatency, by_minute};
 use crate::swarm::report::quantile;
-
-/// Latency of the acknowledgements that arrived in one minute of the run.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct MinuteLatency {
-    /// Minute of the run (0-based).
-    pub minute: usize,
-    /// Acknowledgements with a latency.
-    pub count: usize,
-    /// Median (ms).
-    pub p50_ms: f64,
-    /// 99th percentile (ms).
-    pub p99_ms: f64,
-}
 
 /// The soak report (also its JSON).
 #[derive(Clone, Debug, Default, Serialize)]
@@ -134,13 +122,7 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
         timed.iter().filter(|t| t.0 >= duration - window && t.0 <= duration).map(|t| t.1).collect();
     r.latency_p99_first_ms = quantile(&mut first, 0.99);
     r.latency_p99_last_ms = quantile(&mut last, 0.99);
-    let minutes = (duration / 60.0).ceil().max(1.0) as usize;
-    for m in 0..minutes {
-        let mut v: Vec<f64> = timed.iter().filter(|t| (t.0 / 60.0) as usize == m).map(|t| t.1).collect();
-        let count = v.len();
-        let (p50_ms, p99_ms) = (quantile(&mut v, 0.5), quantile(&mut v, 0.99));
-        r.latency_by_minute.push(MinuteLatency { minute: m, count, p50_ms, p99_ms });
-    }
+    r.latency_by_minute = by_minute(&timed, duration);
     memory(&mut r, rec, window);
     r.kills_agent = rec.kills.iter().filter(|k| k.process != "broker").count();
     r.kills_broker = rec.kills.iter().filter(|k| k.process == "broker").count();

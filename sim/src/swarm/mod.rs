@@ -120,11 +120,14 @@ pub fn generate_datasets(cfg: &SwarmConfig, progress: &dyn Fn(usize, usize, usiz
 }
 
 /// Whether the dataset in `dir` was written from `spec` (its `meta.json`); the odometry
-/// drift may differ, it is rewritten for every run.
+/// drift may differ, it is rewritten for every run. The spec is compared as the file holds
+/// it, through JSON text: its f32 fields read back as the shortest decimal that gives them
+/// (0.1, not 0.10000000149011612 as `serde_json::to_value` widens them).
 fn same_world(dir: &std::path::Path, spec: &crate::sequence::SequenceSpec) -> bool {
     let Ok(text) = std::fs::read_to_string(dir.join("meta.json")) else { return false };
     let Ok(meta) = serde_json::from_str::<serde_json::Value>(&text) else { return false };
-    let (Ok(mut want), mut have) = (serde_json::to_value(spec), meta["spec"].clone()) else { return false };
+    let want = serde_json::to_string(spec).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let (Some(mut want), mut have) = (want, meta["spec"].clone()) else { return false };
     for v in [&mut want, &mut have] {
         if let Some(o) = v.as_object_mut() {
             o.remove("odometry");
@@ -336,4 +339,29 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
 /// The agent hosts' interface counters (none without hosts).
 fn wire_counters(hosts: Option<&Hosts>) -> Result<Vec<Counters>> {
     hosts.map_or(Ok(Vec::new()), Hosts::agent_counters)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A dataset the writer made is known again as the same world (so a swarm does not scan
+    /// it again), whatever its odometry; one of another world is not.
+    #[test]
+    fn a_written_dataset_is_the_same_world() {
+        let dir = tempfile::tempdir().unwrap();
+        let spec = luf_with(4, Realism::none()).unwrap();
+        let world = build_world(&spec).unwrap();
+        let mut poses = agent_poses(&spec, &world, 1, None);
+        poses.truncate(2);
+        write_sequence(dir.path(), ScanLayout::Kitti, &spec, &world, 1, &poses, &|_| {}).unwrap();
+        assert!(same_world(dir.path(), &spec), "the f32 settings read back as written");
+        let mut drifting = spec.clone();
+        drifting.odometry.scale_error = (0.03, 0.03);
+        assert!(same_world(dir.path(), &drifting), "the odometry is rewritten for every run");
+        let mut other = spec.clone();
+        other.world.seed += 1;
+        assert!(!same_world(dir.path(), &other));
+        assert!(!same_world(&dir.path().join("nothing"), &spec));
+    }
 }

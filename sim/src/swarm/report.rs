@@ -16,6 +16,7 @@ use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::accounting::{Accounting, account, stored_ids};
+use crate::latency::{MinuteLatency, by_minute};
 use crate::swarm::WireRecord;
 use crate::swarm::trajectories::{TrajectoryScore, WrongLoopScore};
 use findernet_link::Traffic;
@@ -189,6 +190,13 @@ pub struct SwarmReport {
     pub latency_p50_ms: f64,
     /// See `latency_p50_ms`.
     pub latency_p99_ms: f64,
+    /// Scan-to-acknowledgement latency over every keyframe (ms): the broker acknowledges a
+    /// keyframe once it is stored and its loop search is done.
+    pub ack_latency_p50_ms: f64,
+    /// See `ack_latency_p50_ms`.
+    pub ack_latency_p99_ms: f64,
+    /// The same per minute of the run, from its first keyframe made.
+    pub ack_latency_by_minute: Vec<MinuteLatency>,
     /// Keyframes the agents made (their ledgers).
     pub keyframes_made: u64,
     /// Of those, delivered to the link.
@@ -360,6 +368,7 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
     let mut lat: Vec<f64> = agents.iter().flat_map(|a| a.replies.iter().filter_map(|x| x.latency_ms)).collect();
     r.latency_p50_ms = quantile(&mut lat, 0.5);
     r.latency_p99_ms = quantile(&mut lat, 0.99);
+    ack_latency(&mut r, &journals);
     for a in &agents {
         if let Some(u) = a.usage {
             r.processes.insert(format!("agent_{}", a.agent), u);
@@ -375,6 +384,19 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
         r.wrong_loops = Some(super::trajectories::wrong_loop_check(&stored, 10, &truth)?);
     }
     Ok(r)
+}
+
+/// Every keyframe's scan-to-acknowledgement latency, overall and per minute of the run.
+fn ack_latency(r: &mut SwarmReport, journals: &[(u32, JournalState)]) {
+    let acks: Vec<(u64, f64)> =
+        journals.iter().flat_map(|(_, j)| j.acks.iter().filter_map(|e| e.latency_ms.map(|l| (e.at_ms, l)))).collect();
+    let start = acks.iter().map(|&(at, l)| at as f64 - l).fold(f64::INFINITY, f64::min);
+    let timed: Vec<(f64, f64)> = acks.iter().map(|&(at, l)| ((at as f64 - start) / 1e3, l)).collect();
+    let mut all: Vec<f64> = timed.iter().map(|t| t.1).collect();
+    r.ack_latency_p50_ms = quantile(&mut all, 0.5);
+    r.ack_latency_p99_ms = quantile(&mut all, 0.99);
+    let duration = timed.iter().map(|t| t.0).fold(0.0, f64::max);
+    r.ack_latency_by_minute = if timed.is_empty() { Vec::new() } else { by_minute(&timed, duration) };
 }
 
 /// The report as terminal text.
@@ -420,6 +442,18 @@ pub fn text(r: &SwarmReport) -> String {
         100.0 * r.pose_success_rate
     );
     let _ = writeln!(s, "  latency scan to reply: p50 {:.1} ms, p99 {:.1} ms", r.latency_p50_ms, r.latency_p99_ms);
+    let minutes = &r.ack_latency_by_minute;
+    if let (Some(first), Some(last)) = (minutes.first(), minutes.last()) {
+        let _ = writeln!(
+            s,
+            "  latency scan to acknowledgement: p50 {:.1} ms, p99 {:.1} ms; p99 in the first minute {:.1} ms, in the last ({}) {:.1} ms",
+            r.ack_latency_p50_ms,
+            r.ack_latency_p99_ms,
+            first.p99_ms,
+            last.minute + 1,
+            last.p99_ms
+        );
+    }
     for (name, u) in &r.processes {
         let _ = writeln!(s, "  {name}: {:.1} s CPU, peak {:.0} MiB", u.cpu_s, u.peak_rss_mib);
     }
