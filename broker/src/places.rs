@@ -1,5 +1,5 @@
 //! The broker's in-memory place index: per indexed place only its id and its retrieval key
-//! (about 100 bytes), so memory stays flat as the database grows; the keyframes themselves
+//! (about 200 bytes), so memory stays flat as the database grows; the keyframes themselves
 //! stay in the database and are read back for the few candidates of a query, and a keyframe
 //! found at a place already indexed is not indexed again (see `PlaceConfig::merge_radius`).
 //!
@@ -196,15 +196,16 @@ impl Places {
         let latent = kf.latent.dequantise();
         let t = Instant::now();
         let key = ring_key(&latent, c.latent_channels, c.latent_side());
-        let eligible = |p: &KeyframeId| p.agent != id.agent || p.seq + self.cfg.own_recent <= id.seq;
-        // Ask for more neighbours than needed: an agent's own recent keyframes are dropped.
-        let wanted = self.cfg.candidates + self.cfg.own_recent as usize;
+        // An agent's own recent keyframes are not candidates for it.
+        let eligible = |j: usize| {
+            let p = self.places[j];
+            p.agent != id.agent || p.seq + self.cfg.own_recent <= id.seq
+        };
         let near: Vec<KeyframeId> = self
             .index
-            .nearest(&key, self.index.len(), wanted)
+            .nearest_where(&key, self.index.len(), self.cfg.candidates, eligible)
             .into_iter()
             .map(|j| self.places[j])
-            .filter(eligible)
             .collect();
         cost.prefilter_ms = ms(t);
         let t = Instant::now();

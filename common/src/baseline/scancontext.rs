@@ -11,8 +11,8 @@
 //!   roll and pitch; [`ScanContext::from_sensor`] is the reference's raw frame plus a fixed
 //!   lidar height, i.e. the "no canonicalisation" variant. As in the reference a cell may be
 //!   negative if all its points are below zero height.
-//! - Retrieval: ring key = row means (`makeRingkeyFromScancontext`) in a kd-tree (kiddo;
-//!   the reference uses nanoflann), 10 candidates, the recent frames excluded.
+//! - Retrieval: ring key = row means (`makeRingkeyFromScancontext`) in an exact index
+//!   ([`KeyIndex`]; the reference uses a nanoflann kd-tree), 10 candidates, the recent frames excluded.
 //! - Distance (`distDirectSC`): `1 - mean cosine similarity` over the column pairs where
 //!   both columns are non-zero; the best of the column shifts (`distanceBtnScanContext`).
 //!   The reference (its "improved version", not in the paper) first aligns the sector keys
@@ -411,7 +411,6 @@ mod tests {
             }
             db.add(ScanContext::from_cells(&cells));
         }
-        assert_eq!(db.index.trees(), 2, "both full blocks have a kd-tree despite equal keys");
         let query = ScanContext::from_cells(&[[1.0; SECTORS]; RINGS]);
         for end in [0, 5, 511, 512, 700, 1024, 1100] {
             let got = db.candidates(query.ring_key(), end, 10);
