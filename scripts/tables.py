@@ -294,8 +294,9 @@ def query_scale():
     if not reports:
         return None
     rows = ["| places | queries (with a loop / without) | p50 / p99 (ms) | with a loop p50 / p99 | without p50 / p99 "
-            "| pre-filter | fetch | head | decode | query keypoints | verify | loops answered within 4 m | answers farther |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| pre-filter | fetch | head | decode | query keypoints | verify | loops answered within 4 m | answers farther "
+            "| key index alone: sketched / plain (us) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in reports.values():
         for z in r["sizes"]:
             st = z["stage_ms"]
@@ -304,7 +305,7 @@ def query_scale():
                         f"| {num(z['without_loop_p50_ms'], 1)} / {num(z['without_loop_p99_ms'], 1)} "
                         f"| {num(st['prefilter_ms'], 2)} | {num(st['fetch_ms'], 2)} | {num(st['head_ms'], 2)} | {num(st['decode_ms'], 2)} "
                         f"| {num(st['keypoints_ms'], 2)} | {num(st['verify_ms'], 2)} | {z['answered_within_4m']} of {z['queries_with_loop']} "
-                        f"| {z['answered_farther']} |")
+                        f"| {z['answered_farther']} | {num(z['scan_sketched_us'], 0)} / {num(z['scan_plain_us'], 0)} |")
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
@@ -329,7 +330,30 @@ def swarm_scale():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale}
+def soak_probe():
+    """Soak probes at 16 agents x 2 keyframes/s into one broker: what was lost, latency
+    overall and per minute, and where the broker's time went (mean ms per search)."""
+    reports = load("soak_32kfs_*.json")
+    if not reports:
+        return None
+    rows = ["| run | made / stored / lost | keyframes/s | duplicates | loops | latency p50 / p99 (ms) | p99 per minute (ms) "
+            "| broker CPU (ms / keyframe) | head / decode / keypoints / verify (ms) | map: nodes, last optimisation (ms) | broker RSS warm -> end (MiB) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        k, b = r["soak"], r["broker"]
+        se, n = b["search"], max(b["search"]["searches"], 1)
+        minutes = ", ".join(f"{m['p99_ms']:.0f}" for m in k["latency_by_minute"])
+        m = b["map"]
+        graph = f"{m['nodes']}, {m['last_optimise_ms']:.0f}" if m.get("optimisations") else "off"
+        rows.append(f"| {name} | {k['keyframes_made']} / {k['keyframes_stored']} / {k['keyframes_lost']} | {num(k['throughput_kf_per_s'], 1)} "
+                    f"| {b['duplicates']} | {k['loops_found']} | {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} | {minutes} "
+                    f"| {num(1e3 * b['usage']['cpu_s'] / max(b['stored'], 1), 1)} "
+                    f"| {num(se['head_ms'] / n, 1)} / {num(se['decode_ms'] / n, 1)} / {num(se['keypoints_ms'] / n, 1)} / {num(se['verify_ms'] / n, 1)} "
+                    f"| {graph} | {num(k['broker_rss_warm_mib'], 0)} -> {num(k['broker_rss_end_mib'], 0)} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe}
 
 
 def main():

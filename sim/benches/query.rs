@@ -7,19 +7,23 @@
 //! temporary folder) and indexed as the broker indexes them; a query reads its candidates
 //! back from the database, as the broker does.
 //!
-//! At each size, half the queries have a true loop (a keyframe of another quadrotor of a
+//! Each size has its own database and index, and the sizes take turns query by query, so
+//! that the machine's slower spells fall on every size alike. At each size, half the
+//! queries have a true loop (a keyframe of another quadrotor of a
 //! stored world, within 4 m in plan of a stored place) and half have none (keyframes of a
 //! world that is not stored). The search is the broker's `Places::search` with its default
 //! settings. Printed per size: p50 / p99 over all queries and per kind, the mean time of
 //! each stage (pre-filter, fetch, head, decode, query keypoints, verification), and how the
-//! answers compare with the truth.
+//! answers compare with the truth. Beside it, in the same run and on the same ring keys, the
+//! key index alone: its sketched scan against the plain scan that computes every distance
+//! (the baseline; the neighbours must agree).
 //!
 //! Run: `cargo bench --workspace --bench query`. `FINDERNET_BENCH_PLACES=DIR` puts the cache
 //! elsewhere, `FINDERNET_BENCH_PLACE_COUNT=N` makes a smaller set (the sizes above N are
 //! skipped), and `FINDERNET_BENCH_JSON=FILE` writes the figures as a report.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -28,9 +32,10 @@ use findernet::codec::Keyframe;
 use findernet::codec::reply::KeyframeId;
 use findernet::eval::provenance::Provenance;
 use findernet::eval::stats::quantile;
+use findernet::index::{KEY_DIM, KeyIndex, RingKey, ring_key};
 use findernet_broker::db::PlaceDb;
 use findernet_broker::places::{PlaceConfig, Places, SearchCost};
-use findernet_sim::places::{Place, PlaceSetSpec, UNSEEN_WORLD, nearest_stored, open_or_generate, planar};
+use findernet_sim::places::{Place, PlaceSet, PlaceSetSpec, UNSEEN_WORLD, nearest_stored, open_or_generate, planar};
 use serde::Serialize;
 
 const SIZES: [usize; 3] = [1_000, 10_000, 100_000];
@@ -57,6 +62,10 @@ struct SizeReport {
     answered_farther: usize,
     /// Mean milliseconds per query in each stage.
     stage_ms: SearchCost,
+    /// The key index alone, 5 nearest of the same queries' ring keys: mean microseconds of
+    /// the sketched scan and of the plain scan (every distance computed).
+    scan_sketched_us: f64,
+    scan_plain_us: f64,
 }
 
 #[derive(Serialize)]
@@ -68,6 +77,20 @@ struct Report {
     sizes: Vec<SizeReport>,
 }
 
+/// The ring key of a set's keyframe.
+fn key_of(bytes: &[u8]) -> RingKey {
+    let kf = Keyframe::decode(bytes).expect("the set's keyframes were checked when read");
+    let [c, side, _] = kf.latent.shape.map(usize::from);
+    ring_key(&kf.latent.dequantise(), c, side)
+}
+
+/// Mean microseconds per query of `index`'s 5 nearest among its keys, and the answers.
+fn time_scan(index: &KeyIndex<KEY_DIM>, queries: &[RingKey]) -> (f64, Vec<Vec<usize>>) {
+    let t = Instant::now();
+    let found: Vec<Vec<usize>> = queries.iter().map(|q| index.nearest(q, index.len(), 5)).collect();
+    (t.elapsed().as_secs_f64() * 1e6 / queries.len().max(1) as f64, found)
+}
+
 fn stored_id(p: &Place) -> KeyframeId {
     KeyframeId { agent: p.world * 100 + p.agent, seq: u64::from(p.frame) }
 }
@@ -76,6 +99,75 @@ fn stored_id(p: &Place) -> KeyframeId {
 fn spread<T: Copy>(items: &[T], n: usize) -> Vec<T> {
     let step = (items.len() as f64 / n as f64).max(1.0);
     (0..n.min(items.len())).map(|k| items[(k as f64 * step) as usize]).collect()
+}
+
+/// One database size: its own place database and index, the queries asked of it, and
+/// what they took.
+struct Database<'a> {
+    size: usize,
+    places: Places,
+    db: PlaceDb,
+    sketched: KeyIndex<KEY_DIM>,
+    plain: KeyIndex<KEY_DIM>,
+    /// Queries in the order asked: whether each has a true loop.
+    order: Vec<(bool, &'a Place)>,
+    timed: Timed,
+}
+
+/// What one size's queries took and answered.
+#[derive(Default)]
+struct Timed {
+    with: Vec<f64>,
+    without: Vec<f64>,
+    within: usize,
+    farther: usize,
+    cost: SearchCost,
+}
+
+/// The first `size` stored places in a fresh database and index, and the queries for that
+/// size: those with a stored place within 4 m, and those of the unseen world, alternating.
+fn database<'a>(set: &'a PlaceSet, size: usize, dir: &Path, device: &Device) -> Result<Database<'a>> {
+    let model = findernet::model::weights::embedded(device).context("shipped model")?;
+    let keynet = findernet::keynet::embedded(device).context("shipped keypoint network")?;
+    let mut d = Database {
+        size,
+        places: Places::new(model, keynet, PlaceConfig::default()),
+        db: PlaceDb::open(&dir.join(format!("places_{size}.redb")))?,
+        sketched: KeyIndex::new(),
+        plain: KeyIndex::plain(),
+        order: Vec::new(),
+        timed: Timed::default(),
+    };
+    for chunk in set.stored[..size].chunks(512) {
+        let rows: Vec<(u32, u64, &[u8])> = chunk
+            .iter()
+            .map(|p| {
+                let id = stored_id(p);
+                (id.agent, id.seq, p.keyframe.as_slice())
+            })
+            .collect();
+        d.db.insert_keyframes(&rows)?;
+        for p in chunk {
+            d.places.insert(stored_id(p), &Keyframe::decode(&p.keyframe)?, None);
+            let key = key_of(&p.keyframe);
+            d.sketched.add(key);
+            d.plain.add(key);
+        }
+    }
+    let last_world = set.stored[size - 1].world;
+    let with: Vec<&Place> = set
+        .queries
+        .iter()
+        .filter(|q| q.world <= last_world && q.world != UNSEEN_WORLD)
+        .filter(|q| nearest_stored(&set.stored, size, q).is_some_and(|(_, d)| d <= LOOP_RADIUS))
+        .collect();
+    let without: Vec<&Place> = set.queries.iter().filter(|q| q.world == UNSEEN_WORLD).collect();
+    let (with, without) = (spread(&with, PER_KIND), spread(&without, PER_KIND));
+    for k in 0..with.len().max(without.len()) {
+        d.order.extend(with.get(k).map(|q| (true, *q)));
+        d.order.extend(without.get(k).map(|q| (false, *q)));
+    }
+    Ok(d)
 }
 
 fn main() -> Result<()> {
@@ -90,13 +182,25 @@ fn main() -> Result<()> {
         }
     })?;
     let device = Device::flex();
-    let model = findernet::model::weights::embedded(&device).context("shipped model")?;
-    let keynet = findernet::keynet::embedded(&device).context("shipped keypoint network")?;
-    let mut places = Places::new(model, keynet, PlaceConfig::default());
     let tmp = tempfile::tempdir()?;
-    let db = PlaceDb::open(&tmp.path().join("places.redb"))?;
-    let fetch = |id: KeyframeId| db.keyframe(id.agent, id.seq).ok().flatten().and_then(|b| Keyframe::decode(&b).ok());
     let index: HashMap<KeyframeId, usize> = set.stored.iter().enumerate().map(|(i, p)| (stored_id(p), i)).collect();
+    let mut dbs: Vec<Database> = SIZES
+        .into_iter()
+        .filter(|&s| s <= set.stored.len())
+        .map(|size| database(&set, size, tmp.path(), &device))
+        .collect::<Result<_>>()?;
+    // The sizes take turns, query by query: a slower spell of the machine falls on all.
+    let turns = dbs.iter().map(|d| d.order.len()).max().unwrap_or(0);
+    for k in 0..turns {
+        for d in &mut dbs {
+            if let Some(&(has_loop, q)) = d.order.get(k) {
+                let fetch = |id: KeyframeId| {
+                    d.db.keyframe(id.agent, id.seq).ok().flatten().and_then(|b| Keyframe::decode(&b).ok())
+                };
+                run_query(&mut d.places, &fetch, (&set.stored, &index), (has_loop, q), &mut d.timed);
+            }
+        }
+    }
     let mut report = Report {
         provenance: Provenance { command: "cargo bench --workspace --bench query".into(), ..Provenance::now() },
         worlds: set.stored.last().map_or(0, |p| p.world + 1) + 1,
@@ -105,60 +209,16 @@ fn main() -> Result<()> {
             / set.stored.len().max(1) as f64,
         sizes: Vec::new(),
     };
-    let mut stored = 0usize;
-    for size in SIZES.into_iter().filter(|&s| s <= set.stored.len()) {
-        for chunk in set.stored[stored..size].chunks(512) {
-            let rows: Vec<(u32, u64, &[u8])> = chunk
-                .iter()
-                .map(|p| {
-                    let id = stored_id(p);
-                    (id.agent, id.seq, p.keyframe.as_slice())
-                })
-                .collect();
-            db.insert_keyframes(&rows)?;
-            for p in chunk {
-                places.insert(stored_id(p), &Keyframe::decode(&p.keyframe)?, None);
-            }
-        }
-        stored = size;
-        let last_world = set.stored[size - 1].world;
-        let with: Vec<&Place> = set
-            .queries
-            .iter()
-            .filter(|q| q.world <= last_world && q.world != UNSEEN_WORLD)
-            .filter(|q| nearest_stored(&set.stored, size, q).is_some_and(|(_, d)| d <= LOOP_RADIUS))
-            .collect();
-        let without: Vec<&Place> = set.queries.iter().filter(|q| q.world == UNSEEN_WORLD).collect();
-        let (with, without) = (spread(&with, PER_KIND), spread(&without, PER_KIND));
-        let r = run_queries(&mut places, &fetch, &set.stored, &index, (&with, &without));
-        println!(
-            "{size:>7} places: query p50 {:.1} ms, p99 {:.1} ms; with a loop ({}) p50 {:.1} / p99 {:.1} ms, \
-             without ({}) p50 {:.1} / p99 {:.1} ms",
-            r.p50_ms,
-            r.p99_ms,
-            r.queries_with_loop,
-            r.with_loop_p50_ms,
-            r.with_loop_p99_ms,
-            r.queries_without_loop,
-            r.without_loop_p50_ms,
-            r.without_loop_p99_ms
+    for d in dbs {
+        let keys: Vec<RingKey> = d.order.iter().map(|(_, q)| key_of(&q.keyframe)).collect();
+        let ((us_plain, want), (us_sketched, got)) = (time_scan(&d.plain, &keys), time_scan(&d.sketched, &keys));
+        anyhow::ensure!(
+            got == want,
+            "the sketched scan's neighbours differ from the plain scan's at {} places",
+            d.size
         );
-        let s = &r.stage_ms;
-        println!(
-            "         mean ms per query: pre-filter {:.2}, fetch {:.2}, head {:.2}, decode {:.2}, query keypoints {:.2}, \
-             verify {:.2}; {} decoded ({} cache hits); {} of {} loops answered within 4 m, {} answers farther",
-            s.prefilter_ms,
-            s.fetch_ms,
-            s.head_ms,
-            s.decode_ms,
-            s.keypoints_ms,
-            s.verify_ms,
-            s.decoded,
-            s.cache_hits,
-            r.answered_within_4m,
-            r.queries_with_loop,
-            r.answered_farther
-        );
+        let r = summarise(d.size, d.timed, (us_sketched, us_plain));
+        print_size(&r);
         report.sizes.push(r);
     }
     if let Some(path) = std::env::var_os("FINDERNET_BENCH_JSON") {
@@ -167,67 +227,99 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-/// Time every query (with and without a loop, alternating) against the places held.
-fn run_queries(
+fn print_size(r: &SizeReport) {
+    println!(
+        "{:>7} places: query p50 {:.1} ms, p99 {:.1} ms; with a loop ({}) p50 {:.1} / p99 {:.1} ms, \
+         without ({}) p50 {:.1} / p99 {:.1} ms",
+        r.places,
+        r.p50_ms,
+        r.p99_ms,
+        r.queries_with_loop,
+        r.with_loop_p50_ms,
+        r.with_loop_p99_ms,
+        r.queries_without_loop,
+        r.without_loop_p50_ms,
+        r.without_loop_p99_ms
+    );
+    let s = &r.stage_ms;
+    println!(
+        "         mean ms per query: pre-filter {:.2}, fetch {:.2}, head {:.2}, decode {:.2}, query keypoints {:.2}, \
+         verify {:.2}; {} decoded ({} cache hits); {} of {} loops answered within 4 m, {} answers farther; \
+         key index alone: sketched {:.0} us, plain {:.0} us",
+        s.prefilter_ms,
+        s.fetch_ms,
+        s.head_ms,
+        s.decode_ms,
+        s.keypoints_ms,
+        s.verify_ms,
+        s.decoded,
+        s.cache_hits,
+        r.answered_within_4m,
+        r.queries_with_loop,
+        r.answered_farther,
+        r.scan_sketched_us,
+        r.scan_plain_us
+    );
+}
+
+/// Time one query against the places held, and check its answer against the truth.
+fn run_query(
     places: &mut Places,
     fetch: &dyn Fn(KeyframeId) -> Option<Keyframe>,
-    stored: &[Place],
-    index: &HashMap<KeyframeId, usize>,
-    (with, without): (&[&Place], &[&Place]),
-) -> SizeReport {
-    let mut order: Vec<(bool, &Place)> = Vec::new();
-    for k in 0..with.len().max(without.len()) {
-        order.extend(with.get(k).map(|q| (true, *q)));
-        order.extend(without.get(k).map(|q| (false, *q)));
+    (stored, index): (&[Place], &HashMap<KeyframeId, usize>),
+    (has_loop, q): (bool, &Place),
+    timed: &mut Timed,
+) {
+    let kf = Keyframe::decode(&q.keyframe).expect("the set's keyframes were checked when read");
+    let id = KeyframeId { agent: 1_000_000 + q.world * 100 + q.agent, seq: u64::from(q.frame) };
+    let t = Instant::now();
+    let found = places.search(id, &kf, fetch);
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    timed.cost.add(&found.cost);
+    if has_loop {
+        timed.with.push(ms)
+    } else {
+        timed.without.push(ms)
     }
-    let (mut t_with, mut t_without) = (Vec::new(), Vec::new());
-    let (mut within, mut farther) = (0, 0);
-    let mut cost = SearchCost::default();
-    for (has_loop, q) in order {
-        let kf = Keyframe::decode(&q.keyframe).expect("the set's keyframes were checked when read");
-        let id = KeyframeId { agent: 1_000_000 + q.world * 100 + q.agent, seq: u64::from(q.frame) };
-        let t = Instant::now();
-        let found = places.search(id, &kf, fetch);
-        let ms = t.elapsed().as_secs_f64() * 1e3;
-        cost.add(&found.cost);
-        if has_loop {
-            t_with.push(ms)
-        } else {
-            t_without.push(ms)
-        }
-        if let Some(reply) = found.reply {
-            let near = index.get(&reply.matched).is_some_and(|&i| {
-                let p = &stored[i];
-                p.world == q.world && planar(p, q) <= LOOP_RADIUS
-            });
-            if near && has_loop { within += 1 } else { farther += 1 }
-        }
+    if let Some(reply) = found.reply {
+        let near = index.get(&reply.matched).is_some_and(|&i| {
+            let p = &stored[i];
+            p.world == q.world && planar(p, q) <= LOOP_RADIUS
+        });
+        if near && has_loop { timed.within += 1 } else { timed.farther += 1 }
     }
-    let n = (t_with.len() + t_without.len()).max(1) as f64;
-    let mut all: Vec<f64> = t_with.iter().chain(&t_without).copied().collect();
+}
+
+/// One size's figures: latency quantiles, mean stage times, answers, and the key index alone.
+fn summarise(size: usize, mut t: Timed, (scan_sketched_us, scan_plain_us): (f64, f64)) -> SizeReport {
+    let n = (t.with.len() + t.without.len()).max(1) as f64;
+    let mut all: Vec<f64> = t.with.iter().chain(&t.without).copied().collect();
     let per = |v: f64| v / n;
+    let c = t.cost;
     let stage_ms = SearchCost {
-        prefilter_ms: per(cost.prefilter_ms),
-        fetch_ms: per(cost.fetch_ms),
-        head_ms: per(cost.head_ms),
-        decode_ms: per(cost.decode_ms),
-        keypoints_ms: per(cost.keypoints_ms),
-        verify_ms: per(cost.verify_ms),
-        ..cost
+        prefilter_ms: per(c.prefilter_ms),
+        fetch_ms: per(c.fetch_ms),
+        head_ms: per(c.head_ms),
+        decode_ms: per(c.decode_ms),
+        keypoints_ms: per(c.keypoints_ms),
+        verify_ms: per(c.verify_ms),
+        ..c
     };
     let q = |v: &mut Vec<f64>, p: f64| if v.is_empty() { f64::NAN } else { quantile(v, p) };
     SizeReport {
-        places: places.len(),
-        queries_with_loop: t_with.len(),
-        queries_without_loop: t_without.len(),
+        places: size,
+        queries_with_loop: t.with.len(),
+        queries_without_loop: t.without.len(),
         p50_ms: q(&mut all, 0.5),
         p99_ms: q(&mut all, 0.99),
-        with_loop_p50_ms: q(&mut t_with, 0.5),
-        with_loop_p99_ms: q(&mut t_with, 0.99),
-        without_loop_p50_ms: q(&mut t_without, 0.5),
-        without_loop_p99_ms: q(&mut t_without, 0.99),
-        answered_within_4m: within,
-        answered_farther: farther,
+        with_loop_p50_ms: q(&mut t.with, 0.5),
+        with_loop_p99_ms: q(&mut t.with, 0.99),
+        without_loop_p50_ms: q(&mut t.without, 0.5),
+        without_loop_p99_ms: q(&mut t.without, 0.99),
+        answered_within_4m: t.within,
+        answered_farther: t.farther,
         stage_ms,
+        scan_sketched_us,
+        scan_plain_us,
     }
 }

@@ -38,7 +38,8 @@ const BATCH: usize = 32;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlaceSetSpec {
     /// Stored places wanted: worlds are added until there are at least this many (the
-    /// worlds do not depend on it).
+    /// worlds do not depend on it, and `set.json` does not record it).
+    #[serde(skip)]
     pub places: usize,
     /// Quadrotors per world whose keyframes are stored.
     pub stored_agents: usize,
@@ -85,10 +86,9 @@ pub struct PlaceSet {
 /// What `set.json` records: everything the worlds depend on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct SetFile {
-    stored_agents: usize,
-    query_agents: usize,
-    keyframe_every: usize,
-    seed: u64,
+    /// The spec (without the number of places).
+    #[serde(flatten)]
+    worlds: PlaceSetSpec,
     /// CRC-32 of the embedded model's weights the keyframes were encoded with.
     model_crc: u32,
 }
@@ -106,13 +106,7 @@ fn world_path(dir: &Path, w: u32) -> PathBuf {
 pub fn open_or_generate(dir: &Path, spec: &PlaceSetSpec, progress: &dyn Fn(usize, usize, usize)) -> Result<PlaceSet> {
     ensure!(spec.stored_agents + spec.query_agents <= crate::sequence::MAX_AGENTS, "at most 64 quadrotors per world");
     ensure!(spec.stored_agents > 0 && spec.query_agents > 0, "a world needs stored and query quadrotors");
-    let want = SetFile {
-        stored_agents: spec.stored_agents,
-        query_agents: spec.query_agents,
-        keyframe_every: spec.keyframe_every,
-        seed: spec.seed,
-        model_crc: model_crc(),
-    };
+    let want = SetFile { worlds: PlaceSetSpec { places: 0, ..spec.clone() }, model_crc: model_crc() };
     let set_path = dir.join("set.json");
     let same = std::fs::read_to_string(&set_path)
         .ok()

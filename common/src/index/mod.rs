@@ -7,21 +7,47 @@
 //! took 0.62 ms a query for 5 neighbours against 0.65 ms for a plain scan), and a scan can
 //! be restricted to any prefix `0..end` of the insertion order (the evaluation's "database
 //! = frames before i - 50") and to the keys a predicate keeps. The distance is summed in
-//! eight lanes, which the compiler vectorises; large indexes are scanned on rayon's threads.
+//! eight lanes, which the compiler vectorises; indexes past 131,072 keys are scanned on
+//! rayon's threads.
+//!
+//! From [`SKETCH_FROM`] keys on, each key also has a [`sketch`] of a few values whose
+//! distance bounds the key distance from below. The scan computes the bounds of eight keys
+//! at a time in vector lanes and a full distance only where the bound could still enter
+//! the result, so the result stays exactly that of the plain scan.
 
 pub mod ringkey;
+pub mod sketch;
 
 use rayon::prelude::*;
 
 pub use ringkey::{KEY_DIM, RingKey, ring_key};
+use sketch::{LANES, SketchBlocks, Sketcher};
 
 /// Keys scanned by one thread: indexes up to this size are scanned on the calling thread.
-const CHUNK: usize = 16_384;
+/// In the broker's search, between model calls, waking rayon's threads cost more than they
+/// saved at 100,000 sketched keys (pre-filter 1.0 ms split in chunks of 16,384 against 0.67
+/// ms on one thread, `cargo bench --workspace --bench query`).
+const CHUNK: usize = 1 << 17;
+
+/// The index sketches its keys once it holds this many, and fits the sketch's axes again
+/// each time it has grown four times.
+pub const SKETCH_FROM: usize = 4096;
 
 /// Keys of dimension `K` with exact prefix-restricted nearest-neighbour queries.
 #[derive(Default)]
 pub struct KeyIndex<const K: usize> {
     keys: Vec<[f32; K]>,
+    sketcher: Option<Sketcher<K>>,
+    /// The sketch of every key, once `sketcher` is fitted.
+    sketches: SketchBlocks,
+    /// Never sketch: every query computes every distance ([`KeyIndex::plain`]).
+    plain: bool,
+}
+
+/// Whether the axes are fitted when the index reaches `n` keys: at `SKETCH_FROM` and at
+/// every fourfold growth after it.
+fn refit_at(n: usize) -> bool {
+    n >= SKETCH_FROM && n.is_power_of_two() && (n / SKETCH_FROM).trailing_zeros().is_multiple_of(2)
 }
 
 /// Squared Euclidean distance, summed in eight lanes and then in a fixed order: every query
@@ -37,6 +63,17 @@ fn squared<const K: usize>(a: &[f32; K], b: &[f32; K]) -> f32 {
         }
     }
     lanes.iter().sum::<f32>() + rest
+}
+
+/// Squared length.
+fn norm2<const K: usize>(a: &[f32; K]) -> f32 {
+    a.iter().map(|v| v * v).sum()
+}
+
+/// The distance a key must beat to enter `top` (sorted, at most `k` long): the last one's
+/// once `top` is full, infinity before.
+fn worst(top: &[(f32, usize)], k: usize) -> f32 {
+    if top.len() == k { top.last().map_or(f32::INFINITY, |w| w.0) } else { f32::INFINITY }
 }
 
 /// Keep the `k` best `(distance, index)` pairs in `top`, sorted (ties by index).
@@ -56,10 +93,33 @@ impl<const K: usize> KeyIndex<K> {
         Self::default()
     }
 
+    /// An empty index that never sketches its keys: every query computes every full
+    /// distance (the baseline the sketches are measured against; same results).
+    pub fn plain() -> Self {
+        Self { plain: true, ..Self::default() }
+    }
+
     /// Append a key; returns its index.
     pub fn add(&mut self, key: [f32; K]) -> usize {
         self.keys.push(key);
+        if !self.plain && refit_at(self.keys.len()) {
+            let sketcher = Sketcher::fit(&self.keys);
+            self.sketches = SketchBlocks::default();
+            let stored: Vec<_> = self.keys.par_iter().map(|k| Self::stored_sketch(&sketcher, k)).collect();
+            for (s, norm) in stored {
+                self.sketches.push(s, norm);
+            }
+            self.sketcher = Some(sketcher);
+        } else if let Some(sketcher) = &self.sketcher {
+            let (s, norm) = Self::stored_sketch(sketcher, &key);
+            self.sketches.push(s, norm);
+        }
         self.keys.len() - 1
+    }
+
+    /// A key's stored sketch and its exact sketch's length.
+    fn stored_sketch(sketcher: &Sketcher<K>, key: &[f32; K]) -> (([u8; sketch::SKETCH], f32), f32) {
+        (sketcher.quantised(key), norm2(&sketcher.sketch(key)).sqrt())
     }
 
     /// Number of keys.
@@ -91,31 +151,66 @@ impl<const K: usize> KeyIndex<K> {
         k: usize,
         keep: impl Fn(usize) -> bool + Sync,
     ) -> Vec<usize> {
+        self.scan(key, end, k, &keep).0
+    }
+
+    /// [`Self::nearest_where`], and how many full-length distances the scan computed.
+    fn scan(
+        &self,
+        key: &[f32; K],
+        end: usize,
+        k: usize,
+        keep: &(impl Fn(usize) -> bool + Sync),
+    ) -> (Vec<usize>, usize) {
         let end = end.min(self.keys.len());
         if k == 0 {
-            return Vec::new();
+            return (Vec::new(), 0);
         }
+        let bound = self.sketcher.as_ref().map(|s| s.query(key, &self.sketches));
         let scan = |from: usize, to: usize| {
-            let mut top = Vec::with_capacity(k + 1);
-            for (j, other) in self.keys[from..to].iter().enumerate().map(|(o, x)| (from + o, x)) {
-                let d = squared(key, other);
+            let mut top: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
+            let mut full = 0;
+            let mut visit = |j: usize, top: &mut Vec<(f32, usize)>| {
+                full += 1;
+                let d = squared(key, &self.keys[j]);
                 let enters = top.len() < k || top.last().is_some_and(|w: &(f32, usize)| d < w.0);
                 if enters && keep(j) {
-                    offer(&mut top, k, d, j);
+                    offer(top, k, d, j);
+                }
+            };
+            match &bound {
+                None => (from..to).for_each(|j| visit(j, &mut top)),
+                // `from` is a multiple of CHUNK, so of LANES: blocks start at `from`.
+                Some(q) => {
+                    for b in from / LANES..to.div_ceil(LANES) {
+                        let may = q.may_beat(self.sketches.block(b), worst(&top, k));
+                        if !may.contains(&true) {
+                            continue;
+                        }
+                        for lane in (0..LANES).filter(|&l| may[l]) {
+                            let j = b * LANES + lane;
+                            if j < to {
+                                visit(j, &mut top);
+                            }
+                        }
+                    }
                 }
             }
-            top
+            (top, full)
         };
-        let mut found = if end <= CHUNK {
+        let (mut found, full) = if end <= CHUNK {
             scan(0, end)
         } else {
-            (0..end.div_ceil(CHUNK))
-                .into_par_iter()
-                .flat_map_iter(|c| scan(c * CHUNK, ((c + 1) * CHUNK).min(end)))
-                .collect()
+            (0..end.div_ceil(CHUNK)).into_par_iter().map(|c| scan(c * CHUNK, ((c + 1) * CHUNK).min(end))).reduce(
+                || (Vec::new(), 0),
+                |(mut a, n), (b, m)| {
+                    a.extend(b);
+                    (a, n + m)
+                },
+            )
         };
         found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        found.into_iter().take(k).map(|(_, j)| j).collect()
+        (found.into_iter().take(k).map(|(_, j)| j).collect(), full)
     }
 }
 
@@ -165,5 +260,44 @@ mod tests {
             assert_eq!(idx.nearest_where(&q, end, 7, keep), want, "prefix {end}");
         }
         assert!(idx.nearest(idx.key(3), keys.len(), 0).is_empty());
+    }
+
+    /// Unit keys near a 5-dimensional subspace, as ring keys are: the sketches skip most full
+    /// distances there, and the result is still the brute-force one, for prefixes before and
+    /// after each fit of the axes, for near-duplicate queries and with a predicate.
+    #[test]
+    fn sketched_scans_of_structured_keys_match_brute_force() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let basis: Vec<[f32; KEY_DIM]> = (0..5).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+        let make = |rng: &mut rand_chacha::ChaCha8Rng| -> [f32; KEY_DIM] {
+            let w: Vec<f32> = (0..5).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let mut key: [f32; KEY_DIM] = std::array::from_fn(|i| {
+                (0..5).map(|b| w[b] * basis[b][i]).sum::<f32>() + rng.random_range(-0.01..0.01)
+            });
+            let n = norm2(&key).sqrt();
+            key.iter_mut().for_each(|v| *v /= n);
+            key
+        };
+        let keys: Vec<[f32; KEY_DIM]> = (0..CHUNK + 3000).map(|_| make(&mut rng)).collect();
+        let mut idx = KeyIndex::<KEY_DIM>::new();
+        for k in &keys {
+            idx.add(*k);
+        }
+        assert!(idx.sketcher.is_some() && idx.sketches.len() == keys.len());
+        let keep = |j: usize| j.is_multiple_of(2);
+        for (t, end) in [SKETCH_FROM - 1, SKETCH_FROM, 9000, CHUNK, keys.len()].into_iter().enumerate() {
+            // A fresh key, and a stored key itself (its own distance is zero).
+            for q in [make(&mut rng), keys[t * 997]] {
+                let mut brute: Vec<(f32, usize)> =
+                    (0..end).filter(|&j| keep(j)).map(|j| (squared(&q, &keys[j]), j)).collect();
+                brute.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                let want: Vec<usize> = brute.into_iter().take(5).map(|x| x.1).collect();
+                let (got, full) = idx.scan(&q, end, 5, &keep);
+                assert_eq!(got, want, "prefix {end}");
+                if end >= SKETCH_FROM {
+                    assert!(full * 4 < end, "{full} full distances of {end}");
+                }
+            }
+        }
     }
 }

@@ -1,0 +1,307 @@
+//! A short sketch of each key whose distances bound the keys' distances from below, so that
+//! an exact scan can skip most of the full-length distances.
+//!
+//! The sketch of a key `x` is its coordinates along the leading principal axes of the keys
+//! (`P (x - mean)`), followed by the length of the rest (`|Q (x - mean)|`, where
+//! `Q = I - P^T P`). Because `|z|^2 = |P z|^2 + |Q z|^2` and `| |Qa| - |Qb| | <= |Q (a - b)|`,
+//! the distance of two sketches is at most the distance of their keys, for any orthonormal
+//! axes. The axes only decide how tight the bound is, never the result.
+//!
+//! Stored sketches are quantised to one byte per value, and each keeps the exact length of
+//! its quantisation error `e`: by the triangle inequality the distance from a query's exact
+//! sketch to the stored one, less `e`, still bounds the key distance from below. A sketch
+//! then takes 12 bytes against a key's 192, and a scan of 100,000 of them stays in cache.
+
+use nalgebra::{DMatrix, SymmetricEigen};
+
+/// Values in a sketch: `SKETCH - 1` principal coordinates and the residual length.
+pub const SKETCH: usize = 8;
+
+/// Keys sampled to fit the axes (evenly spaced over the index).
+const FIT_SAMPLE: usize = 16_384;
+
+/// Relative rounding slack of a bound (f32 sums, square roots, dequantisation).
+const SLACK: f32 = 1e-5;
+
+/// The mean and leading principal axes of a set of keys of dimension `K`, and the range
+/// each sketch value is quantised over.
+#[derive(Clone, Debug)]
+pub struct Sketcher<const K: usize> {
+    mean: [f32; K],
+    axes: [[f32; K]; SKETCH - 1],
+    /// Value of code 0, per sketch value.
+    lo: [f32; SKETCH],
+    /// Value step per code, per sketch value.
+    step: [f32; SKETCH],
+}
+
+impl<const K: usize> Sketcher<K> {
+    /// The mean and the `SKETCH - 1` leading principal axes of `keys` (at most
+    /// [`FIT_SAMPLE`] of them, evenly spaced, are used), and the range of their sketches.
+    /// Needs at least one key, and keys of at least `SKETCH - 1` dimensions.
+    pub fn fit(keys: &[[f32; K]]) -> Self {
+        assert!(!keys.is_empty(), "a sketch is fitted to at least one key");
+        assert!(K >= SKETCH - 1, "keys of at least SKETCH - 1 dimensions");
+        let step = keys.len().div_ceil(FIT_SAMPLE);
+        let sample: Vec<&[f32; K]> = keys.iter().step_by(step).collect();
+        let n = sample.len() as f64;
+        let mut mean = [0f64; K];
+        for key in &sample {
+            for (m, v) in mean.iter_mut().zip(key.iter()) {
+                *m += f64::from(*v) / n;
+            }
+        }
+        let mut cov = DMatrix::<f64>::zeros(K, K);
+        for key in &sample {
+            let c: Vec<f64> = key.iter().zip(&mean).map(|(v, m)| f64::from(*v) - m).collect();
+            for i in 0..K {
+                for j in i..K {
+                    cov[(i, j)] += c[i] * c[j] / n;
+                }
+            }
+        }
+        cov.fill_lower_triangle_with_upper_triangle();
+        let eigen = SymmetricEigen::new(cov);
+        let mut order: Vec<usize> = (0..K).collect();
+        order.sort_by(|&a, &b| eigen.eigenvalues[b].total_cmp(&eigen.eigenvalues[a]));
+        let axes = std::array::from_fn(|a| {
+            let col = eigen.eigenvectors.column(order[a]);
+            std::array::from_fn(|i| col[i] as f32)
+        });
+        let mut sketcher = Self { mean: mean.map(|m| m as f32), axes, lo: [0.0; SKETCH], step: [1.0; SKETCH] };
+        // The sample's range, a tenth wider on each side; values outside are clamped (their
+        // larger error is in their `e`).
+        let sketches: Vec<[f32; SKETCH]> = sample.iter().map(|k| sketcher.sketch(k)).collect();
+        for v in 0..SKETCH {
+            let (min, max) =
+                sketches.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), s| (a.min(s[v]), b.max(s[v])));
+            let margin = 0.1 * (max - min) + 1e-6;
+            sketcher.lo[v] = min - margin;
+            sketcher.step[v] = (max - min + 2.0 * margin) / 255.0;
+        }
+        sketcher
+    }
+
+    /// The exact sketch of `key`.
+    pub fn sketch(&self, key: &[f32; K]) -> [f32; SKETCH] {
+        let mut rest: [f32; K] = std::array::from_fn(|i| key[i] - self.mean[i]);
+        let mut out = [0f32; SKETCH];
+        for (o, axis) in out.iter_mut().zip(&self.axes) {
+            *o = axis.iter().zip(&rest).map(|(a, c)| a * c).sum();
+        }
+        for (o, axis) in out.iter().zip(&self.axes) {
+            for (r, a) in rest.iter_mut().zip(axis) {
+                *r -= o * a;
+            }
+        }
+        out[SKETCH - 1] = rest.iter().map(|r| r * r).sum::<f32>().sqrt();
+        out
+    }
+
+    /// The stored form of `key`'s sketch: a code per value, and the length of the error.
+    pub fn quantised(&self, key: &[f32; K]) -> ([u8; SKETCH], f32) {
+        let exact = self.sketch(key);
+        let codes: [u8; SKETCH] =
+            std::array::from_fn(|v| ((exact[v] - self.lo[v]) / self.step[v]).round().clamp(0.0, 255.0) as u8);
+        let error = (0..SKETCH).map(|v| (self.value(v, codes[v]) - exact[v]).powi(2)).sum::<f32>().sqrt();
+        (codes, error)
+    }
+
+    /// The value code `c` stands for in sketch value `v`.
+    fn value(&self, v: usize, c: u8) -> f32 {
+        self.lo[v] + self.step[v] * f32::from(c)
+    }
+
+    /// A query against stored sketches: its exact sketch, and the rounding slack of its
+    /// bounds against `blocks`.
+    pub fn query(&self, key: &[f32; K], blocks: &SketchBlocks) -> SketchQuery {
+        let exact = self.sketch(key);
+        let scale = exact.iter().map(|v| v * v).sum::<f32>().sqrt() + blocks.max_norm;
+        SketchQuery {
+            offset: std::array::from_fn(|v| exact[v] - self.lo[v]),
+            step: self.step,
+            slack: SLACK * (scale + 1.0),
+        }
+    }
+}
+
+/// A query's sketch made ready for [`SketchQuery::lower_bounds`].
+#[derive(Clone, Debug)]
+pub struct SketchQuery {
+    /// The exact sketch less each value's `lo`.
+    offset: [f32; SKETCH],
+    step: [f32; SKETCH],
+    slack: f32,
+}
+
+/// Keys per [`SketchBlock`].
+pub const LANES: usize = 8;
+
+/// The stored sketches of `LANES` consecutive keys, value by value (`codes[v][lane]`),
+/// so that the bounds of a block are computed in vector lanes.
+#[derive(Clone, Copy, Debug)]
+pub struct SketchBlock {
+    codes: [[u8; LANES]; SKETCH],
+    error: [f32; LANES],
+}
+
+/// Stored sketches in blocks of [`LANES`] keys (the last block padded).
+#[derive(Clone, Debug, Default)]
+pub struct SketchBlocks {
+    blocks: Vec<SketchBlock>,
+    len: usize,
+    /// The largest length of a stored sketch's values plus its error (scales the slack).
+    max_norm: f32,
+}
+
+impl SketchBlocks {
+    /// Append the stored sketch of the next key (from [`Sketcher::quantised`]), whose exact
+    /// sketch has length `norm`.
+    pub fn push(&mut self, (codes, error): ([u8; SKETCH], f32), norm: f32) {
+        let lane = self.len % LANES;
+        if lane == 0 {
+            self.blocks.push(SketchBlock { codes: [[0; LANES]; SKETCH], error: [0.0; LANES] });
+        }
+        let block = self.blocks.last_mut().expect("a block was pushed");
+        for (values, c) in block.codes.iter_mut().zip(codes) {
+            values[lane] = c;
+        }
+        block.error[lane] = error;
+        self.max_norm = self.max_norm.max(norm + error);
+        self.len += 1;
+    }
+
+    /// Sketches held.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether none is held.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Block `b` (keys `b * LANES ..`).
+    pub fn block(&self, b: usize) -> &SketchBlock {
+        &self.blocks[b]
+    }
+}
+
+impl SketchQuery {
+    /// The squared distance from the query's exact sketch to each stored sketch of `block`.
+    fn block_squared(&self, block: &SketchBlock) -> [f32; LANES] {
+        let mut acc = [0f32; LANES];
+        for v in 0..SKETCH {
+            let (codes, off, step) = (&block.codes[v], self.offset[v], self.step[v]);
+            for l in 0..LANES {
+                let d = f32::from(codes[l]) * step - off;
+                acc[l] += d * d;
+            }
+        }
+        acc
+    }
+
+    /// For each key of `block`, a number at most its key's distance (not squared) from
+    /// the query (it can be negative).
+    pub fn lower_bounds(&self, block: &SketchBlock) -> [f32; LANES] {
+        let acc = self.block_squared(block);
+        std::array::from_fn(|l| acc[l].sqrt() - block.error[l] - self.slack)
+    }
+
+    /// For each key of `block`, whether its lower bound, squared, can be at most `beat` (a
+    /// squared distance; infinity keeps every key). The same test as on
+    /// [`Self::lower_bounds`], without a square root per key.
+    pub fn may_beat(&self, block: &SketchBlock, beat: f32) -> [bool; LANES] {
+        let acc = self.block_squared(block);
+        let root = beat.sqrt() + self.slack;
+        std::array::from_fn(|l| {
+            let reach = root + block.error[l];
+            acc[l] <= reach * reach
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn squared(a: &[f32], b: &[f32]) -> f32 {
+        a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+    }
+
+    fn distance(a: &[f32], b: &[f32]) -> f32 {
+        squared(a, b).sqrt()
+    }
+
+    /// `key`'s stored sketch alone in a block.
+    fn stored<const K: usize>(s: &Sketcher<K>, key: &[f32; K]) -> SketchBlocks {
+        let mut blocks = SketchBlocks::default();
+        blocks.push(s.quantised(key), distance(&s.sketch(key), &[0.0; SKETCH]));
+        blocks
+    }
+
+    proptest! {
+        /// The sketches' distance never exceeds the keys', and neither does the bound from a
+        /// stored (quantised) sketch, whatever keys the axes were fitted on (also keys far
+        /// outside their range) and whichever keys are compared.
+        #[test]
+        fn a_sketch_bounds_the_key_distance_from_below(
+            fit in prop::collection::vec(prop::array::uniform16(-1.0f32..1.0), 1..40),
+            a in prop::array::uniform16(-1.0f32..1.0),
+            b in prop::array::uniform16(-3.0f32..3.0),
+        ) {
+            let s = Sketcher::<16>::fit(&fit);
+            let exact = distance(&a, &b);
+            let sketched = distance(&s.sketch(&a), &s.sketch(&b));
+            prop_assert!(sketched <= exact * (1.0 + 1e-5) + 1e-5, "{sketched} > {exact}");
+            let blocks = stored(&s, &b);
+            let bound = s.query(&a, &blocks).lower_bounds(blocks.block(0))[0];
+            prop_assert!(bound <= exact, "{bound} > {exact}");
+        }
+    }
+
+    /// Each lane of a block, also of a partial one, gets the bound its key alone gets, and
+    /// a key close to the fitted ones is bounded tightly (within the quantisation error).
+    #[test]
+    fn each_lane_of_a_block_is_bounded_as_its_key_alone() {
+        let keys: Vec<[f32; 16]> =
+            (0..LANES + 3).map(|k| std::array::from_fn(|v| ((k * 7 + v * 3) % 11) as f32 * 0.1)).collect();
+        let s = Sketcher::<16>::fit(&keys);
+        let mut blocks = SketchBlocks::default();
+        for k in &keys {
+            blocks.push(s.quantised(k), distance(&s.sketch(k), &[0.0; SKETCH]));
+        }
+        assert_eq!(blocks.len(), LANES + 3);
+        let q: [f32; 16] = std::array::from_fn(|v| v as f32 * 0.05);
+        for (k, key) in keys.iter().enumerate() {
+            let alone = stored(&s, key);
+            let want = s.query(&q, &alone).lower_bounds(alone.block(0))[0];
+            let got = s.query(&q, &blocks).lower_bounds(blocks.block(k / LANES))[k % LANES];
+            assert!((got - want).abs() < 1e-4, "key {k}: {got} against {want}");
+            let sketched = distance(&s.sketch(&q), &s.sketch(key));
+            assert!(got <= sketched && sketched - got < 0.05, "key {k}: {got} against {sketched}");
+            let lane = k % LANES;
+            let block = blocks.block(k / LANES);
+            let query = s.query(&q, &blocks);
+            for beat in [got * got * 0.99 - 1e-3, got * got + 1e-3, f32::INFINITY] {
+                let by_bound = got.max(0.0) * got.max(0.0) <= beat;
+                assert_eq!(query.may_beat(block, beat)[lane], by_bound, "key {k}, beat {beat}");
+            }
+        }
+    }
+
+    /// On keys that lie in a plane, two axes capture them: the sketch distance equals the
+    /// key distance, and the residual length is zero.
+    #[test]
+    fn keys_in_the_leading_axes_are_sketched_without_loss() {
+        let plane =
+            |u: f32, v: f32| -> [f32; 16] { std::array::from_fn(|i| u * (i as f32).sin() + v * (i as f32).cos()) };
+        let keys: Vec<[f32; 16]> = (0..50).map(|i| plane((i as f32 * 0.37).sin(), (i as f32 * 0.91).cos())).collect();
+        let s = Sketcher::<16>::fit(&keys);
+        let (a, b) = (plane(0.3, -0.2), plane(-0.5, 0.7));
+        let (sa, sb) = (s.sketch(&a), s.sketch(&b));
+        assert!((squared(&sa, &sb) - squared(&a, &b)).abs() < 1e-4 * squared(&a, &b));
+        assert!(sa[SKETCH - 1] < 1e-3, "residual {}", sa[SKETCH - 1]);
+    }
+}
