@@ -16,7 +16,7 @@
 //! each stage (pre-filter, fetch, head, decode, query keypoints, verification), and how the
 //! answers compare with the truth. Beside it, in the same run and on the same ring keys, the
 //! key index alone: its sketched scan against the plain scan that computes every distance
-//! (the baseline; the neighbours must agree).
+//! (the baseline; they take turns query by query, and the neighbours must agree).
 //!
 //! Run: `cargo bench --workspace --bench query`. `FINDERNET_BENCH_PLACES=DIR` puts the cache
 //! elsewhere, `FINDERNET_BENCH_PLACE_COUNT=N` makes a smaller set (the sizes above N are
@@ -84,11 +84,33 @@ fn key_of(bytes: &[u8]) -> RingKey {
     ring_key(&kf.latent.dequantise(), c, side)
 }
 
-/// Mean microseconds per query of `index`'s 5 nearest among its keys, and the answers.
-fn time_scan(index: &KeyIndex<KEY_DIM>, queries: &[RingKey]) -> (f64, Vec<Vec<usize>>) {
-    let t = Instant::now();
-    let found: Vec<Vec<usize>> = queries.iter().map(|q| index.nearest(q, index.len(), 5)).collect();
-    (t.elapsed().as_secs_f64() * 1e6 / queries.len().max(1) as f64, found)
+/// Mean microseconds per query of the 5 nearest among all keys, in the sketched and the
+/// plain index, which take turns query by query (each going first every other query).
+/// Fails when their neighbours differ.
+fn time_scans(sketched: &KeyIndex<KEY_DIM>, plain: &KeyIndex<KEY_DIM>, queries: &[RingKey]) -> Result<(f64, f64)> {
+    let (mut us_sketched, mut us_plain) = (0.0, 0.0);
+    let timed = |index: &KeyIndex<KEY_DIM>, q: &RingKey, us: &mut f64| {
+        let t = Instant::now();
+        let found = index.nearest(q, index.len(), 5);
+        *us += t.elapsed().as_secs_f64() * 1e6;
+        found
+    };
+    for (k, q) in queries.iter().enumerate() {
+        let (got, want) = if k % 2 == 0 {
+            let got = timed(sketched, q, &mut us_sketched);
+            (got, timed(plain, q, &mut us_plain))
+        } else {
+            let want = timed(plain, q, &mut us_plain);
+            (timed(sketched, q, &mut us_sketched), want)
+        };
+        anyhow::ensure!(
+            got == want,
+            "the sketched scan's neighbours differ from the plain scan's at {} keys",
+            plain.len()
+        );
+    }
+    let n = queries.len().max(1) as f64;
+    Ok((us_sketched / n, us_plain / n))
 }
 
 fn stored_id(p: &Place) -> KeyframeId {
@@ -189,9 +211,13 @@ fn main() -> Result<()> {
         .filter(|&s| s <= set.stored.len())
         .map(|size| database(&set, size, tmp.path(), &device))
         .collect::<Result<_>>()?;
-    // The sizes take turns, query by query: a slower spell of the machine falls on all.
+    // The sizes take turns, query by query, each going first in turn: a slower spell of the
+    // machine, or what one query leaves in the caches, falls on all.
     let turns = dbs.iter().map(|d| d.order.len()).max().unwrap_or(0);
     for k in 0..turns {
+        if k > 0 {
+            dbs.rotate_left(1);
+        }
         for d in &mut dbs {
             if let Some(&(has_loop, q)) = d.order.get(k) {
                 let fetch = |id: KeyframeId| {
@@ -209,15 +235,11 @@ fn main() -> Result<()> {
             / set.stored.len().max(1) as f64,
         sizes: Vec::new(),
     };
+    dbs.sort_by_key(|d| d.size);
     for d in dbs {
         let keys: Vec<RingKey> = d.order.iter().map(|(_, q)| key_of(&q.keyframe)).collect();
-        let ((us_plain, want), (us_sketched, got)) = (time_scan(&d.plain, &keys), time_scan(&d.sketched, &keys));
-        anyhow::ensure!(
-            got == want,
-            "the sketched scan's neighbours differ from the plain scan's at {} places",
-            d.size
-        );
-        let r = summarise(d.size, d.timed, (us_sketched, us_plain));
+        let scans = time_scans(&d.sketched, &d.plain, &keys)?;
+        let r = summarise(d.size, d.timed, scans);
         print_size(&r);
         report.sizes.push(r);
     }

@@ -66,6 +66,7 @@ fn squared<const K: usize>(a: &[f32; K], b: &[f32; K]) -> f32 {
 }
 
 /// Squared length.
+#[cfg(test)]
 fn norm2<const K: usize>(a: &[f32; K]) -> f32 {
     a.iter().map(|v| v * v).sum()
 }
@@ -105,21 +106,15 @@ impl<const K: usize> KeyIndex<K> {
         if !self.plain && refit_at(self.keys.len()) {
             let sketcher = Sketcher::fit(&self.keys);
             self.sketches = SketchBlocks::default();
-            let stored: Vec<_> = self.keys.par_iter().map(|k| Self::stored_sketch(&sketcher, k)).collect();
-            for (s, norm) in stored {
-                self.sketches.push(s, norm);
+            let stored: Vec<_> = self.keys.par_iter().map(|k| sketcher.stored(k)).collect();
+            for s in &stored {
+                self.sketches.push(s);
             }
             self.sketcher = Some(sketcher);
         } else if let Some(sketcher) = &self.sketcher {
-            let (s, norm) = Self::stored_sketch(sketcher, &key);
-            self.sketches.push(s, norm);
+            self.sketches.push(&sketcher.stored(&key));
         }
         self.keys.len() - 1
-    }
-
-    /// A key's stored sketch and its exact sketch's length.
-    fn stored_sketch(sketcher: &Sketcher<K>, key: &[f32; K]) -> (([u8; sketch::SKETCH], f32), f32) {
-        (sketcher.quantised(key), norm2(&sketcher.sketch(key)).sqrt())
     }
 
     /// Number of keys.
@@ -166,7 +161,9 @@ impl<const K: usize> KeyIndex<K> {
         if k == 0 {
             return (Vec::new(), 0);
         }
-        let bound = self.sketcher.as_ref().map(|s| s.query(key, &self.sketches));
+        // A query with a non-finite value is not bounded: every distance is computed.
+        let bound =
+            self.sketcher.as_ref().filter(|_| key.iter().all(|v| v.is_finite())).map(|s| s.query(key, &self.sketches));
         let scan = |from: usize, to: usize| {
             let mut top: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
             let mut full = 0;
@@ -219,7 +216,7 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// Tree queries agree with brute force for every prefix, across block boundaries.
+    /// Plain scans of a small index (no sketches yet) agree with brute force for every prefix.
     #[test]
     fn nearest_matches_brute_force() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
@@ -263,8 +260,10 @@ mod tests {
     }
 
     /// Unit keys near a 5-dimensional subspace, as ring keys are: the sketches skip most full
-    /// distances there, and the result is still the brute-force one, for prefixes before and
-    /// after each fit of the axes, for near-duplicate queries and with a predicate.
+    /// distances there, and the result is still the brute-force one. Queried while the index
+    /// grows (before the first fit, after it, after the refit at 16,384 keys), for prefixes
+    /// that end inside a block of eight, for fresh keys, for the key just past the prefix
+    /// (it must not leak in) and with a predicate.
     #[test]
     fn sketched_scans_of_structured_keys_match_brute_force() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
@@ -278,26 +277,51 @@ mod tests {
             key.iter_mut().for_each(|v| *v /= n);
             key
         };
-        let keys: Vec<[f32; KEY_DIM]> = (0..CHUNK + 3000).map(|_| make(&mut rng)).collect();
+        let keys: Vec<[f32; KEY_DIM]> = (0..4 * SKETCH_FROM + 3000).map(|_| make(&mut rng)).collect();
         let mut idx = KeyIndex::<KEY_DIM>::new();
-        for k in &keys {
-            idx.add(*k);
-        }
-        assert!(idx.sketcher.is_some() && idx.sketches.len() == keys.len());
         let keep = |j: usize| j.is_multiple_of(2);
-        for (t, end) in [SKETCH_FROM - 1, SKETCH_FROM, 9000, CHUNK, keys.len()].into_iter().enumerate() {
-            // A fresh key, and a stored key itself (its own distance is zero).
-            for q in [make(&mut rng), keys[t * 997]] {
-                let mut brute: Vec<(f32, usize)> =
-                    (0..end).filter(|&j| keep(j)).map(|j| (squared(&q, &keys[j]), j)).collect();
-                brute.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                let want: Vec<usize> = brute.into_iter().take(5).map(|x| x.1).collect();
-                let (got, full) = idx.scan(&q, end, 5, &keep);
-                assert_eq!(got, want, "prefix {end}");
-                if end >= SKETCH_FROM {
-                    assert!(full * 4 < end, "{full} full distances of {end}");
+        let mut added = 0;
+        // The last key is never added: it is the key just past the last prefix.
+        for size in [SKETCH_FROM - 1, SKETCH_FROM, 9001, 4 * SKETCH_FROM, keys.len() - 1] {
+            for k in &keys[added..size] {
+                idx.add(*k);
+            }
+            added = size;
+            assert_eq!(idx.sketcher.is_some(), size >= SKETCH_FROM);
+            for end in [size, size - 5] {
+                for q in [make(&mut rng), keys[end], keys[end / 3]] {
+                    let mut brute: Vec<(f32, usize)> =
+                        (0..end).filter(|&j| keep(j)).map(|j| (squared(&q, &keys[j]), j)).collect();
+                    brute.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                    let want: Vec<usize> = brute.into_iter().take(5).map(|x| x.1).collect();
+                    let (got, full) = idx.scan(&q, end, 5, &keep);
+                    assert_eq!(got, want, "index of {size}, prefix {end}");
+                    if size >= SKETCH_FROM {
+                        assert!(full * 4 < end, "{full} full distances of {end}");
+                    }
                 }
             }
         }
+    }
+
+    /// A key or a query with a non-finite value gives the plain scan's answer.
+    #[test]
+    fn non_finite_keys_and_queries_are_answered_as_by_the_plain_scan() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let (mut sketched, mut plain) = (KeyIndex::<KEY_DIM>::new(), KeyIndex::<KEY_DIM>::plain());
+        for j in 0..SKETCH_FROM + 100 {
+            let mut key: [f32; KEY_DIM] = std::array::from_fn(|_| rng.random_range(0.0..1.0));
+            if j % 1000 == 7 {
+                key[4] = f32::NAN;
+            }
+            sketched.add(key);
+            plain.add(key);
+        }
+        let mut fresh: [f32; KEY_DIM] = std::array::from_fn(|_| rng.random_range(0.0..1.0));
+        for q in [*plain.key(10), *plain.key(1007), fresh] {
+            assert_eq!(sketched.nearest(&q, plain.len(), 5), plain.nearest(&q, plain.len(), 5));
+        }
+        fresh[0] = f32::INFINITY;
+        assert_eq!(sketched.nearest(&fresh, plain.len(), 5), plain.nearest(&fresh, plain.len(), 5));
     }
 }

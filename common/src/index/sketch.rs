@@ -20,7 +20,8 @@ pub const SKETCH: usize = 8;
 /// Keys sampled to fit the axes (evenly spaced over the index).
 const FIT_SAMPLE: usize = 16_384;
 
-/// Relative rounding slack of a bound (f32 sums, square roots, dequantisation).
+/// Rounding slack of a bound per unit of the magnitudes involved (the keys, the mean and
+/// the sketches): f32 sums, square roots and dequantisation round by less than this.
 const SLACK: f32 = 1e-5;
 
 /// The mean and leading principal axes of a set of keys of dimension `K`, and the range
@@ -28,6 +29,8 @@ const SLACK: f32 = 1e-5;
 #[derive(Clone, Debug)]
 pub struct Sketcher<const K: usize> {
     mean: [f32; K],
+    /// Length of `mean` (scales the rounding slack).
+    mean_norm: f32,
     axes: [[f32; K]; SKETCH - 1],
     /// Value of code 0, per sketch value.
     lo: [f32; SKETCH],
@@ -37,14 +40,14 @@ pub struct Sketcher<const K: usize> {
 
 impl<const K: usize> Sketcher<K> {
     /// The mean and the `SKETCH - 1` leading principal axes of `keys` (at most
-    /// [`FIT_SAMPLE`] of them, evenly spaced, are used), and the range of their sketches.
-    /// Needs at least one key, and keys of at least `SKETCH - 1` dimensions.
+    /// [`FIT_SAMPLE`] of them, evenly spaced, are used; keys with a non-finite value are
+    /// left out), and the range of their sketches. Needs keys of at least `SKETCH - 1`
+    /// dimensions.
     pub fn fit(keys: &[[f32; K]]) -> Self {
-        assert!(!keys.is_empty(), "a sketch is fitted to at least one key");
         assert!(K >= SKETCH - 1, "keys of at least SKETCH - 1 dimensions");
-        let step = keys.len().div_ceil(FIT_SAMPLE);
-        let sample: Vec<&[f32; K]> = keys.iter().step_by(step).collect();
-        let n = sample.len() as f64;
+        let step = keys.len().div_ceil(FIT_SAMPLE).max(1);
+        let sample: Vec<&[f32; K]> = keys.iter().step_by(step).filter(|k| k.iter().all(|v| v.is_finite())).collect();
+        let n = sample.len().max(1) as f64;
         let mut mean = [0f64; K];
         for key in &sample {
             for (m, v) in mean.iter_mut().zip(key.iter()) {
@@ -68,7 +71,9 @@ impl<const K: usize> Sketcher<K> {
             let col = eigen.eigenvectors.column(order[a]);
             std::array::from_fn(|i| col[i] as f32)
         });
-        let mut sketcher = Self { mean: mean.map(|m| m as f32), axes, lo: [0.0; SKETCH], step: [1.0; SKETCH] };
+        let mean = mean.map(|m| m as f32);
+        let mean_norm = mean.iter().map(|m| m * m).sum::<f32>().sqrt();
+        let mut sketcher = Self { mean, mean_norm, axes, lo: [0.0; SKETCH], step: [1.0; SKETCH] };
         // The sample's range, a tenth wider on each side; values outside are clamped (their
         // larger error is in their `e`).
         let sketches: Vec<[f32; SKETCH]> = sample.iter().map(|k| sketcher.sketch(k)).collect();
@@ -98,13 +103,17 @@ impl<const K: usize> Sketcher<K> {
         out
     }
 
-    /// The stored form of `key`'s sketch: a code per value, and the length of the error.
-    pub fn quantised(&self, key: &[f32; K]) -> ([u8; SKETCH], f32) {
+    /// The stored form of `key`'s sketch. A key with a non-finite value gets an infinite
+    /// error: its bound never skips it, so the scan treats it as the plain scan does.
+    pub fn stored(&self, key: &[f32; K]) -> StoredSketch {
         let exact = self.sketch(key);
+        if !exact.iter().all(|v| v.is_finite()) {
+            return StoredSketch { codes: [0; SKETCH], error: f32::INFINITY, scale: 0.0 };
+        }
         let codes: [u8; SKETCH] =
             std::array::from_fn(|v| ((exact[v] - self.lo[v]) / self.step[v]).round().clamp(0.0, 255.0) as u8);
         let error = (0..SKETCH).map(|v| (self.value(v, codes[v]) - exact[v]).powi(2)).sum::<f32>().sqrt();
-        (codes, error)
+        StoredSketch { codes, error, scale: norm(&exact) + norm(key) + error }
     }
 
     /// The value code `c` stands for in sketch value `v`.
@@ -116,16 +125,28 @@ impl<const K: usize> Sketcher<K> {
     /// bounds against `blocks`.
     pub fn query(&self, key: &[f32; K], blocks: &SketchBlocks) -> SketchQuery {
         let exact = self.sketch(key);
-        let scale = exact.iter().map(|v| v * v).sum::<f32>().sqrt() + blocks.max_norm;
-        SketchQuery {
-            offset: std::array::from_fn(|v| exact[v] - self.lo[v]),
-            step: self.step,
-            slack: SLACK * (scale + 1.0),
-        }
+        let scale = norm(&exact) + norm(key) + self.mean_norm + blocks.max_scale + 1.0;
+        SketchQuery { offset: std::array::from_fn(|v| exact[v] - self.lo[v]), step: self.step, slack: SLACK * scale }
     }
 }
 
-/// A query's sketch made ready for [`SketchQuery::lower_bounds`].
+/// Euclidean length.
+fn norm(v: &[f32]) -> f32 {
+    v.iter().map(|x| x * x).sum::<f32>().sqrt()
+}
+
+/// A key's sketch as the index stores it ([`Sketcher::stored`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StoredSketch {
+    /// One code per sketch value.
+    codes: [u8; SKETCH],
+    /// Length of the difference between the values the codes stand for and the exact sketch.
+    error: f32,
+    /// The magnitudes the sketch was computed from (the key's and the sketch's lengths).
+    scale: f32,
+}
+
+/// A query's sketch made ready for [`SketchQuery::may_beat`].
 #[derive(Clone, Debug)]
 pub struct SketchQuery {
     /// The exact sketch less each value's `lo`.
@@ -150,14 +171,13 @@ pub struct SketchBlock {
 pub struct SketchBlocks {
     blocks: Vec<SketchBlock>,
     len: usize,
-    /// The largest length of a stored sketch's values plus its error (scales the slack).
-    max_norm: f32,
+    /// The largest scale of a finite stored sketch (scales the slack).
+    max_scale: f32,
 }
 
 impl SketchBlocks {
-    /// Append the stored sketch of the next key (from [`Sketcher::quantised`]), whose exact
-    /// sketch has length `norm`.
-    pub fn push(&mut self, (codes, error): ([u8; SKETCH], f32), norm: f32) {
+    /// Append the stored sketch of the next key.
+    pub fn push(&mut self, &StoredSketch { codes, error, scale }: &StoredSketch) {
         let lane = self.len % LANES;
         if lane == 0 {
             self.blocks.push(SketchBlock { codes: [[0; LANES]; SKETCH], error: [0.0; LANES] });
@@ -167,7 +187,7 @@ impl SketchBlocks {
             values[lane] = c;
         }
         block.error[lane] = error;
-        self.max_norm = self.max_norm.max(norm + error);
+        self.max_scale = self.max_scale.max(scale);
         self.len += 1;
     }
 
@@ -203,6 +223,7 @@ impl SketchQuery {
 
     /// For each key of `block`, a number at most its key's distance (not squared) from
     /// the query (it can be negative).
+    #[cfg(test)]
     pub fn lower_bounds(&self, block: &SketchBlock) -> [f32; LANES] {
         let acc = self.block_squared(block);
         std::array::from_fn(|l| acc[l].sqrt() - block.error[l] - self.slack)
@@ -237,28 +258,49 @@ mod tests {
     /// `key`'s stored sketch alone in a block.
     fn stored<const K: usize>(s: &Sketcher<K>, key: &[f32; K]) -> SketchBlocks {
         let mut blocks = SketchBlocks::default();
-        blocks.push(s.quantised(key), distance(&s.sketch(key), &[0.0; SKETCH]));
+        blocks.push(&s.stored(key));
         blocks
     }
 
     proptest! {
         /// The sketches' distance never exceeds the keys', and neither does the bound from a
-        /// stored (quantised) sketch, whatever keys the axes were fitted on (also keys far
-        /// outside their range) and whichever keys are compared.
+        /// stored (quantised) sketch: whatever keys the axes were fitted on, for keys far
+        /// outside their range, for keys centred far from the origin, and for keys that
+        /// (nearly) coincide, where only the rounding slack keeps the bound below.
         #[test]
         fn a_sketch_bounds_the_key_distance_from_below(
             fit in prop::collection::vec(prop::array::uniform16(-1.0f32..1.0), 1..40),
             a in prop::array::uniform16(-1.0f32..1.0),
             b in prop::array::uniform16(-3.0f32..3.0),
+            nudge in prop::array::uniform16(-1e-4f32..1e-4),
+            centre in -1000.0f32..1000.0,
         ) {
-            let s = Sketcher::<16>::fit(&fit);
-            let exact = distance(&a, &b);
-            let sketched = distance(&s.sketch(&a), &s.sketch(&b));
-            prop_assert!(sketched <= exact * (1.0 + 1e-5) + 1e-5, "{sketched} > {exact}");
-            let blocks = stored(&s, &b);
-            let bound = s.query(&a, &blocks).lower_bounds(blocks.block(0))[0];
-            prop_assert!(bound <= exact, "{bound} > {exact}");
+            let shift = |k: &[f32; 16]| -> [f32; 16] { std::array::from_fn(|i| k[i] + centre) };
+            let s = Sketcher::<16>::fit(&fit.iter().map(shift).collect::<Vec<_>>());
+            let (a, b) = (shift(&a), shift(&b));
+            let near: [f32; 16] = std::array::from_fn(|i| a[i] + nudge[i]);
+            for other in [b, near, a] {
+                let exact = distance(&a, &other);
+                let sketched = distance(&s.sketch(&a), &s.sketch(&other));
+                prop_assert!(sketched <= exact * (1.0 + 1e-5) + 1e-5 * (1.0 + centre.abs()), "{sketched} > {exact}");
+                let blocks = stored(&s, &other);
+                let bound = s.query(&a, &blocks).lower_bounds(blocks.block(0))[0];
+                prop_assert!(bound <= exact, "{bound} > {exact}");
+            }
         }
+    }
+
+    /// A key with a non-finite value is never skipped by its bound (the plain scan's
+    /// treatment), and it does not spoil the fit of the others.
+    #[test]
+    fn a_non_finite_key_is_never_skipped() {
+        let keys: Vec<[f32; 16]> = (0..20).map(|k| std::array::from_fn(|v| ((k + v) % 5) as f32 * 0.2)).collect();
+        let mut with_nan = keys.clone();
+        with_nan[3][2] = f32::NAN;
+        let s = Sketcher::<16>::fit(&with_nan);
+        assert!(s.sketch(&keys[0]).iter().all(|v| v.is_finite()));
+        let blocks = stored(&s, &with_nan[3]);
+        assert!(s.query(&keys[0], &blocks).may_beat(blocks.block(0), 0.0)[0]);
     }
 
     /// Each lane of a block, also of a partial one, gets the bound its key alone gets, and
@@ -270,7 +312,7 @@ mod tests {
         let s = Sketcher::<16>::fit(&keys);
         let mut blocks = SketchBlocks::default();
         for k in &keys {
-            blocks.push(s.quantised(k), distance(&s.sketch(k), &[0.0; SKETCH]));
+            blocks.push(&s.stored(k));
         }
         assert_eq!(blocks.len(), LANES + 3);
         let q: [f32; 16] = std::array::from_fn(|v| v as f32 * 0.05);
