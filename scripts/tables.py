@@ -293,14 +293,14 @@ def query_scale():
     reports = load("query_places*.json")
     if not reports:
         return None
-    rows = ["| places | queries (with a loop / without) | p50 / p99 (ms) | with a loop p50 / p99 | without p50 / p99 "
+    rows = ["| run | places | queries (with a loop / without) | p50 / p99 (ms) | with a loop p50 / p99 | without p50 / p99 "
             "| pre-filter | fetch | head | decode | query keypoints | verify | loops answered within 4 m | answers farther "
             "| key index alone: sketched / plain (us) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in reports.values():
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
         for z in r["sizes"]:
             st = z["stage_ms"]
-            rows.append(f"| {z['places']:,} | {z['queries_with_loop']} / {z['queries_without_loop']} "
+            rows.append(f"| {name} | {z['places']:,} | {z['queries_with_loop']} / {z['queries_without_loop']} "
                         f"| {num(z['p50_ms'], 1)} / {num(z['p99_ms'], 1)} | {num(z['with_loop_p50_ms'], 1)} / {num(z['with_loop_p99_ms'], 1)} "
                         f"| {num(z['without_loop_p50_ms'], 1)} / {num(z['without_loop_p99_ms'], 1)} "
                         f"| {num(st['prefilter_ms'], 2)} | {num(st['fetch_ms'], 2)} | {num(st['head_ms'], 2)} | {num(st['decode_ms'], 2)} "

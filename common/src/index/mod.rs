@@ -25,8 +25,9 @@ use sketch::{LANES, SketchBlocks, Sketcher};
 
 /// Keys scanned by one thread: indexes up to this size are scanned on the calling thread.
 /// In the broker's search, between model calls, waking rayon's threads cost more than they
-/// saved at 100,000 sketched keys (pre-filter 1.0 ms split in chunks of 16,384 against 0.67
-/// ms on one thread, `cargo bench --workspace --bench query`).
+/// saved at 100,000 sketched keys: in runs of `cargo bench --workspace --bench query` during
+/// the change, the pre-filter took 0.72-0.84 ms split over two threads against about 0.6 ms
+/// on one, though the index alone, back to back, was faster split.
 const CHUNK: usize = 1 << 17;
 
 /// The index sketches its keys once it holds this many, and fits the sketch's axes again
