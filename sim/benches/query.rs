@@ -77,11 +77,15 @@ struct Report {
     sizes: Vec<SizeReport>,
 }
 
-/// The ring key of a set's keyframe.
-fn key_of(bytes: &[u8]) -> RingKey {
-    let kf = Keyframe::decode(bytes).expect("the set's keyframes were checked when read");
+/// The ring key of a keyframe.
+fn key_of(kf: &Keyframe) -> RingKey {
     let [c, side, _] = kf.latent.shape.map(usize::from);
     ring_key(&kf.latent.dequantise(), c, side)
+}
+
+/// A set's keyframe (checked when the set was read).
+fn decoded(p: &Place) -> Keyframe {
+    Keyframe::decode(&p.keyframe).expect("the set's keyframes were checked when read")
 }
 
 /// Mean microseconds per query of the 5 nearest among all keys, in the sketched and the
@@ -170,8 +174,9 @@ fn database<'a>(set: &'a PlaceSet, size: usize, dir: &Path, device: &Device) -> 
             .collect();
         d.db.insert_keyframes(&rows)?;
         for p in chunk {
-            d.places.insert(stored_id(p), &Keyframe::decode(&p.keyframe)?, None);
-            let key = key_of(&p.keyframe);
+            let kf = decoded(p);
+            d.places.insert(stored_id(p), &kf, None);
+            let key = key_of(&kf);
             d.sketched.add(key);
             d.plain.add(key);
         }
@@ -237,7 +242,7 @@ fn main() -> Result<()> {
     };
     dbs.sort_by_key(|d| d.size);
     for d in dbs {
-        let keys: Vec<RingKey> = d.order.iter().map(|(_, q)| key_of(&q.keyframe)).collect();
+        let keys: Vec<RingKey> = d.order.iter().map(|(_, q)| key_of(&decoded(q))).collect();
         let scans = time_scans(&d.sketched, &d.plain, &keys)?;
         let r = summarise(d.size, d.timed, scans);
         print_size(&r);
@@ -292,7 +297,7 @@ fn run_query(
     (has_loop, q): (bool, &Place),
     timed: &mut Timed,
 ) {
-    let kf = Keyframe::decode(&q.keyframe).expect("the set's keyframes were checked when read");
+    let kf = decoded(q);
     let id = KeyframeId { agent: 1_000_000 + q.world * 100 + q.agent, seq: u64::from(q.frame) };
     let t = Instant::now();
     let found = places.search(id, &kf, fetch);

@@ -72,14 +72,14 @@ impl<const K: usize> Sketcher<K> {
             std::array::from_fn(|i| col[i] as f32)
         });
         let mean = mean.map(|m| m as f32);
-        let mean_norm = mean.iter().map(|m| m * m).sum::<f32>().sqrt();
+        let mean_norm = norm(&mean);
         let mut sketcher = Self { mean, mean_norm, axes, lo: [0.0; SKETCH], step: [1.0; SKETCH] };
         // The sample's range, a tenth wider on each side; values outside are clamped (their
         // larger error is in their `e`).
         let sketches: Vec<[f32; SKETCH]> = sample.iter().map(|k| sketcher.sketch(k)).collect();
         for v in 0..SKETCH {
-            let (min, max) =
-                sketches.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), s| (a.min(s[v]), b.max(s[v])));
+            // From 0: an empty sample (no finite key) still gives a finite range.
+            let (min, max) = sketches.iter().fold((0.0f32, 0.0f32), |(a, b), s| (a.min(s[v]), b.max(s[v])));
             let margin = 0.1 * (max - min) + 1e-6;
             sketcher.lo[v] = min - margin;
             sketcher.step[v] = (max - min + 2.0 * margin) / 255.0;
@@ -99,7 +99,7 @@ impl<const K: usize> Sketcher<K> {
                 *r -= o * a;
             }
         }
-        out[SKETCH - 1] = rest.iter().map(|r| r * r).sum::<f32>().sqrt();
+        out[SKETCH - 1] = norm(&rest);
         out
     }
 
@@ -113,6 +113,9 @@ impl<const K: usize> Sketcher<K> {
         let codes: [u8; SKETCH] =
             std::array::from_fn(|v| ((exact[v] - self.lo[v]) / self.step[v]).round().clamp(0.0, 255.0) as u8);
         let error = (0..SKETCH).map(|v| (self.value(v, codes[v]) - exact[v]).powi(2)).sum::<f32>().sqrt();
+        if !error.is_finite() {
+            return StoredSketch { codes, error: f32::INFINITY, scale: 0.0 };
+        }
         StoredSketch { codes, error, scale: norm(&exact) + norm(key) + error }
     }
 
@@ -291,7 +294,8 @@ mod tests {
     }
 
     /// A key with a non-finite value is never skipped by its bound (the plain scan's
-    /// treatment), and it does not spoil the fit of the others.
+    /// treatment), it does not spoil the fit of the others, and a fit with no finite key
+    /// still gives valid bounds.
     #[test]
     fn a_non_finite_key_is_never_skipped() {
         let keys: Vec<[f32; 16]> = (0..20).map(|k| std::array::from_fn(|v| ((k + v) % 5) as f32 * 0.2)).collect();
@@ -301,6 +305,11 @@ mod tests {
         assert!(s.sketch(&keys[0]).iter().all(|v| v.is_finite()));
         let blocks = stored(&s, &with_nan[3]);
         assert!(s.query(&keys[0], &blocks).may_beat(blocks.block(0), 0.0)[0]);
+        // Axes fitted on no finite key at all still bound finite keys from below.
+        let s = Sketcher::<16>::fit(&[[f32::NAN; 16]; 3]);
+        let blocks = stored(&s, &keys[1]);
+        let bound = s.query(&keys[0], &blocks).lower_bounds(blocks.block(0))[0];
+        assert!(bound <= distance(&keys[0], &keys[1]), "{bound}");
     }
 
     /// Each lane of a block, also of a partial one, gets the bound its key alone gets, and
