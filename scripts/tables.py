@@ -353,7 +353,29 @@ def soak_probe():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe}
+def shard_scale():
+    """The same swarm into 1, 2 and 3 broker shards on this machine's two cores (and one run
+    with a shard killed): what was lost, loops, latency and the CPU summed over the shards."""
+    reports = load("swarm_shards_*.json")
+    if not reports:
+        return None
+    rows = ["| run | brokers | agents x keyframes/s | published / stored / lost (unacknowledged) | loops (between agents) | precision "
+            "| acknowledgement p50 / p99 (ms) | p99 first / last minute (ms) | loop reply p50 / p99 (ms) "
+            "| broker CPU, all shards (ms / keyframe) | agent CPU (ms / keyframe) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        p, n = r["processes"], max(r["keyframes_stored"], 1)
+        agents = sum(v["cpu_s"] for k, v in p.items() if k.startswith("agent_"))
+        m = r["ack_latency_by_minute"]
+        brokers = f"{r['brokers']}" + (f", shard {r['killed_shard'][0]} killed at {r['killed_shard'][1]:g} s" if r.get("killed_shard") else "")
+        rows.append(f"| {name} | {brokers} | {r['agents']} x {r['rate']:g} | {r['keyframes_published']} / {r['keyframes_stored']} / {r['keyframes_lost']} ({r['keyframes_unacknowledged']}) "
+                    f"| {r['loops_found']} ({r['loops_between_agents']}) | {num(r['loop_precision'], 3)} "
+                    f"| {num(r['ack_latency_p50_ms'], 1)} / {num(r['ack_latency_p99_ms'], 1)} | {num(m[0]['p99_ms'], 1)} / {num(m[-1]['p99_ms'], 1)} "
+                    f"| {num(r['latency_p50_ms'], 1)} / {num(r['latency_p99_ms'], 1)} "
+                    f"| {num(1e3 * p['broker']['cpu_s'] / n, 2)} | {num(1e3 * agents / n, 2)} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale}
 
 
 def main():

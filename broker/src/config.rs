@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::map::MapConfig;
 use crate::places::PlaceConfig;
+use crate::shard::ShardConfig;
 
 /// Everything the broker is configured by.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -39,6 +40,8 @@ pub struct BrokerConfig {
     pub places: PlaceConfig,
     /// The swarm map: the pose graph of odometry and loops.
     pub map: MapConfig,
+    /// Several brokers sharing one place database (off by default).
+    pub shard: ShardConfig,
 }
 
 impl Default for BrokerConfig {
@@ -55,6 +58,7 @@ impl Default for BrokerConfig {
             zenoh: ZenohConfig::default(),
             places: PlaceConfig::default(),
             map: MapConfig::default(),
+            shard: ShardConfig::default(),
         }
     }
 }
@@ -154,6 +158,18 @@ pub struct BrokerFlags {
     /// map.out]
     #[arg(long)]
     pub map_out: Option<PathBuf>,
+    /// Brokers sharing the place database (each started with its own --shard-index and
+    /// database file, all with the same --shard-endpoints). [config: shard.count, default 1]
+    #[arg(long)]
+    pub shards: Option<u32>,
+    /// This broker's number among the shards, from 0 (shard 0 keeps the swarm map).
+    /// [config: shard.index]
+    #[arg(long)]
+    pub shard_index: Option<u32>,
+    /// Every shard's zenoh endpoint in shard order, comma-separated (for example
+    /// `tcp/127.0.0.1:7600,tcp/127.0.0.1:7601`). [config: shard.endpoints]
+    #[arg(long, value_delimiter = ',', value_name = "ENDPOINT")]
+    pub shard_endpoints: Vec<String>,
 }
 
 /// Why the settings cannot be used.
@@ -189,6 +205,11 @@ impl BrokerConfig {
             c.zenoh.listen.clone_from(&flags.zenoh_listen);
         }
         over(&mut c.tick_s, &flags.tick);
+        over(&mut c.shard.count, &flags.shards);
+        over(&mut c.shard.index, &flags.shard_index);
+        if !flags.shard_endpoints.is_empty() {
+            c.shard.endpoints.clone_from(&flags.shard_endpoints);
+        }
         Ok(c)
     }
 
@@ -239,6 +260,9 @@ impl BrokerConfig {
                 "[map]: loop_sigma, consistency_chi2 and cauchy_scale must be positive; odometry_scale_sigma, min_loop_separation_m and interval_s not negative".into(),
             ));
         }
+        if let Some(p) = self.shard.problem() {
+            return Err(BrokerConfigError::Invalid(p));
+        }
         if !(0..=19).contains(&self.map.nice) {
             return Err(BrokerConfigError::Invalid(format!(
                 "[map] nice must be 0 (the broker's priority) to 19 (the lowest), not {}",
@@ -284,6 +308,20 @@ mod tests {
             ..BrokerConfig::default()
         };
         assert!(c.check().unwrap_err().to_string().contains("--keys"));
+    }
+
+    /// Shard settings that cannot work (an index past the count, an endpoint missing) are
+    /// refused with the setting named.
+    #[test]
+    fn inconsistent_shard_settings_are_refused() {
+        let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
+        c.shard = ShardConfig { count: 3, index: 3, endpoints: vec!["a".into(); 3], ..ShardConfig::default() };
+        assert!(c.check().unwrap_err().to_string().contains("index 3 is not below count 3"));
+        c.shard.index = 1;
+        c.shard.endpoints.pop();
+        assert!(c.check().unwrap_err().to_string().contains("needs 3 endpoints"));
+        c.shard.endpoints.push("c".into());
+        assert!(c.check().is_ok());
     }
 
     /// A map thread priority outside the nice range is refused with the setting named.

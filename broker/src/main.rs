@@ -1,5 +1,6 @@
 //! `findernet-broker`: the swarm's place database and loop closer.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -10,6 +11,7 @@ use findernet_broker::config::{BrokerConfig, BrokerFlags};
 use findernet_broker::db::PlaceDb;
 use findernet_broker::places::Places;
 use findernet_broker::service::Broker;
+use findernet_broker::shard::Shards;
 use findernet_broker::verified::{VerifiedMessages, verified_sender};
 use findernet_link::BrokerLink;
 use findernet_link::dual::DualBroker;
@@ -35,11 +37,16 @@ fn main() -> Result<()> {
         print!("{}", findernet_link::config::printed("findernet-broker", &cfg, &cfg.unset()));
         return Ok(());
     }
+    let mut cfg = cfg;
+    if cfg.shard.sharded() && cfg.shard.index != 0 {
+        // Shard 0 keeps the swarm map (the others send it their loops).
+        cfg.map.enabled = false;
+    }
     let db_path = cfg.check()?;
     let device = Device::flex();
     let model = findernet::model::weights::load_or_embedded(cfg.model.as_deref(), &device)?;
     let keynet = findernet::keynet::load_or_embedded(cfg.keynet.as_deref(), &device)?;
-    let db = PlaceDb::open(db_path)?;
+    let db = Arc::new(PlaceDb::open(db_path)?);
     let keyring = cfg.keys.as_deref().map(Keyring::load).transpose()?;
     let ipc = IpcBroker::connect(&cfg.ipc.settings())?;
     let loop_log = cfg
@@ -48,8 +55,13 @@ fn main() -> Result<()> {
         .map(|p| std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| p.display().to_string()))
         .transpose()?;
     let places = Places::new(model, keynet, cfg.places);
+    let shards = cfg
+        .shard
+        .sharded()
+        .then(|| Shards::join(&cfg.shard, &cfg.zenoh.prefix, places.keys(), db.clone(), &cfg.places))
+        .transpose()?;
     match keyring.clone().filter(|_| !cfg.zenoh.listen.is_empty()) {
-        None => serve(Broker::new(ipc, db, places, loop_log, &cfg.map)?, keyring, &cfg),
+        None => serve(joined(Broker::new(ipc, db, places, loop_log, &cfg.map)?, shards)?, keyring, &cfg),
         Some(ring) => {
             let zs = ZenohSettings {
                 endpoints: cfg.zenoh.listen.clone(),
@@ -62,9 +74,18 @@ fn main() -> Result<()> {
             // The routing's signature checks are the service's: no message is verified twice.
             let verified = VerifiedMessages::default();
             let link = DualBroker::new(ipc, zenoh, verified_sender(ring, verified.clone()));
-            serve(Broker::new(link, db, places, loop_log, &cfg.map)?.with_verified(verified), keyring, &cfg)
+            let broker = Broker::new(link, db, places, loop_log, &cfg.map)?.with_verified(verified);
+            serve(joined(broker, shards)?, keyring, &cfg)
         }
     }
+}
+
+/// The broker in its set of shards, if it has one.
+fn joined<L: BrokerLink>(broker: Broker<L>, shards: Option<Shards>) -> Result<Broker<L>> {
+    Ok(match shards {
+        Some(s) => broker.with_shards(s)?,
+        None => broker,
+    })
 }
 
 /// Announce readiness, then serve until a stop is requested.

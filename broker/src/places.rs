@@ -12,20 +12,21 @@
 //! that becomes a place, is not decoded twice. Keeping decoded DEMs of every place instead
 //! would cost 13 GB at 100k keyframes, keeping the keyframes 4 KB each.
 
-use std::collections::HashMap;
 use std::num::NonZeroUsize;
 use std::sync::Arc;
 use std::time::Instant;
 
 use findernet::codec::Keyframe;
 use findernet::codec::reply::{KeyframeId, LoopReply};
-use findernet::index::{KEY_DIM, KeyIndex, ring_key};
+use findernet::index::ring_key;
 use findernet::infer::PairScorer;
 use findernet::keynet::net::KeyNet;
 use findernet::model::FinderNet;
 use findernet::register::{Keypoints, PreparedKeyframe, RegisterConfig, prepare_candidates, register_given_yaws};
 use lru::LruCache;
 use serde::{Deserialize, Serialize};
+
+use crate::keys::{Key, SharedKeys};
 
 /// How loops are searched and accepted.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -92,6 +93,10 @@ pub struct SearchCost {
     pub cache_hits: u64,
     /// Searches whose query had to be decoded (a candidate passed the distance).
     pub queries_decoded: u64,
+    /// Asking the other shards for their nearest places (ms; 0 for one broker).
+    pub shards_ms: f64,
+    /// Candidates the other shards offered.
+    pub shard_candidates: u64,
 }
 
 impl SearchCost {
@@ -108,6 +113,8 @@ impl SearchCost {
         self.decoded += o.decoded;
         self.cache_hits += o.cache_hits;
         self.queries_decoded += o.queries_decoded;
+        self.shards_ms += o.shards_ms;
+        self.shard_candidates += o.shard_candidates;
     }
 }
 
@@ -122,15 +129,19 @@ pub struct Found {
     pub prepared: Option<Arc<PreparedKeyframe>>,
 }
 
+/// A place another shard offers for a query: its squared key distance, id and keyframe.
+pub type Candidate = (f32, KeyframeId, Keyframe);
+
+/// The other shards' nearest places for a query (its id and key); none for one broker.
+pub type Remote<'a> = &'a dyn Fn(KeyframeId, &Key) -> Vec<Candidate>;
+
 /// The place index.
 pub struct Places {
     model: FinderNet,
     keynet: KeyNet,
     scorer: PairScorer,
     cfg: PlaceConfig,
-    places: Vec<KeyframeId>,
-    index: KeyIndex<KEY_DIM>,
-    by_id: HashMap<KeyframeId, usize>,
+    keys: SharedKeys,
     dems: LruCache<KeyframeId, Arc<PreparedKeyframe>>,
 }
 
@@ -143,31 +154,38 @@ impl Places {
     pub fn new(model: FinderNet, keynet: KeyNet, cfg: PlaceConfig) -> Self {
         let scorer = PairScorer::of(&model);
         let cache = NonZeroUsize::new(cfg.dem_cache).unwrap_or(NonZeroUsize::MIN);
-        Self {
-            model,
-            keynet,
-            scorer,
-            cfg,
-            places: Vec::new(),
-            index: KeyIndex::new(),
-            by_id: HashMap::new(),
-            dems: LruCache::new(cache),
-        }
+        Self { model, keynet, scorer, cfg, keys: SharedKeys::default(), dems: LruCache::new(cache) }
     }
 
     /// Places held.
     pub fn len(&self) -> usize {
-        self.places.len()
+        self.keys.read().len()
     }
 
     /// Whether no place is held.
     pub fn is_empty(&self) -> bool {
-        self.places.is_empty()
+        self.keys.read().is_empty()
     }
 
     /// Whether keyframe `id` is held.
     pub fn contains(&self, id: KeyframeId) -> bool {
-        self.by_id.contains_key(&id)
+        self.keys.read().contains(id)
+    }
+
+    /// The place keys, shared (a shard's server answers other shards' queries from them).
+    pub fn keys(&self) -> SharedKeys {
+        self.keys.clone()
+    }
+
+    /// Keep only the places `keep` accepts; how many were dropped.
+    pub fn retain(&mut self, keep: impl Fn(KeyframeId) -> bool) -> usize {
+        self.keys.write().retain(keep)
+    }
+
+    /// A keyframe's retrieval key.
+    fn key_of(&self, kf: &Keyframe) -> Key {
+        let c = &self.model.config;
+        ring_key(&kf.latent.dequantise(), c.latent_channels, c.latent_side())
     }
 
     /// The search and acceptance settings.
@@ -191,33 +209,43 @@ impl Places {
     /// `fetch` reads a held keyframe back from where it is stored (a candidate it cannot
     /// give is skipped).
     pub fn search(&mut self, id: KeyframeId, kf: &Keyframe, fetch: &dyn Fn(KeyframeId) -> Option<Keyframe>) -> Found {
+        self.search_with(id, kf, fetch, &|_, _| Vec::new())
+    }
+
+    /// [`Self::search`] over these places and the ones `remote` offers (other shards' nearest
+    /// places for the query): the candidates are the nearest of both by key distance (ties
+    /// by id), so the loop is the one a single broker holding every place finds.
+    pub fn search_with(
+        &mut self,
+        id: KeyframeId,
+        kf: &Keyframe,
+        fetch: &dyn Fn(KeyframeId) -> Option<Keyframe>,
+        remote: Remote,
+    ) -> Found {
         let mut cost = SearchCost::default();
         let c = &self.model.config;
         let latent = kf.latent.dequantise();
         let t = Instant::now();
         let key = ring_key(&latent, c.latent_channels, c.latent_side());
-        // An agent's own recent keyframes are not candidates for it.
-        let eligible = |j: usize| {
-            let p = self.places[j];
-            p.agent != id.agent || p.seq + self.cfg.own_recent <= id.seq
-        };
-        let near: Vec<KeyframeId> = self
-            .index
-            .nearest_where(&key, self.index.len(), self.cfg.candidates, eligible)
-            .into_iter()
-            .map(|j| self.places[j])
-            .collect();
+        let near = self.keys.read().nearest(id, &key, self.cfg.candidates, self.cfg.own_recent);
         cost.prefilter_ms = ms(t);
         let t = Instant::now();
-        let cands: Vec<(KeyframeId, Keyframe)> =
-            near.into_iter().filter_map(|p| fetch(p).map(|kf| (p, kf))).take(self.cfg.candidates).collect();
+        let mut cands: Vec<Candidate> = near.into_iter().filter_map(|(d, p)| fetch(p).map(|kf| (d, p, kf))).collect();
         cost.fetch_ms = ms(t);
+        let t = Instant::now();
+        let offered = remote(id, &key);
+        cost.shards_ms = ms(t);
+        cost.shard_candidates = offered.len() as u64;
+        cands.extend(offered);
+        cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        cands.dedup_by_key(|c| c.1);
+        cands.truncate(self.cfg.candidates);
         let t = Instant::now();
         let query = self.scorer.query(&latent);
         let mut ranked: Vec<(usize, f32, Vec<f32>)> = cands
             .iter()
             .enumerate()
-            .map(|(k, (_, kf))| (k, self.scorer.score(&query, &kf.latent.dequantise())))
+            .map(|(k, (_, _, kf))| (k, self.scorer.score(&query, &kf.latent.dequantise())))
             .filter(|(_, s)| s.distance <= self.cfg.max_distance)
             .map(|(k, s)| {
                 (k, s.distance, self.cfg.register.with_fan(s.yaw.hypotheses(self.cfg.register.yaw_hypotheses)))
@@ -234,7 +262,7 @@ impl Places {
         let resolution = c.dem.resolution;
         let mut reply = None;
         for (k, distance, yaws) in ranked {
-            let (matched, kf) = &cands[k];
+            let (_, matched, kf) = &cands[k];
             let Some(p) = self.candidate(*matched, kf, &mut cost) else { continue };
             cost.verified += 1;
             let keypoints = Keypoints::Learned(&self.keynet);
@@ -281,10 +309,8 @@ impl Places {
     /// Add a keyframe (already checked to fit the model): its id and retrieval key, and its
     /// decoded DEM to the cache when its search decoded it.
     pub fn insert(&mut self, id: KeyframeId, keyframe: &Keyframe, prepared: Option<Arc<PreparedKeyframe>>) {
-        let c = &self.model.config;
-        self.index.add(ring_key(&keyframe.latent.dequantise(), c.latent_channels, c.latent_side()));
-        self.by_id.insert(id, self.places.len());
-        self.places.push(id);
+        let key = self.key_of(keyframe);
+        self.keys.write().add(id, key);
         if let Some(p) = prepared {
             self.dems.put(id, p);
         }

@@ -1,8 +1,11 @@
 //! The broker's loop: receive keyframes, validate, store durably, search loops, reply to
 //! both agents of a loop, and keep counters.
 
+mod sharded;
+
 use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use findernet::codec::reply::KeyframeId;
@@ -15,6 +18,7 @@ use serde::Serialize;
 use crate::db::{DbError, PlaceDb};
 use crate::map::{MapConfig, MapStats, SwarmMap};
 use crate::places::{Places, SearchCost};
+use crate::shard::{Role, ShardStats, Shards};
 use crate::verified::VerifiedMessages;
 
 /// A query's decoded DEM, if its search needed it.
@@ -107,6 +111,9 @@ pub struct BrokerStats {
     pub search: SearchTotals,
     /// This process's CPU time and peak memory.
     pub usage: Option<findernet_link::procstats::ProcessUsage>,
+    /// This broker's part in a set of shards (absent when it holds the database alone).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardStats>,
 }
 
 /// Handling times kept for the percentiles (the most recent ones).
@@ -146,7 +153,7 @@ pub fn reason(e: &CodecError) -> &'static str {
 /// The broker.
 pub struct Broker<L: BrokerLink> {
     link: L,
-    db: PlaceDb,
+    db: Arc<PlaceDb>,
     places: Places,
     stats: BrokerStats,
     handle_ms: VecDeque<f64>,
@@ -157,6 +164,8 @@ pub struct Broker<L: BrokerLink> {
     map: Option<SwarmMap>,
     /// Where to write the keyframes' DEM images at stop, and every how many.
     dem_images: Option<(std::path::PathBuf, usize)>,
+    /// The other shards, when the database is sharded.
+    shards: Option<Shards>,
 }
 
 /// A keyframe that passed validation, waiting for its batch's commit.
@@ -165,6 +174,8 @@ struct Accepted {
     id: KeyframeId,
     keyframe: Keyframe,
     bytes: Vec<u8>,
+    /// Whether this broker searches it (it owns it) or only stores it.
+    owned: bool,
 }
 
 impl<L: BrokerLink> Broker<L> {
@@ -174,7 +185,7 @@ impl<L: BrokerLink> Broker<L> {
     /// broker has the same graph).
     pub fn new(
         link: L,
-        db: PlaceDb,
+        db: Arc<PlaceDb>,
         mut places: Places,
         loop_log: Option<std::fs::File>,
         cfg: &MapConfig,
@@ -235,6 +246,7 @@ impl<L: BrokerLink> Broker<L> {
             verified: None,
             map,
             dem_images,
+            shards: None,
         })
     }
 
@@ -263,6 +275,7 @@ impl<L: BrokerLink> Broker<L> {
         s.traffic = self.link.traffic().into_iter().map(|(name, t)| (name.to_owned(), t)).collect();
         s.map = self.map.as_ref().map(SwarmMap::stats).unwrap_or_default();
         s.usage = findernet_link::procstats::self_usage();
+        s.shard = self.shards.as_ref().map(|x| x.stats.clone());
         s
     }
 
@@ -281,11 +294,15 @@ impl<L: BrokerLink> Broker<L> {
             };
             // What was taken before a stop request is handled (and acknowledged) first.
             self.handle_batch(batch)?;
+            self.shard_upkeep()?;
             self.send_pose_updates();
             if stopping {
                 break;
             }
             if last.elapsed() >= tick {
+                if self.shards.is_some() {
+                    self.link.maintain();
+                }
                 on_tick(&self.stats());
                 last = Instant::now();
             }
@@ -341,6 +358,21 @@ impl<L: BrokerLink> Broker<L> {
             let id = KeyframeId { agent: keyframe.agent, seq: keyframe.seq };
             // Merged keyframes are not in the index: the database knows every stored one.
             let stored = self.places.contains(id) || self.db.contains(id.agent, id.seq)?;
+            match self.shards.as_mut().map(|s| (s.role(id), s)) {
+                None | Some((Role::Owner, _)) => {}
+                Some((Role::Skip, s)) => {
+                    s.stats.skipped += 1;
+                    continue;
+                }
+                Some((Role::Keep, s)) => {
+                    // Stored beside its owner; the owner answers the agent.
+                    if !stored && !valid.iter().any(|a| a.id == id) && self.places.fits(&keyframe) {
+                        s.stats.kept += 1;
+                        valid.push(Accepted { arrived, id, keyframe, bytes, owned: false });
+                    }
+                    continue;
+                }
+            }
             if stored {
                 self.stats.duplicates += 1;
                 self.acknowledge(id, AckStatus::Duplicate);
@@ -354,7 +386,7 @@ impl<L: BrokerLink> Broker<L> {
                 continue;
             }
             if self.places.fits(&keyframe) {
-                valid.push(Accepted { arrived, id, keyframe, bytes });
+                valid.push(Accepted { arrived, id, keyframe, bytes, owned: true });
             } else {
                 let detail =
                     format!("agent {} keyframe {}: latent of shape {:?}", id.agent, id.seq, keyframe.latent.shape);
@@ -369,13 +401,16 @@ impl<L: BrokerLink> Broker<L> {
         let t = Instant::now();
         self.db.insert_keyframes(&rows)?;
         self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
-        self.stats.stored += valid.len() as u64;
+        self.stats.stored += valid.iter().filter(|a| a.owned).count() as u64;
         for id in in_batch {
             self.acknowledge(id, AckStatus::Duplicate);
         }
         for a in valid {
             if let Some(map) = &self.map {
                 map.add_keyframe(&a.keyframe);
+            }
+            if !a.owned {
+                continue;
             }
             if let Some(prepared) = self.search_and_reply(a.id, &a.keyframe)? {
                 self.places.insert(a.id, &a.keyframe, prepared);
@@ -443,7 +478,10 @@ impl<L: BrokerLink> Broker<L> {
                 None
             }
         };
-        let found = self.places.search(id, keyframe, &fetch);
+        let found = match &self.shards {
+            None => self.places.search(id, keyframe, &fetch),
+            Some(s) => self.places.search_with(id, keyframe, &fetch, &|q, key| s.nearest(q, key)),
+        };
         self.stats.search.add(&found.cost);
         let Some(reply) = found.reply else { return Ok(Some(found.prepared)) };
         self.stats.loops += 1;
@@ -456,6 +494,9 @@ impl<L: BrokerLink> Broker<L> {
         self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
         if let Some(map) = &self.map {
             map.add_loop(&reply);
+        }
+        if let Some(s) = self.shards.as_mut().filter(|s| s.me() != 0) {
+            s.share_loop(at_place, &bytes);
         }
         self.stats.merged += u64::from(at_place);
         self.next_loop += 1;

@@ -333,6 +333,17 @@ struct SwarmArgs {
     /// most this far apart (m; LCDNet's 4 m by default).
     #[arg(long, default_value_t = findernet::eval::loops::LoopProtocol::default().positive_radius)]
     radius: f64,
+    /// Broker shards sharing the place database (1-4, with `--link ipc`): every shard sees
+    /// every keyframe; its owner (a hash of agent and number) stores, searches and answers
+    /// it, asking the others for their nearest places over zenoh on loopback; a replica is
+    /// stored on the next shard, and shard 0 keeps the map. The report's broker CPU is
+    /// summed over the shards.
+    #[arg(long, default_value_t = 1)]
+    brokers: usize,
+    /// Kill shard I (SIGKILL) T seconds after the agents start, as `I@T`, and go on
+    /// without it: its keyframes pass to the next shard, and nothing accepted is lost.
+    #[arg(long, value_name = "I@T", value_parser = parse_kill)]
+    kill_shard: Option<(usize, f64)>,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -464,8 +475,18 @@ fn cmd_swarm(a: SwarmArgs) -> Result<()> {
         broker_args: a.broker_args,
         link,
         tls: a.tls,
+        brokers: a.brokers,
+        kill_shard: a.kill_shard,
     };
     run_swarm(&cfg, a.radius, a.json)
+}
+
+/// `I@T` of `--kill-shard`.
+fn parse_kill(s: &str) -> Result<(usize, f64), String> {
+    let (i, t) = s.split_once('@').ok_or_else(|| format!("{s}: give the shard and the time as I@T, e.g. 1@20"))?;
+    let i = i.parse().map_err(|e| format!("{s}: shard {i}: {e}"))?;
+    let t = t.parse().map_err(|e| format!("{s}: time {t}: {e}"))?;
+    Ok((i, t))
 }
 
 /// `soak`: run it from its arguments.

@@ -11,6 +11,7 @@ mod ledger;
 mod model_cli;
 mod service;
 mod settings;
+mod shards;
 mod sim_cli;
 mod soak;
 mod util;

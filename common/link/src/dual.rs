@@ -130,6 +130,11 @@ impl<A: BrokerLink, B: BrokerLink> BrokerLink for DualBroker<A, B> {
         ends.extend(self.second.traffic());
         ends
     }
+
+    fn maintain(&mut self) {
+        self.first.maintain();
+        self.second.maintain();
+    }
 }
 
 #[cfg(test)]

@@ -5,6 +5,9 @@
 //!   broker subscribes; `findernet/keyframes/ready`: the event agents raise after a send.
 //! - `findernet/replies/<agent>` and `.../ready`: the broker's replies to one agent.
 //!
+//! Up to [`MAX_BROKERS`] brokers (the shards of one place database) may subscribe to the
+//! keyframes and publish to each agent's replies: every shard sees every keyframe.
+//!
 //! Keyframe queues never overwrite (safe overflow off): a publisher whose subscriber's queue
 //! is full waits until there is room. A send that reaches no subscriber is reported as
 //! [`LinkError::NoReceiver`] so the agent can keep the keyframe and retry. Dead nodes of
@@ -41,6 +44,11 @@ impl Default for IpcSettings {
     }
 }
 
+/// Most broker processes (shards) on one machine's keyframe service: each is a subscriber
+/// of the keyframes and a publisher of every agent's replies. Every participant opens the
+/// services with these limits.
+pub const MAX_BROKERS: usize = 4;
+
 const KEYFRAMES: &str = "findernet/keyframes";
 const KEYFRAMES_READY: &str = "findernet/keyframes/ready";
 
@@ -51,6 +59,14 @@ fn replies(agent: u32) -> String {
 fn replies_ready(agent: u32) -> String {
     format!("findernet/replies/{agent}/ready")
 }
+
+/// Publishers and subscribers of the keyframe service: every agent, every shard.
+fn keyframe_limits(s: &IpcSettings) -> (usize, usize) {
+    (s.max_agents, MAX_BROKERS)
+}
+
+/// Publishers and subscribers of an agent's replies: every shard, the agent.
+const REPLY_LIMITS: (usize, usize) = (MAX_BROKERS, 2);
 
 fn setup(what: &str) -> impl Fn(&dyn std::fmt::Display) -> LinkError + '_ {
     move |e| LinkError::Setup(format!("{what}: {e}"))
@@ -89,17 +105,17 @@ struct Channel {
 impl Channel {
     fn open(
         node: &Node<ipc::Service>,
-        name: &str,
-        ready: &str,
-        publishers: usize,
+        (name, ready): (&str, &str),
+        (publishers, subscribers): (usize, usize),
         s: &IpcSettings,
     ) -> Result<Self, LinkError> {
+        let nodes = publishers + subscribers + 2;
         let data = node
             .service_builder(&service_name(name)?)
             .publish_subscribe::<[u8]>()
             .max_publishers(publishers)
-            .max_subscribers(2)
-            .max_nodes(publishers + 4)
+            .max_subscribers(subscribers)
+            .max_nodes(nodes)
             .subscriber_max_buffer_size(s.queue)
             .subscriber_max_borrowed_samples(2)
             .history_size(0)
@@ -110,8 +126,8 @@ impl Channel {
             .service_builder(&service_name(ready)?)
             .event()
             .max_notifiers(publishers + 2)
-            .max_listeners(2)
-            .max_nodes(publishers + 4)
+            .max_listeners(subscribers)
+            .max_nodes(nodes)
             .open_or_create()
             .map_err(|e| setup(ready)(&e))?;
         Ok(Self { data, ready })
@@ -276,9 +292,9 @@ impl IpcAgent {
     /// Connect agent `agent`: its keyframe publisher and its reply subscriber.
     pub fn connect(agent: u32, settings: &IpcSettings) -> Result<Self, LinkError> {
         let end = End::open(settings, &format!("findernet-agent-{agent}"))?;
-        let kf = Channel::open(&end.node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
+        let kf = Channel::open(&end.node, (KEYFRAMES, KEYFRAMES_READY), keyframe_limits(settings), settings)?;
         let (keyframes, keyframes_ready) = kf.publisher(settings, true)?;
-        let rp = Channel::open(&end.node, &replies(agent), &replies_ready(agent), 2, settings)?;
+        let rp = Channel::open(&end.node, (&replies(agent), &replies_ready(agent)), REPLY_LIMITS, settings)?;
         let (replies, replies_ready) = rp.subscriber(settings)?;
         Ok(Self { end, keyframes, keyframes_ready, replies, replies_ready })
     }
@@ -310,9 +326,20 @@ impl IpcBroker {
     /// Open the keyframe service as its subscriber (reply publishers open on first use).
     pub fn connect(settings: &IpcSettings) -> Result<Self, LinkError> {
         let end = End::open(settings, "findernet-broker")?;
-        let kf = Channel::open(&end.node, KEYFRAMES, KEYFRAMES_READY, settings.max_agents, settings)?;
+        let kf = Channel::open(&end.node, (KEYFRAMES, KEYFRAMES_READY), keyframe_limits(settings), settings)?;
         let (keyframes, keyframes_ready) = kf.subscriber(settings)?;
         Ok(Self { end, keyframes, keyframes_ready, replies: HashMap::new() })
+    }
+
+    /// Remove what dead nodes of this prefix left in the services (a killed shard's
+    /// subscriber queue, which would otherwise fill and hold the agents' sends); how many
+    /// were cleaned up.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        let cleaned = self.end.node.try_cleanup_dead_nodes();
+        if cleaned.cleanups > 0 {
+            tracing::info!(cleaned = cleaned.cleanups, "dead iceoryx2 nodes cleaned up");
+        }
+        cleaned.cleanups
     }
 }
 
@@ -324,7 +351,7 @@ impl BrokerLink for IpcBroker {
     fn send_reply(&mut self, agent: u32, bytes: &[u8]) -> Result<(), LinkError> {
         if !self.replies.contains_key(&agent) {
             let s = &self.end.settings;
-            let ch = Channel::open(&self.end.node, &replies(agent), &replies_ready(agent), 2, s)?;
+            let ch = Channel::open(&self.end.node, (&replies(agent), &replies_ready(agent)), REPLY_LIMITS, s)?;
             // A reply never blocks the broker: an agent that stopped reading loses its own.
             self.replies.insert(agent, ch.publisher(s, false)?);
         }
@@ -334,6 +361,10 @@ impl BrokerLink for IpcBroker {
 
     fn traffic(&self) -> Vec<(&'static str, Traffic)> {
         vec![("iceoryx2", self.end.traffic)]
+    }
+
+    fn maintain(&mut self) {
+        self.cleanup_dead_nodes();
     }
 }
 

@@ -6,15 +6,15 @@
 //!
 //! The two ends are traits, so the agent and the broker do not care how bytes travel:
 //! [`ipc`] implements them over iceoryx2 shared memory on one machine, [`zenoh`] over TCP
-//! between machines, and [`dual`] joins two broker ends (the broker listens on both at
-//! once). Messages are opaque
-//! byte strings here; `findernet::codec` gives them meaning. Nothing may be lost silently:
+//! between machines, [`dual`] joins two broker ends (the broker listens on both at once),
+//! and [`mesh`] joins the shards of one broker. Messages are opaque byte strings here; `findernet::codec` gives them meaning. Nothing may be lost silently:
 //! a send that reaches no receiver is an error the caller can retry, and queues are sized
 //! so a fast sender waits instead of overwriting.
 
 pub mod config;
 pub mod dual;
 pub mod ipc;
+pub mod mesh;
 pub mod procstats;
 mod stop;
 pub mod zenoh;
@@ -111,4 +111,8 @@ pub trait BrokerLink {
 
     /// What this end carried so far, by transport (`iceoryx2`, `zenoh`).
     fn traffic(&self) -> Vec<(&'static str, Traffic)>;
+
+    /// Housekeeping the broker asks for every tick and when another broker of its shard
+    /// set died: shared memory removes what dead processes left behind.
+    fn maintain(&mut self) {}
 }

@@ -15,7 +15,7 @@ pub(crate) const MAGIC: &[u8; 4] = b"FNLR";
 pub const MAX_REPLY_BYTES: usize = 512;
 
 /// A keyframe of one agent.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 pub struct KeyframeId {
     /// Agent.
     pub agent: u32,

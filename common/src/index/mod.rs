@@ -150,6 +150,17 @@ impl<const K: usize> KeyIndex<K> {
         self.scan(key, end, k, &keep).0
     }
 
+    /// [`Self::nearest_where`] with each key's squared distance to `key`.
+    pub fn nearest_scored_where(
+        &self,
+        key: &[f32; K],
+        end: usize,
+        k: usize,
+        keep: impl Fn(usize) -> bool + Sync,
+    ) -> Vec<(f32, usize)> {
+        self.scored(key, end, k, &keep).0
+    }
+
     /// [`Self::nearest_where`], and how many full-length distances the scan computed.
     fn scan(
         &self,
@@ -158,6 +169,19 @@ impl<const K: usize> KeyIndex<K> {
         k: usize,
         keep: &(impl Fn(usize) -> bool + Sync),
     ) -> (Vec<usize>, usize) {
+        let (found, full) = self.scored(key, end, k, keep);
+        (found.into_iter().map(|(_, j)| j).collect(), full)
+    }
+
+    /// The nearest kept keys with their squared distances, and how many full-length
+    /// distances the scan computed.
+    fn scored(
+        &self,
+        key: &[f32; K],
+        end: usize,
+        k: usize,
+        keep: &(impl Fn(usize) -> bool + Sync),
+    ) -> (Vec<(f32, usize)>, usize) {
         let end = end.min(self.keys.len());
         if k == 0 {
             return (Vec::new(), 0);
@@ -208,7 +232,8 @@ impl<const K: usize> KeyIndex<K> {
             )
         };
         found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        (found.into_iter().take(k).map(|(_, j)| j).collect(), full)
+        found.truncate(k);
+        (found, full)
     }
 }
 
@@ -231,8 +256,15 @@ mod tests {
             let mut brute: Vec<(f32, usize)> =
                 (0..end).map(|j| (keys[j].iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum(), j)).collect();
             brute.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            let want: Vec<usize> = brute.into_iter().take(10).map(|x| x.1).collect();
+            brute.truncate(10);
+            let want: Vec<usize> = brute.iter().map(|x| x.1).collect();
             assert_eq!(idx.nearest(&q, end, 10), want, "prefix {end}");
+            // The scored scan gives the same keys with their squared distances.
+            let scored = idx.nearest_scored_where(&q, end, 10, |_| true);
+            assert_eq!(scored.iter().map(|x| x.1).collect::<Vec<_>>(), want, "prefix {end}");
+            for ((d, _), (b, _)) in scored.iter().zip(&brute) {
+                assert!((d - b).abs() <= 1e-5 * b.max(1.0), "prefix {end}: {d} against {b}");
+            }
         }
     }
 

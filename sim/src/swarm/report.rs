@@ -126,9 +126,44 @@ impl RunFiles {
         self.agent_stats.iter().map(|p| read_json(p)).collect()
     }
 
-    /// The broker's stats.
+    /// The broker's stats; with shards, their CPU and memory summed (each sees every
+    /// message, so the refusals and the links' traffic are shard 0's).
     pub fn read_broker(&self) -> Result<BrokerFile> {
-        read_json(&self.broker_stats)
+        let mut broker: BrokerFile = read_json(&self.broker_stats)?;
+        for (_, stats) in self.shards() {
+            let other: BrokerFile = read_json(&stats)?;
+            broker.stored += other.stored;
+            broker.loops += other.loops;
+            broker.duplicates += other.duplicates;
+            if let (Some(u), Some(o)) = (&mut broker.usage, other.usage) {
+                u.cpu_s += o.cpu_s;
+                u.peak_rss_mib += o.peak_rss_mib;
+            }
+        }
+        Ok(broker)
+    }
+
+    /// Shard `i`'s database and stats files (shard 0's are `db` and `broker_stats`).
+    pub fn shard_files(&self, i: usize) -> (PathBuf, PathBuf) {
+        let dir = self.db.parent().unwrap_or(Path::new("."));
+        match i {
+            0 => (self.db.clone(), self.broker_stats.clone()),
+            _ => (dir.join(format!("places_{i}.redb")), dir.join(format!("broker_stats_{i}.json"))),
+        }
+    }
+
+    /// The other shards' files of a sharded run (none for one broker).
+    pub fn shards(&self) -> Vec<(PathBuf, PathBuf)> {
+        (1..).map(|i| self.shard_files(i)).take_while(|(db, _)| db.is_file()).collect()
+    }
+
+    /// Every keyframe any shard's database holds.
+    pub fn stored_ids(&self) -> Result<HashSet<(u32, u64)>> {
+        let mut ids = stored_ids(&self.db)?;
+        for (db, _) in self.shards() {
+            ids.extend(stored_ids(&db)?);
+        }
+        Ok(ids)
     }
 }
 
@@ -327,7 +362,7 @@ pub fn build(files: &RunFiles, own_recent: u64, radius: f64) -> Result<SwarmRepo
         .zip(&files.journals)
         .map(|(a, p)| Ok((a.agent, JournalState::read(p).with_context(|| p.display().to_string())?)))
         .collect::<Result<_>>()?;
-    let accounting = account(&journals, &stored_ids(&files.db)?);
+    let accounting = account(&journals, &files.stored_ids()?);
     traffic_figures(&mut r, files, &agents, &broker, &accounting)?;
     r.keyframes_made = accounting.made;
     r.keyframes_published = accounting.published;

@@ -1,0 +1,112 @@
+//! The broker's part in a set of shards: joining (the keyframes it owns that others
+//! accepted while it was away), which places it indexes as the live set changes, and the
+//! loops the other shards send to shard 0's map.
+
+use std::collections::BTreeSet;
+use std::io::Write;
+use std::time::Instant;
+
+use findernet::codec::reply::KeyframeId;
+use findernet::codec::{Keyframe, LoopReply};
+use findernet_link::BrokerLink;
+
+use super::{Broker, BrokerError, loop_json};
+use crate::shard::{Role, Shards};
+
+impl<L: BrokerLink> Broker<L> {
+    /// Share the place database with the other shards of `shards`: wait for them, take
+    /// the keyframes this shard owns that only they hold, and index exactly the places
+    /// this shard owns.
+    pub fn with_shards(mut self, shards: Shards) -> Result<Self, BrokerError> {
+        if !shards.wait_for_all() {
+            tracing::warn!(alive = ?shards.mesh_alive(), "not every shard came: starting with those alive");
+        }
+        let missing: Vec<(KeyframeId, Vec<u8>)> = shards
+            .homed_elsewhere()
+            .into_iter()
+            .filter(|(id, _)| !self.db.contains(id.agent, id.seq).unwrap_or(false))
+            .filter(|(id, bytes)| Keyframe::decode(bytes).is_ok_and(|k| (k.agent, k.seq) == (id.agent, id.seq)))
+            .collect();
+        let rows: Vec<(u32, u64, &[u8])> = missing.iter().map(|(id, b)| (id.agent, id.seq, b.as_slice())).collect();
+        self.db.insert_keyframes(&rows)?;
+        let mut shards = shards;
+        shards.stats.synced = rows.len() as u64;
+        tracing::info!(shard = shards.me(), synced = rows.len(), "joined the shards");
+        self.shards = Some(shards);
+        self.reassign()?;
+        // What the first assignment indexed or dropped is the start, not a change of owner.
+        if let Some(s) = self.shards.as_mut() {
+            (s.stats.taken_over, s.stats.handed_back) = (0, 0);
+        }
+        Ok(self)
+    }
+
+    /// React to shards coming and going, and file the loops the others found (shard 0).
+    pub(super) fn shard_upkeep(&mut self) -> Result<(), BrokerError> {
+        let Some(s) = self.shards.as_mut() else { return Ok(()) };
+        let changed = s.changed();
+        let loops = if s.me() == 0 { s.take_loops() } else { Vec::new() };
+        if changed {
+            // A shard that died left its shared-memory ports behind: remove them, or the
+            // agents' sends wait on its full queue.
+            self.link.maintain();
+            self.reassign()?;
+        }
+        for (merged, bytes) in loops {
+            self.file_shared_loop(merged, &bytes)?;
+        }
+        Ok(())
+    }
+
+    /// Index exactly the stored keyframes this shard owns among the live shards.
+    fn reassign(&mut self) -> Result<(), BrokerError> {
+        let Some(s) = self.shards.as_mut() else { return Ok(()) };
+        let alive: BTreeSet<u32> = s.alive();
+        let owned = |id: KeyframeId| s.role_among(id, &alive) == Role::Owner;
+        let dropped = self.places.retain(owned);
+        let merged = self.db.merged()?;
+        let mut taken = 0u64;
+        for (agent, seq, bytes) in self.db.keyframes()? {
+            let id = KeyframeId { agent, seq };
+            if !owned(id) || self.places.contains(id) || merged.contains(&(agent, seq)) {
+                continue;
+            }
+            match Keyframe::decode(&bytes) {
+                Ok(kf) if self.places.fits(&kf) => {
+                    self.places.insert(id, &kf, None);
+                    taken += 1;
+                }
+                _ => tracing::error!(agent, seq, "a stored keyframe does not decode or fit the model"),
+            }
+        }
+        s.stats.membership_changes += 1;
+        s.stats.taken_over += taken;
+        s.stats.handed_back += dropped as u64;
+        self.stats.places = self.places.len() as u64;
+        tracing::info!(alive = ?alive, places = self.places.len(), taken, dropped, "shard places reassigned");
+        Ok(())
+    }
+
+    /// Store a loop another shard found, and give it to the map.
+    fn file_shared_loop(&mut self, merged: bool, bytes: &[u8]) -> Result<(), BrokerError> {
+        let reply = match LoopReply::decode(bytes) {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!(error = %e, "a shard's loop refused");
+                return Ok(());
+            }
+        };
+        let (q, m) = (reply.query, reply.matched);
+        let t = Instant::now();
+        self.db.insert_loop(self.next_loop, bytes, merged.then_some(((q.agent, q.seq), (m.agent, m.seq))))?;
+        self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
+        self.next_loop += 1;
+        if let Some(map) = &self.map {
+            map.add_loop(&reply);
+        }
+        if let Some(log) = &mut self.loop_log {
+            writeln!(log, "{}", loop_json(&reply))?;
+        }
+        Ok(())
+    }
+}
