@@ -27,6 +27,7 @@ pub mod places;
 pub mod procs;
 pub mod render;
 pub mod sequence;
+pub mod shards;
 pub mod sim2real;
 pub mod soak;
 pub mod swarm;

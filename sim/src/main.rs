@@ -389,6 +389,11 @@ struct SoakArgs {
     /// Also run a rogue publisher of damaged messages.
     #[arg(long)]
     rogue: bool,
+    /// Broker shards sharing the place database (1-4; not with --chaos): the broker's
+    /// stats files are `broker_stats.json` and `broker_stats_<i>.json`, its databases
+    /// `places.redb` and `places_<i>.redb`.
+    #[arg(long, default_value_t = 1)]
+    brokers: usize,
     /// Seconds between memory samples.
     #[arg(long, default_value_t = 1.0)]
     sample_every: f64,
@@ -509,6 +514,7 @@ fn cmd_soak(a: SoakArgs) -> Result<()> {
         out: a.out,
         bin_dir: a.bin_dir.map_or_else(soak::default_bin_dir, Ok)?,
         broker_args: a.broker_args,
+        brokers: a.brokers,
     };
     run_soak(&cfg, a.json)
 }

@@ -58,6 +58,8 @@ pub struct SoakConfig {
     pub bin_dir: PathBuf,
     /// Extra arguments for the broker.
     pub broker_args: Vec<String>,
+    /// Broker shards sharing the place database (1: one broker; shards run without chaos).
+    pub brokers: usize,
 }
 
 /// One process killed and started again.
@@ -136,7 +138,22 @@ struct Run<'a> {
 }
 
 impl Run<'_> {
-    fn broker(&mut self) -> Result<Proc> {
+    /// The broker, or the shards (the record keeps shard 0's start, whose database holds
+    /// every keyframe).
+    fn brokers(&mut self) -> Result<Vec<Proc>> {
+        if self.cfg.brokers <= 1 {
+            return Ok(vec![self.broker()?]);
+        }
+        let args = self.broker_args();
+        let started_ms = unix_ms();
+        let program = self.cfg.bin_dir.join("findernet-broker");
+        let procs = crate::shards::start(&program, &args, self.cfg.brokers, &self.cfg.out, None)?;
+        let ready_line = procs[0].1.clone();
+        self.record.brokers.push(BrokerLife { started_ms, ready_ms: unix_ms(), ready_line });
+        Ok(procs.into_iter().map(|(p, _)| p).collect())
+    }
+
+    fn broker_args(&self) -> Vec<String> {
         let f = &self.files;
         let mut args: Vec<String> = [
             "--db",
@@ -154,6 +171,11 @@ impl Run<'_> {
         .map(|s| s.to_string())
         .collect();
         args.extend(self.cfg.broker_args.iter().cloned());
+        args
+    }
+
+    fn broker(&mut self) -> Result<Proc> {
+        let args = self.broker_args();
         let log = self.cfg.out.join("broker.log");
         let started_ms = unix_ms();
         let mut p = Proc::spawn("broker", &self.cfg.bin_dir.join("findernet-broker"), &args, &log, true)?;
@@ -298,7 +320,11 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
         record: RunRecord { start_ms, end_ms: start_ms + (cfg.duration * 1e3) as u64, ..RunRecord::default() },
         t0: Instant::now(),
     };
-    let mut broker = run.broker()?;
+    if cfg.brokers > 1 && cfg.chaos.is_some() {
+        bail!("--chaos kills and restarts the one broker: run shards (--brokers {}) without it", cfg.brokers);
+    }
+    crate::shards::remove_others(&run.files.db, &run.files.broker_stats);
+    let mut brokers = run.brokers()?;
     let mut agents: Vec<Proc> = (0..cfg.agents).map(|a| run.agent(a)).collect::<Result<_>>()?;
     let mut rogue = if cfg.rogue { Some(run.rogue()?) } else { None };
     let end = run.t0 + Duration::from_secs_f64(cfg.duration);
@@ -307,7 +333,9 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
     loop {
         let now = Instant::now();
         if now >= next_sample {
-            run.sample("broker", &broker);
+            for (i, b) in brokers.iter().enumerate() {
+                run.sample(&if i == 0 { "broker".into() } else { format!("broker_{i}") }, b);
+            }
             for (a, p) in agents.iter().enumerate() {
                 run.sample(&format!("agent_{a}"), p);
             }
@@ -315,10 +343,10 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
             next_sample += Duration::from_secs_f64(cfg.sample_every.max(0.1));
         }
         if let Some(k) = kills.as_mut().filter(|k| now + Duration::from_secs_f64(k.chaos.quiet_end) < end) {
-            k.kill_due(&mut run, now, &mut agents, &mut broker)?;
+            k.kill_due(&mut run, now, &mut agents, &mut brokers[0])?;
         }
-        if !broker.running() {
-            bail!("the broker died on its own; see {}", cfg.out.join("broker.log").display());
+        if let Some(i) = brokers.iter_mut().position(|b| !b.running()) {
+            bail!("a broker died on its own; see {}", cfg.out.join(crate::shards::log_name(i)).display());
         }
         if all_ended(&mut agents, &cfg.out)? {
             break;
@@ -331,9 +359,11 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
     if let Some(r) = &mut rogue {
         r.stop(Duration::from_secs(5))?;
     }
-    let status = broker.stop(Duration::from_secs(30))?;
-    if !status.success() {
-        bail!("the broker failed ({status}); see {}", cfg.out.join("broker.log").display());
+    for (i, b) in brokers.iter_mut().enumerate() {
+        let status = b.stop(Duration::from_secs(30))?;
+        if !status.success() {
+            bail!("{} failed ({status}); see {}", b.name, cfg.out.join(crate::shards::log_name(i)).display());
+        }
     }
     let files = run.files.clone();
     Ok((files, run.record))

@@ -93,7 +93,12 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
         .enumerate()
         .map(|(a, p)| Ok((a as u32, JournalState::read(p).with_context(|| p.display().to_string())?)))
         .collect::<Result<_>>()?;
-    let accounting = account(&journals, &stored_ids(&files.db)?);
+    // With shards, every database counts (shard 0's holds every keyframe while it lives).
+    let mut stored = stored_ids(&files.db)?;
+    for (db, _) in crate::shards::others(&files.db, &files.broker_stats) {
+        stored.extend(stored_ids(&db)?);
+    }
+    let accounting = account(&journals, &stored);
     let mut r = SoakReport {
         agents: journals.len(),
         duration_s: duration,

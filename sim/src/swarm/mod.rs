@@ -288,10 +288,7 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
         let _ = std::fs::remove_file(f);
     }
     let _ = std::fs::remove_dir_all(&files.map);
-    for i in 1..MAX_BROKERS {
-        let (db, stats) = files.shard_files(i);
-        let _ = (std::fs::remove_file(db), std::fs::remove_file(stats));
-    }
+    crate::shards::remove_others(&files.db, &files.broker_stats);
     let zenoh = match &cfg.link {
         SwarmLink::Ipc => None,
         SwarmLink::Zenoh(hosts) => Some(ZenohWiring {
@@ -303,7 +300,7 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
     };
     let hosts = zenoh.as_ref().and_then(|z| z.hosts);
     let broker_args = broker_args(cfg, &files, &prefix, datasets.len(), zenoh.as_ref())?;
-    let mut brokers = start_brokers(cfg, &files, broker_args, hosts.map(|h| h.broker.ns.as_str()))?;
+    let mut brokers = start_brokers(cfg, broker_args, hosts.map(|h| h.broker.ns.as_str()))?;
     let before = wire_counters(hosts)?;
     let mut agents = Vec::new();
     for (a, dir) in datasets.iter().enumerate() {
@@ -324,7 +321,7 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
     for (i, b) in brokers.iter_mut().enumerate().filter(|(i, _)| killed != Some(*i)) {
         let status = b.stop(Duration::from_secs(20))?;
         if !status.success() {
-            bail!("{} failed ({status}); see {}", b.name, out.join(broker_log(i)).display());
+            bail!("{} failed ({status}); see {}", b.name, out.join(crate::shards::log_name(i)).display());
         }
     }
     let _ = std::fs::remove_file(&files.wire);
@@ -343,54 +340,14 @@ pub fn run_processes(cfg: &SwarmConfig, datasets: &[PathBuf]) -> Result<report::
     Ok(files)
 }
 
-/// Most broker shards of a swarm (the shared-memory link's limit).
-pub const MAX_BROKERS: usize = findernet_link::ipc::MAX_BROKERS;
-
-/// Shard `i`'s log file name.
-fn broker_log(i: usize) -> String {
-    if i == 0 { "broker.log".into() } else { format!("broker_{i}.log") }
-}
-
 /// Start the broker, or `cfg.brokers` shards sharing the place database (each with its
-/// database and stats file; shard 0 keeps the loop log and the map), and wait until each is
-/// ready (a shard waits for the others, so all start before any is waited for).
-fn start_brokers(
-    cfg: &SwarmConfig,
-    files: &report::RunFiles,
-    args: Vec<String>,
-    ns: Option<&str>,
-) -> Result<Vec<Proc>> {
-    let n = cfg.brokers;
-    if n == 0 || n > MAX_BROKERS {
-        bail!("--brokers {n}: 1 to {MAX_BROKERS} shards");
-    }
-    if n > 1 && !matches!(cfg.link, SwarmLink::Ipc) {
-        bail!("--brokers {n}: shards take the agents' keyframes over shared memory (--link ipc)");
+/// database and stats file; shard 0 keeps the loop log and the map).
+fn start_brokers(cfg: &SwarmConfig, args: Vec<String>, ns: Option<&str>) -> Result<Vec<Proc>> {
+    if cfg.brokers > 1 && !matches!(cfg.link, SwarmLink::Ipc) {
+        bail!("--brokers {}: shards take the agents' keyframes over shared memory (--link ipc)", cfg.brokers);
     }
     let program = cfg.bin_dir.join("findernet-broker");
-    let base = 40_000 + (std::process::id() % 5_000) as u16 * MAX_BROKERS as u16;
-    let endpoints: Vec<String> = (0..n).map(|i| format!("tcp/127.0.0.1:{}", base + i as u16)).collect();
-    let mut procs = Vec::new();
-    for i in 0..n {
-        let mut a = args.clone();
-        if n > 1 {
-            let (db, stats) = files.shard_files(i);
-            a = shard_args(a, i, &db, &stats);
-            a.extend(["--shards".into(), n.to_string(), "--shard-index".into(), i.to_string()]);
-            a.extend(["--shard-endpoints".into(), endpoints.join(",")]);
-        }
-        let log = cfg.out.join(broker_log(i));
-        let _ = std::fs::remove_file(&log);
-        let name = if n == 1 { "broker".to_string() } else { format!("broker shard {i}") };
-        procs.push((Proc::spawn_in(ns, &name, &program, &a, &log, true)?, log));
-    }
-    procs
-        .into_iter()
-        .map(|(mut p, log)| {
-            p.ready_line(&log)?;
-            Ok(p)
-        })
-        .collect()
+    Ok(crate::shards::start(&program, &args, cfg.brokers, &cfg.out, ns)?.into_iter().map(|(p, _)| p).collect())
 }
 
 /// With `cfg.kill_shard`: wait until its time (or until the agents are done), then kill
@@ -410,27 +367,6 @@ fn kill_shard_at(cfg: &SwarmConfig, brokers: &mut [Proc], agents: &mut [Proc]) -
     brokers[i].kill()?;
     tracing::info!(shard = i, at_s = at, "shard killed");
     Ok(Some(i))
-}
-
-/// Shard `i`'s arguments from the broker's: its own database and stats file; the loop log
-/// and the map stay with shard 0.
-fn shard_args(args: Vec<String>, i: usize, db: &Path, stats: &Path) -> Vec<String> {
-    let mut out = Vec::new();
-    let mut it = args.into_iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--db" | "--stats" => {
-                it.next();
-                let p = if a == "--db" { db } else { stats };
-                out.extend([a, p.display().to_string()]);
-            }
-            "--loops" | "--map-out" if i > 0 => {
-                it.next();
-            }
-            _ => out.push(a),
-        }
-    }
-    out
 }
 
 /// The agent hosts' interface counters (none without hosts).

@@ -143,18 +143,9 @@ impl RunFiles {
         Ok(broker)
     }
 
-    /// Shard `i`'s database and stats files (shard 0's are `db` and `broker_stats`).
-    pub fn shard_files(&self, i: usize) -> (PathBuf, PathBuf) {
-        let dir = self.db.parent().unwrap_or(Path::new("."));
-        match i {
-            0 => (self.db.clone(), self.broker_stats.clone()),
-            _ => (dir.join(format!("places_{i}.redb")), dir.join(format!("broker_stats_{i}.json"))),
-        }
-    }
-
     /// The other shards' files of a sharded run (none for one broker).
     pub fn shards(&self) -> Vec<(PathBuf, PathBuf)> {
-        (1..).map(|i| self.shard_files(i)).take_while(|(db, _)| db.is_file()).collect()
+        crate::shards::others(&self.db, &self.broker_stats)
     }
 
     /// Every keyframe any shard's database holds.
