@@ -34,6 +34,9 @@ const CACHE_BYTES: usize = 1 << 20;
 /// A stored keyframe: its sender, its number and its wire bytes.
 pub type StoredKeyframe = (u32, u64, Vec<u8>);
 
+/// A keyframe merged into an indexed place: (agent, seq) of each.
+pub type Merged = ((u32, u64), (u32, u64));
+
 /// The place database.
 pub struct PlaceDb {
     db: Database,
@@ -87,10 +90,19 @@ impl PlaceDb {
     /// Store a loop reply durably under number `id`, and with `merged = Some((k, place))`
     /// that keyframe `k` is at the indexed place `place` (both in one transaction).
     pub fn insert_loop(&self, id: u64, reply: &[u8], merged: Option<((u32, u64), (u32, u64))>) -> Result<(), DbError> {
+        self.insert_loops(&[(id, reply, merged)])
+    }
+
+    /// Store several loop replies as [`Self::insert_loop`] stores one, in one transaction.
+    pub fn insert_loops(&self, loops: &[(u64, &[u8], Option<Merged>)]) -> Result<(), DbError> {
         self.write(|tx| {
-            tx.open_table(LOOPS)?.insert(id, reply)?;
-            if let Some((k, place)) = merged {
-                tx.open_table(MERGED)?.insert(k, place)?;
+            let mut t = tx.open_table(LOOPS)?;
+            let mut m = tx.open_table(MERGED)?;
+            for &(id, reply, merged) in loops {
+                t.insert(id, reply)?;
+                if let Some((k, place)) = merged {
+                    m.insert(k, place)?;
+                }
             }
             Ok(())
         })
@@ -174,6 +186,7 @@ mod tests {
             db.insert_keyframes(&[(2, 5, b"b5"), (1, 9, b"a9"), (1, 3, b"a3")]).unwrap();
             db.insert_keyframes(&[(1, 3, b"changed")]).unwrap();
             db.insert_loop(0, b"loop0", Some(((2, 5), (1, 3)))).unwrap();
+            db.insert_loops(&[(1, b"loop1", None), (2, b"loop2", Some(((2, 6), (1, 3))))]).unwrap();
         }
         let db = PlaceDb::open(&path).unwrap();
         assert_eq!(db.keyframe_count().unwrap(), 3);
@@ -183,9 +196,9 @@ mod tests {
         assert_eq!(got[0].2, b"a3");
         assert_eq!(db.keyframe(2, 5).unwrap().as_deref(), Some(&b"b5"[..]));
         assert_eq!(db.keyframe(2, 6).unwrap(), None);
-        assert_eq!(db.loops().unwrap(), vec![b"loop0".to_vec()]);
-        assert_eq!(db.next_loop_id().unwrap(), 1);
-        assert_eq!(db.merged().unwrap(), [(2, 5)].into());
+        assert_eq!(db.loops().unwrap(), vec![b"loop0".to_vec(), b"loop1".to_vec(), b"loop2".to_vec()]);
+        assert_eq!(db.next_loop_id().unwrap(), 3);
+        assert_eq!(db.merged().unwrap(), [(2, 5), (2, 6)].into());
         assert!(db.contains(1, 9).unwrap() && !db.contains(1, 10).unwrap());
     }
 

@@ -334,27 +334,7 @@ impl<L: BrokerLink> Broker<L> {
         let mut in_batch: Vec<KeyframeId> = Vec::new();
         for (arrived, bytes) in batch {
             self.stats.received += 1;
-            let (sender, start) = match self.authenticate(&bytes) {
-                Ok(opened) => opened,
-                Err((why, detail)) => {
-                    self.reject(why, &detail, bytes.len());
-                    continue;
-                }
-            };
-            let keyframe = match Keyframe::decode(&bytes[start..]) {
-                Ok(kf) => kf,
-                Err(e) => {
-                    self.reject(reason(&e), &e.to_string(), bytes.len());
-                    continue;
-                }
-            };
-            if sender.is_some_and(|a| a != keyframe.agent) {
-                let detail = format!("signed by agent {} but names agent {}", sender.unwrap_or(0), keyframe.agent);
-                self.reject("agent_mismatch", &detail, bytes.len());
-                continue;
-            }
-            // What is stored is the keyframe itself, without its envelope.
-            let bytes = if start == 0 { bytes } else { bytes[start..].to_vec() };
+            let Some((keyframe, bytes)) = self.open(bytes) else { continue };
             let id = KeyframeId { agent: keyframe.agent, seq: keyframe.seq };
             // Merged keyframes are not in the index: the database knows every stored one.
             let stored = self.places.contains(id) || self.db.contains(id.agent, id.seq)?;
@@ -423,6 +403,33 @@ impl<L: BrokerLink> Broker<L> {
         }
         self.stats.places = self.places.len() as u64;
         Ok(())
+    }
+
+    /// The keyframe a message carries and its bytes without the signature envelope, after
+    /// its signature and its decoding; None, counted by reason, when it is refused.
+    fn open(&mut self, bytes: Vec<u8>) -> Option<(Keyframe, Vec<u8>)> {
+        let (sender, start) = match self.authenticate(&bytes) {
+            Ok(opened) => opened,
+            Err((why, detail)) => {
+                self.reject(why, &detail, bytes.len());
+                return None;
+            }
+        };
+        let keyframe = match Keyframe::decode(&bytes[start..]) {
+            Ok(kf) => kf,
+            Err(e) => {
+                self.reject(reason(&e), &e.to_string(), bytes.len());
+                return None;
+            }
+        };
+        if sender.is_some_and(|a| a != keyframe.agent) {
+            let detail = format!("signed by agent {} but names agent {}", sender.unwrap_or(0), keyframe.agent);
+            self.reject("agent_mismatch", &detail, bytes.len());
+            return None;
+        }
+        // What is stored is the keyframe itself, without its envelope.
+        let bytes = if start == 0 { bytes } else { bytes[start..].to_vec() };
+        Some((keyframe, bytes))
     }
 
     /// The signing agent (with a keyring) and where the message inside `bytes` starts, or

@@ -256,6 +256,8 @@ pub struct ShardStats {
     pub synced: u64,
     /// Loops sent to shard 0 (the map), or taken from the others there.
     pub loops_shared: u64,
+    /// Loops from the others that shard 0's full queue dropped.
+    pub loops_dropped: u64,
 }
 
 /// This broker's place in a set of shards.
@@ -294,6 +296,8 @@ impl Shards {
                     tracing::warn!(error = %e, "another shard's request refused");
                 }
             }),
+            // Only shard 0 (the map) takes the others' loops.
+            cfg.index == 0,
         )?;
         let stats = ShardStats { index: cfg.index, count: cfg.count, ..ShardStats::default() };
         Ok(Self { cfg: cfg.clone(), mesh, seen: 0, stats })
@@ -389,6 +393,7 @@ impl Shards {
             None => tracing::warn!("an empty loop note refused"),
         });
         self.stats.loops_shared += out.len() as u64;
+        self.stats.loops_dropped = self.mesh.notes_dropped();
         out
     }
 }

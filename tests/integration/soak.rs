@@ -2,7 +2,19 @@
 //! a loop for about a minute while the orchestrator kills agents and the broker (SIGKILL)
 //! and restarts them, and a rogue publisher sends damaged messages all along.
 
-use crate::util::{bin, real_data, run_ok};
+use crate::util::{bin, real_data, run_err, run_ok};
+
+/// A KITTI-layout folder of the four KITTI 00 sample scans in `dir/kitti`.
+fn replay(dir: &std::path::Path) -> std::path::PathBuf {
+    let replay = dir.join("kitti");
+    let velo = replay.join("velodyne");
+    std::fs::create_dir_all(&velo).unwrap();
+    for (k, f) in [94, 198, 95, 199].iter().enumerate() {
+        std::fs::copy(real_data().join(format!("kitti00_samples/{f:06}.bin")), velo.join(format!("{k:06}.bin")))
+            .unwrap();
+    }
+    replay
+}
 
 /// Nothing an agent published is lost across the kills (every keyframe is in the database
 /// or refused), every broker restart finds its database intact, agents reconnect, and the
@@ -10,13 +22,7 @@ use crate::util::{bin, real_data, run_ok};
 #[test]
 fn short_soak_with_chaos_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let replay = dir.path().join("kitti");
-    let velo = replay.join("velodyne");
-    std::fs::create_dir_all(&velo).unwrap();
-    for (k, f) in [94, 198, 95, 199].iter().enumerate() {
-        std::fs::copy(real_data().join(format!("kitti00_samples/{f:06}.bin")), velo.join(format!("{k:06}.bin")))
-            .unwrap();
-    }
+    let replay = replay(dir.path());
     let out = dir.path().join("soak");
     let bin_dir = bin("findernet-agent").parent().unwrap().to_path_buf();
     let s = run_ok(
@@ -69,4 +75,39 @@ fn short_soak_with_chaos_loses_nothing() {
         ["bad_magic", "too_short", "checksum", "wrong_version", "too_large", "non_finite", "does_not_fit_model"];
     assert!(reasons.keys().all(|k| known.contains(&k.as_str())), "{r}");
     assert!(out.join("report.svg").is_file());
+}
+
+/// A soak into two broker shards: nothing published is lost (the accounting reads both
+/// databases), loops are found across the shards, and the shards' ready line is checked.
+/// Chaos, which kills the one broker, is refused with shards by name.
+#[test]
+fn short_soak_into_two_shards_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let replay = replay(dir.path());
+    let out = dir.path().join("soak");
+    let bin_dir = bin("findernet-agent").parent().unwrap().to_path_buf();
+    let args = |extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> =
+            ["soak", "--agents", "2", "--duration", "15", "--keyframe-every", "1", "--brokers", "2"]
+                .map(String::from)
+                .into();
+        for s in [
+            ["--replay", replay.to_str().unwrap()],
+            ["--out", out.to_str().unwrap()],
+            ["--bin-dir", bin_dir.to_str().unwrap()],
+        ] {
+            a.extend(s.map(String::from));
+        }
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let s = run_ok("findernet-sim", &args(&["--json"]).iter().map(String::as_str).collect::<Vec<_>>());
+    let r: serde_json::Value = serde_json::from_str(&s).unwrap();
+    assert!(r["keyframes_published"].as_u64() >= Some(20), "{r}");
+    assert_eq!(r["keyframes_lost"], 0, "{r}");
+    assert_eq!(r["db_consistent"], true, "{r}");
+    assert!(r["loops_found"].as_u64() >= Some(5), "{r}");
+    assert!(out.join("places_1.redb").is_file() && out.join("broker_stats_1.json").is_file());
+    let err = run_err("findernet-sim", &args(&["--chaos"]).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(err.contains("--chaos kills and restarts the one broker"), "{err}");
 }

@@ -11,6 +11,7 @@ use findernet::codec::{Keyframe, LoopReply};
 use findernet_link::BrokerLink;
 
 use super::{Broker, BrokerError, loop_json};
+use crate::db::Merged;
 use crate::shard::{Role, Shards};
 
 impl<L: BrokerLink> Broker<L> {
@@ -52,10 +53,7 @@ impl<L: BrokerLink> Broker<L> {
             self.link.maintain();
             self.reassign()?;
         }
-        for (merged, bytes) in loops {
-            self.file_shared_loop(merged, &bytes)?;
-        }
-        Ok(())
+        self.file_shared_loops(loops)
     }
 
     /// Index exactly the stored keyframes this shard owns among the live shards.
@@ -87,25 +85,38 @@ impl<L: BrokerLink> Broker<L> {
         Ok(())
     }
 
-    /// Store a loop another shard found, and give it to the map.
-    fn file_shared_loop(&mut self, merged: bool, bytes: &[u8]) -> Result<(), BrokerError> {
-        let reply = match LoopReply::decode(bytes) {
-            Ok(r) => r,
-            Err(e) => {
-                tracing::warn!(error = %e, "a shard's loop refused");
-                return Ok(());
+    /// Store the loops other shards found (one durable commit), and give them to the map.
+    fn file_shared_loops(&mut self, loops: Vec<(bool, Vec<u8>)>) -> Result<(), BrokerError> {
+        let mut replies: Vec<(LoopReply, bool, Vec<u8>)> = Vec::new();
+        for (merged, bytes) in loops {
+            match LoopReply::decode(&bytes) {
+                Ok(r) => replies.push((r, merged, bytes)),
+                Err(e) => tracing::warn!(error = %e, "a shard's loop refused"),
             }
-        };
-        let (q, m) = (reply.query, reply.matched);
-        let t = Instant::now();
-        self.db.insert_loop(self.next_loop, bytes, merged.then_some(((q.agent, q.seq), (m.agent, m.seq))))?;
-        self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
-        self.next_loop += 1;
-        if let Some(map) = &self.map {
-            map.add_loop(&reply);
         }
-        if let Some(log) = &mut self.loop_log {
-            writeln!(log, "{}", loop_json(&reply))?;
+        if replies.is_empty() {
+            return Ok(());
+        }
+        let first = self.next_loop;
+        let rows: Vec<(u64, &[u8], Option<Merged>)> = replies
+            .iter()
+            .enumerate()
+            .map(|(k, (r, merged, bytes))| {
+                let (q, m) = (r.query, r.matched);
+                (first + k as u64, bytes.as_slice(), merged.then_some(((q.agent, q.seq), (m.agent, m.seq))))
+            })
+            .collect();
+        let t = Instant::now();
+        self.db.insert_loops(&rows)?;
+        self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
+        self.next_loop += replies.len() as u64;
+        for (reply, _, _) in &replies {
+            if let Some(map) = &self.map {
+                map.add_loop(reply);
+            }
+            if let Some(log) = &mut self.loop_log {
+                writeln!(log, "{}", loop_json(reply))?;
+            }
         }
         Ok(())
     }

@@ -7,7 +7,10 @@
 //! - `<prefix>/ask/<n>`: member `n`'s queryable. Its requests are answered on a thread of
 //!   their own by the `serve` function the member joined with, so a member busy in its
 //!   main loop still answers;
-//! - `<prefix>/notes`: notes any member puts and every other member takes.
+//! - `<prefix>/notes`: notes any member puts and the members that take notes take. They are
+//!   queued by a callback that never blocks zenoh's receiving threads (a full queue drops
+//!   the newest and counts it): a queue that blocked would stall the link to that member,
+//!   requests included.
 //!
 //! Messages are opaque bytes here; the broker gives them meaning.
 
@@ -16,7 +19,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -50,12 +52,23 @@ struct Members {
     changes: AtomicU64,
 }
 
+/// Most notes queued before the newest are dropped.
+pub const NOTES_QUEUE: usize = 1 << 16;
+
+/// Notes received and not yet taken, and how many a full queue dropped.
+#[derive(Default)]
+struct Notes {
+    queue: Mutex<std::collections::VecDeque<Vec<u8>>>,
+    dropped: AtomicU64,
+}
+
 /// One member's end of the mesh.
 pub struct Mesh {
     settings: MeshSettings,
     members: Arc<Members>,
     notes_out: Publisher<'static>,
-    notes_in: Subscriber<FifoChannelHandler<Sample>>,
+    notes: Arc<Notes>,
+    _notes_in: Option<Subscriber<()>>,
     _watch: Subscriber<()>,
     _token: LivelinessToken,
     // Dropped last: closing the session ends the server thread's queryable.
@@ -92,8 +105,9 @@ fn config(s: &MeshSettings) -> Result<Config, LinkError> {
 
 impl Mesh {
     /// Join the mesh: open the session, answer requests with `serve` on a thread of their
-    /// own, watch the other members and announce this one.
-    pub fn join(settings: &MeshSettings, serve: Box<Serve>) -> Result<Self, LinkError> {
+    /// own, take the others' notes if `take_notes`, watch the other members and announce
+    /// this one.
+    pub fn join(settings: &MeshSettings, serve: Box<Serve>, take_notes: bool) -> Result<Self, LinkError> {
         let session = zenoh::open(config(settings)?).wait().map_err(|e| setup("session")(&e))?;
         let p = &settings.prefix;
         let members = Arc::new(Members::default());
@@ -136,18 +150,40 @@ impl Mesh {
             .allowed_destination(Locality::Remote)
             .wait()
             .map_err(|e| setup("notes publisher")(&e))?;
-        let notes_in = session
-            .declare_subscriber(format!("{p}/notes"))
-            .allowed_origin(Locality::Remote)
-            .with(zenoh::handlers::FifoChannel::new(4096))
-            .wait()
-            .map_err(|e| setup("notes subscriber")(&e))?;
+        let notes = Arc::new(Notes::default());
+        let queue = notes.clone();
+        let notes_in = take_notes
+            .then(|| {
+                session
+                    .declare_subscriber(format!("{p}/notes"))
+                    .allowed_origin(Locality::Remote)
+                    .callback(move |s: Sample| {
+                        let mut q = queue.queue.lock().unwrap_or_else(PoisonError::into_inner);
+                        if q.len() < NOTES_QUEUE {
+                            q.push_back(s.payload().to_bytes().into_owned());
+                        } else {
+                            queue.dropped.fetch_add(1, Ordering::SeqCst);
+                        }
+                    })
+                    .wait()
+                    .map_err(|e| setup("notes subscriber")(&e))
+            })
+            .transpose()?;
         let token = session
             .liveliness()
             .declare_token(format!("{p}/alive/{}", settings.me))
             .wait()
             .map_err(|e| setup("liveliness token")(&e))?;
-        Ok(Self { settings: settings.clone(), members, notes_out, notes_in, _watch: watch, _token: token, session })
+        Ok(Self {
+            settings: settings.clone(),
+            members,
+            notes_out,
+            notes,
+            _notes_in: notes_in,
+            _watch: watch,
+            _token: token,
+            session,
+        })
     }
 
     /// This member's number.
@@ -193,8 +229,18 @@ impl Mesh {
             .timeout(self.settings.timeout)
             .wait()
             .map_err(|e| LinkError::Send(format!("mesh request: {e}")))?;
+        // zenoh ends the request at its timeout; the deadline keeps this wait bounded anyway.
+        let deadline = Instant::now() + self.settings.timeout + Duration::from_millis(500);
         let mut n = 0;
-        while let Ok(reply) = replies.recv() {
+        loop {
+            let reply = match replies.recv_deadline(deadline) {
+                Ok(Some(reply)) => reply,
+                Ok(None) => {
+                    tracing::warn!("mesh request unanswered at its deadline");
+                    break;
+                }
+                Err(_) => break,
+            };
             match reply.result() {
                 Ok(sample) => {
                     let Some(from) = member_of(sample.key_expr().as_str()) else { continue };
@@ -214,12 +260,14 @@ impl Mesh {
 
     /// Hand every note that arrived to `on_note`; how many.
     pub fn take_notes(&self, on_note: &mut dyn FnMut(&[u8])) -> usize {
-        let mut n = 0;
-        while let Ok(Some(sample)) = self.notes_in.try_recv() {
-            on_note(&sample.payload().to_bytes());
-            n += 1;
-        }
-        n
+        let taken = std::mem::take(&mut *self.notes.queue.lock().unwrap_or_else(PoisonError::into_inner));
+        taken.iter().for_each(|n| on_note(n));
+        taken.len()
+    }
+
+    /// Notes a full queue dropped so far.
+    pub fn notes_dropped(&self) -> u64 {
+        self.notes.dropped.load(Ordering::SeqCst)
     }
 }
 

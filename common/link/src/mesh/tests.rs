@@ -30,9 +30,9 @@ fn echo(me: u8) -> Box<Serve> {
 fn members_answer_requests_take_notes_and_see_a_member_leave() {
     let e = endpoints(3);
     let prefix = format!("fnmesh/{}", std::process::id());
-    let a = Mesh::join(&settings(0, &e, &prefix), echo(0)).unwrap();
-    let b = Mesh::join(&settings(1, &e, &prefix), echo(1)).unwrap();
-    let c = Mesh::join(&settings(2, &e, &prefix), echo(2)).unwrap();
+    let a = Mesh::join(&settings(0, &e, &prefix), echo(0), true).unwrap();
+    let b = Mesh::join(&settings(1, &e, &prefix), echo(1), false).unwrap();
+    let c = Mesh::join(&settings(2, &e, &prefix), echo(2), true).unwrap();
     for m in [&a, &b, &c] {
         assert!(m.wait_for(3, Duration::from_secs(10)), "member {} sees {:?}", m.me(), m.alive());
     }
@@ -52,6 +52,14 @@ fn members_answer_requests_take_notes_and_see_a_member_leave() {
     }
     assert_eq!((at_a, at_c), (vec![b"loop".to_vec()], vec![b"loop".to_vec()]));
     assert_eq!(b.take_notes(&mut |_| {}), 0, "a member does not take its own notes");
+    // A member that takes no notes holds none, however many the others put: nothing queues
+    // up on its side of the link (a queue nobody drains would stall the link).
+    for _ in 0..3 {
+        a.note(b"x").unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(b.take_notes(&mut |_| {}), 0);
+    assert_eq!((a.notes_dropped(), c.notes_dropped()), (0, 0));
     let before = a.changes();
     drop(c);
     let start = Instant::now();
@@ -68,6 +76,6 @@ fn members_answer_requests_take_notes_and_see_a_member_leave() {
 #[test]
 fn a_member_without_an_endpoint_is_refused() {
     let e = endpoints(1);
-    let err = Mesh::join(&settings(3, &e, "fnmesh/x"), echo(0)).err().unwrap();
+    let err = Mesh::join(&settings(3, &e, "fnmesh/x"), echo(0), false).err().unwrap();
     assert!(err.to_string().contains("member 3 of 1 endpoints"), "{err}");
 }
