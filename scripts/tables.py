@@ -375,7 +375,29 @@ def shard_scale():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale}
+def soak_shards():
+    """Soaks into broker shards: what was lost, latency overall, in the first and last five
+    minutes and per minute, each shard's CPU and memory, and the map's size."""
+    reports = load("soak_shards_*.json")
+    if not reports:
+        return None
+    rows = ["| run | made / stored / lost | keyframes/s | loops | latency p50 / p99 (ms) | p99 first / last 5 min (ms) | p99 per minute (ms) "
+            "| CPU per shard (s) | broker CPU, summed (ms / keyframe) | RSS per shard at end (MiB) | map: nodes, last optimisation (ms) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        k, b = r["soak"], r["brokers"]
+        minutes = ", ".join(f"{m['p99_ms']:.0f}" for m in k["latency_by_minute"])
+        cpu = [v["usage"]["cpu_s"] for v in b.values()]
+        rss = " / ".join(f"{v['usage']['peak_rss_mib']:.0f}" for v in b.values())
+        m = b["shard_0"]["map"]
+        rows.append(f"| {name} | {k['keyframes_made']} / {k['keyframes_stored']} / {k['keyframes_lost']} | {num(k['throughput_kf_per_s'], 1)} | {k['loops_found']} "
+                    f"| {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} | {num(k['latency_p99_first_ms'], 0)} / {num(k['latency_p99_last_ms'], 0)} | {minutes} "
+                    f"| {' / '.join(str(round(c)) for c in cpu)} | {num(1e3 * sum(cpu) / max(k['keyframes_stored'], 1), 1)} "
+                    f"| {rss} | {m['nodes']}, {m['last_optimise_ms']:.0f} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
 
 
 def main():
