@@ -195,6 +195,13 @@ def eval_closure():
         f"{m['registered']} / {m['pairs']}", num(m["ms_per_pair"], 1)])
 
 
+def held(m):
+    """Loops the broker's pose graph held, and those it left out (thinned), from its stats."""
+    if not m:
+        return "all (no thinning)"
+    return f"{m['loops']} ({m.get('thinned', 0)})"
+
+
 def swarm_map():
     """Per agent of each swarm report: ATE of its odometry, of the broker's pose graph and of
     the graph with its own loops only, and its place in the common frame; then what the
@@ -205,7 +212,7 @@ def swarm_map():
     rows = ["| run | agent | keyframes | ATE odometry (m) | ATE optimised (m) | lower by | ATE own loops only (m) "
             "| frame error (m / deg) |", "|---|---|---|---|---|---|---|---|"]
     wrong = ["", "| run | loops | between agents | precision | made wrong | rejected | of them wrong | mean ATE clean / with wrong (m) "
-             "| broker latency p99 (ms) | broker CPU (ms / keyframe) |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| broker latency p99 (ms) | broker CPU (ms / keyframe) | loops in the broker's graph (thinned) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports.items():
         for t in r["trajectories"]:
             frame = "reference" if t["frame_te_m"] is None else f"{num(t['frame_te_m'], 2)} / {num(t['frame_re_deg'], 2)}"
@@ -215,7 +222,7 @@ def swarm_map():
         cpu = 1e3 * r["processes"]["broker"]["cpu_s"] / max(r["keyframes_stored"], 1)
         wrong.append(f"| {name} | {r['loops_found']} | {r['loops_between_agents']} | {num(r['loop_precision'])} | {w['injected']} | "
                      f"{w['rejected']} | {w['rejected_injected']} | {num(w['ate_clean_m'], 2)} / {num(w['ate_with_wrong_m'], 2)} | "
-                     f"{num(r['latency_p99_ms'], 0)} | {num(cpu, 1)} |")
+                     f"{num(r['latency_p99_ms'], 0)} | {num(cpu, 1)} | {held(r.get('map'))} |")
     return "\n".join(rows + wrong) + "\n\n" + provenance(reports)
 
 
@@ -337,14 +344,15 @@ def soak_probe():
     if not reports:
         return None
     rows = ["| run | made / stored / lost | keyframes/s | duplicates | loops | latency p50 / p99 (ms) | p99 per minute (ms) "
-            "| broker CPU (ms / keyframe) | head / decode / keypoints / verify (ms) | map: nodes, last optimisation (ms) | broker RSS warm -> end (MiB) |",
+            "| broker CPU (ms / keyframe) | head / decode / keypoints / verify (ms) | map: nodes, loops held, last optimisation (ms) | broker RSS warm -> end (MiB) |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports.items():
         k, b = r["soak"], r["broker"]
         se, n = b["search"], max(b["search"]["searches"], 1)
         minutes = ", ".join(f"{m['p99_ms']:.0f}" for m in k["latency_by_minute"])
         m = b["map"]
-        graph = f"{m['nodes']}, {m['last_optimise_ms']:.0f}" if m.get("optimisations") else "off"
+        held = f"{m['loops']} ({m['thinned']} thinned)" if "thinned" in m else f"{m['loops']}"
+        graph = f"{m['nodes']}, {held}, {m['last_optimise_ms']:.0f}" if m.get("optimisations") else "off"
         rows.append(f"| {name} | {k['keyframes_made']} / {k['keyframes_stored']} / {k['keyframes_lost']} | {num(k['throughput_kf_per_s'], 1)} "
                     f"| {b['duplicates']} | {k['loops_found']} | {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} | {minutes} "
                     f"| {num(1e3 * b['usage']['cpu_s'] / max(b['stored'], 1), 1)} "

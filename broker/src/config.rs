@@ -249,7 +249,9 @@ impl BrokerConfig {
         let positive = |v: f64| v.is_finite() && v > 0.0;
         let sigmas = g.loop_sigma.rot.iter().chain(&g.loop_sigma.trans).all(|v| positive(*v));
         let not_negative = |v: f64| v.is_finite() && v >= 0.0;
-        let scale_sigma = not_negative(g.odometry_scale_sigma) && not_negative(g.min_loop_separation_m);
+        let scale_sigma = not_negative(g.odometry_scale_sigma)
+            && not_negative(g.min_loop_separation_m)
+            && not_negative(g.loop_spacing_m);
         if !(sigmas
             && positive(g.consistency_chi2)
             && positive(g.cauchy_scale)
@@ -257,7 +259,7 @@ impl BrokerConfig {
             && self.map.interval_s >= 0.0)
         {
             return Err(BrokerConfigError::Invalid(
-                "[map]: loop_sigma, consistency_chi2 and cauchy_scale must be positive; odometry_scale_sigma, min_loop_separation_m and interval_s not negative".into(),
+                "[map]: loop_sigma, consistency_chi2 and cauchy_scale must be positive; odometry_scale_sigma, min_loop_separation_m, loop_spacing_m and interval_s not negative".into(),
             ));
         }
         if let Some(p) = self.shard.problem() {

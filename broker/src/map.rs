@@ -54,6 +54,9 @@ pub struct MapStats {
     pub nodes: u64,
     /// Loops in the graph.
     pub loops: u64,
+    /// Loops left out of the graph because they repeat one it holds
+    /// (`[map.graph] loop_spacing_m`).
+    pub thinned: u64,
     /// Loops the last optimisation used (the consistent ones).
     pub accepted_loops: u64,
     /// Groups of agents sharing a frame.
@@ -182,18 +185,18 @@ impl Drop for SwarmMap {
     }
 }
 
-/// Apply one event to the graph; true for a loop.
+/// Apply one event to the graph; true for a loop the graph holds.
 fn apply(g: &mut PoseGraph, e: Event, shared: &Mutex<Shared>) -> bool {
-    let (added, is_loop) = match e {
-        Event::Keyframe(id, node) => (g.add_node(id, node), false),
-        Event::Loop(l) => (g.add_loop(l), true),
+    // A loop that repeats one held (thinned) changes nothing to optimise.
+    let added = match e {
+        Event::Keyframe(id, node) => g.add_node(id, node).map(|()| false),
+        Event::Loop(l) => g.add_loop(l),
     };
-    if let Err(e) = added {
+    added.unwrap_or_else(|e| {
         tracing::warn!(error = %e, "pose graph refused an input");
         shared.lock().expect("map lock").stats.refused += 1;
-        return false;
-    }
-    is_loop
+        false
+    })
 }
 
 /// Each agent's pose update after optimisation number `n`.
@@ -232,6 +235,7 @@ fn optimise(g: &mut PoseGraph, shared: &Mutex<Shared>, fully: bool) {
     }
     s.nodes = g.len() as u64;
     s.loops = g.loops().count() as u64;
+    s.thinned = g.thinned() as u64;
 }
 
 /// Set the calling thread's nice value (on Linux each thread has its own) and return the

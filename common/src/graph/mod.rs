@@ -25,6 +25,7 @@ pub mod io;
 pub mod pcm;
 mod solve;
 pub mod synthetic;
+mod thin;
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -124,6 +125,13 @@ pub struct GraphConfig {
     /// chain ([`condense`]); false solves every keyframe (slower, the reference the
     /// condensed solve is checked against).
     pub condense_chains: bool,
+    /// A loop whose two ends are both within this many metres of travel of a held loop's
+    /// between the same agents, and that agrees with it, is left out of the graph: it says
+    /// what that loop says ([`thin`]). 0 holds every loop. The default, 3 m, was chosen on
+    /// the development world 5 (`findernet-sim swarm-map` with 0 to 8 m on one 5-minute
+    /// swarm): 41 % of its loops left out and the mean ATE 0.208 m against 0.219 m with
+    /// every loop; at 5 m it rose to 0.243 m.
+    pub loop_spacing_m: f64,
 }
 
 impl Default for GraphConfig {
@@ -138,6 +146,7 @@ impl Default for GraphConfig {
             max_iterations: 30,
             odometry_scale_sigma: 0.05,
             condense_chains: true,
+            loop_spacing_m: 3.0,
         }
     }
 }
@@ -225,6 +234,8 @@ pub struct PoseGraph {
     scale: BTreeMap<u32, f64>,
     /// The loop checks so far.
     consistency: pcm::Consistency,
+    /// The held loops by where they are, to leave out the ones that repeat them.
+    thinning: thin::Thinning,
 }
 
 /// Each agent's odometry steps: consecutive keyframes of one agent, in (agent, seq) order.
@@ -261,12 +272,16 @@ impl PoseGraph {
         if !node.step_sigma.is_valid() {
             return Err(GraphError::Invalid("odometry deviation"));
         }
-        self.nodes.entry(id).or_insert(node);
+        if let std::collections::btree_map::Entry::Vacant(e) = self.nodes.entry(id) {
+            e.insert(node);
+            self.thinning.node_added(&self.nodes, id);
+        }
         Ok(())
     }
 
-    /// Add a loop between two keyframes the graph holds.
-    pub fn add_loop(&mut self, l: Loop) -> Result<(), GraphError> {
+    /// Add a loop between two keyframes the graph holds; returns whether the graph holds it
+    /// (false: it repeats a loop held, see [`GraphConfig::loop_spacing_m`]).
+    pub fn add_loop(&mut self, l: Loop) -> Result<bool, GraphError> {
         if !finite(&l.transform) {
             return Err(GraphError::Invalid("loop transform"));
         }
@@ -275,9 +290,14 @@ impl PoseGraph {
                 return Err(GraphError::UnknownNode { from: l.query, to: l.matched, missing: id });
             }
         }
+        if self.thinning.redundant(&self.nodes, &self.loops, &l, &self.cfg) {
+            self.thinning.thinned += 1;
+            return Ok(false);
+        }
+        self.thinning.hold(self.loops.len(), &l, self.cfg.loop_spacing_m);
         self.loops.push(l);
         self.accepted.push(false);
-        Ok(())
+        Ok(true)
     }
 
     /// Keyframes held.
@@ -288,6 +308,11 @@ impl PoseGraph {
     /// Whether the graph holds no keyframe.
     pub fn is_empty(&self) -> bool {
         self.nodes.is_empty()
+    }
+
+    /// Loops left out because they repeat a loop held.
+    pub fn thinned(&self) -> usize {
+        self.thinning.thinned
     }
 
     /// The keyframes, in (agent, seq) order.

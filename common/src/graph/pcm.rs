@@ -29,7 +29,7 @@ pub const MIN_CONSISTENT: usize = 2;
 const CLIQUE_BUDGET: usize = 200_000;
 
 /// Distance travelled along each agent's odometry up to each keyframe (m).
-fn path_lengths(nodes: &BTreeMap<NodeId, Node>) -> BTreeMap<NodeId, f64> {
+pub(crate) fn path_lengths(nodes: &BTreeMap<NodeId, Node>) -> BTreeMap<NodeId, f64> {
     let mut out: BTreeMap<NodeId, f64> = nodes.keys().map(|id| (*id, 0.0)).collect();
     for ((p, pn), (id, n)) in super::odometry_steps(nodes) {
         let step = (pn.odometry.translation.vector - n.odometry.translation.vector).norm();
@@ -40,13 +40,13 @@ fn path_lengths(nodes: &BTreeMap<NodeId, Node>) -> BTreeMap<NodeId, f64> {
 
 /// A loop oriented from the lower agent's keyframe to the higher's.
 #[derive(Clone, Copy)]
-struct Oriented {
-    a: NodeId,
-    b: NodeId,
+pub(crate) struct Oriented {
+    pub(crate) a: NodeId,
+    pub(crate) b: NodeId,
     z: Isometry3<f64>,
 }
 
-fn oriented(l: &Loop) -> Oriented {
+pub(crate) fn oriented(l: &Loop) -> Oriented {
     if l.query.agent <= l.matched.agent {
         Oriented { a: l.query, b: l.matched, z: l.transform }
     } else {
@@ -54,17 +54,22 @@ fn oriented(l: &Loop) -> Oriented {
     }
 }
 
-/// Squared Mahalanobis error of the cycle of two loops.
-fn cycle_error(
+/// Metres travelled between the ends of two loops, summed over both agents.
+fn travelled(p: &Oriented, q: &Oriented, lengths: &BTreeMap<NodeId, f64>) -> f64 {
+    (lengths[&p.a] - lengths[&q.a]).abs() + (lengths[&p.b] - lengths[&q.b]).abs()
+}
+
+/// Squared Mahalanobis error of the cycle of two loops whose ends are `travelled` metres
+/// apart (summed over both agents).
+pub(crate) fn cycle_error(
     p: &Oriented,
     q: &Oriented,
     nodes: &BTreeMap<NodeId, Node>,
-    lengths: &BTreeMap<NodeId, f64>,
+    travelled: f64,
     cfg: &GraphConfig,
 ) -> f64 {
     let odo = |from: NodeId, to: NodeId| nodes[&from].odometry.inverse() * nodes[&to].odometry;
     let e = (p.z * odo(p.b, q.b)).inverse() * (odo(p.a, q.a) * q.z);
-    let travelled = (lengths[&p.a] - lengths[&q.a]).abs() + (lengths[&p.b] - lengths[&q.b]).abs();
     let mean = |v: &[f64; 3]| v.iter().sum::<f64>() / 3.0;
     // A heading error growing along the path moves positions by its integral: r L^2 / 2.
     let drift_t = cfg.drift_fraction * travelled + cfg.drift_rad_per_m * travelled * travelled / 2.0;
@@ -80,6 +85,10 @@ struct PairChecks {
     members: Vec<usize>,
     /// `adjacent[i][j]`: members i and j are consistent.
     adjacent: Vec<Vec<bool>>,
+    /// The members used, as the last update chose them (None: members came in since). A
+    /// pair without new loops keeps its choice: the clique search is the costly part of
+    /// an update, and most pairs have no new loop in a round.
+    used: Option<Vec<usize>>,
 }
 
 /// The pairwise checks of every loop so far, kept between optimisations: a check depends
@@ -113,13 +122,17 @@ impl Consistency {
             let row: Vec<bool> = pair
                 .members
                 .iter()
-                .map(|m| cycle_error(&oriented(&loops[*m]), &o, nodes, &lengths, cfg) <= cfg.consistency_chi2)
+                .map(|m| {
+                    let p = oriented(&loops[*m]);
+                    cycle_error(&p, &o, nodes, travelled(&p, &o, &lengths), cfg) <= cfg.consistency_chi2
+                })
                 .collect();
             for (r, ok) in pair.adjacent.iter_mut().zip(&row) {
                 r.push(*ok);
             }
             pair.adjacent.push(row.into_iter().chain([false]).collect());
             pair.members.push(k);
+            pair.used = None;
         }
         self.checked = loops.len();
         self.last = nodes.keys().map(|id| (id.agent, (*id, 0))).collect();
@@ -127,13 +140,16 @@ impl Consistency {
             *count = keyframes_up_to(nodes, *a, *id);
         }
         let mut accepted = vec![false; loops.len()];
-        for pair in self.pairs.values() {
-            let ls: Vec<Oriented> = pair.members.iter().map(|k| oriented(&loops[*k])).collect();
-            let clique = maximum_clique(&pair.adjacent, CLIQUE_BUDGET);
-            if clique.len() >= MIN_CONSISTENT && two_revisits(&clique, &ls, &lengths, cfg.min_loop_separation_m) {
-                for i in clique {
-                    accepted[pair.members[i]] = true;
-                }
+        for pair in self.pairs.values_mut() {
+            let used = pair.used.get_or_insert_with(|| {
+                let ls: Vec<Oriented> = pair.members.iter().map(|k| oriented(&loops[*k])).collect();
+                let clique = maximum_clique(&pair.adjacent, CLIQUE_BUDGET);
+                let agreed =
+                    clique.len() >= MIN_CONSISTENT && two_revisits(&clique, &ls, &lengths, cfg.min_loop_separation_m);
+                if agreed { clique } else { Vec::new() }
+            });
+            for i in used.iter() {
+                accepted[pair.members[*i]] = true;
             }
         }
         accepted

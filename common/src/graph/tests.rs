@@ -144,14 +144,19 @@ fn one_pass_of_look_alike_loops_is_not_enough() {
     }
     let mut any_pass = g.clone();
     any_pass.cfg.min_loop_separation_m = 0.0;
-    assert_eq!(any_pass.optimise().unwrap().accepted, 4, "the run agrees with itself");
+    // Thinning holds every other loop of the run (keyframes are 2 m apart); those agree.
+    let run = any_pass.loops().count();
+    assert!(run >= 2, "{run} loops of the run held");
+    assert_eq!(any_pass.optimise().unwrap().accepted, run, "the run agrees with itself");
     let s = g.optimise().unwrap();
     assert_eq!((s.accepted, s.groups), (0, 2));
     for k in (20..24).chain(35..38) {
         g.add_loop(true_loop(&truth, id(1, k), id(0, k + 40))).unwrap();
     }
     let s = g.optimise().unwrap();
-    assert_eq!((s.accepted, s.groups), (7, 1));
+    let true_held = g.loops().filter(|(l, _)| l.query.seq >= 20).count();
+    assert!(true_held >= 4, "{true_held} true loops held");
+    assert_eq!((s.accepted, s.groups), (true_held, 1));
     assert!(g.loops().all(|(l, used)| used == (l.query.seq >= 20)));
 }
 
@@ -360,4 +365,41 @@ fn incremental_updates_track_the_converged_graph() {
         assert!(stepped <= best * 1.05 + 0.02, "agent {a}: {stepped} m stepped, {best} m converged");
         assert!(stepped < 0.5 * odometry, "agent {a}: {odometry} m odometry, {stepped} m stepped");
     }
+}
+
+/// Loops at every keyframe of a pass say nearly the same thing. With a loop spacing of 5 m
+/// (keyframes 2 m apart) the graph holds one loop in three of a pass, and the trajectories
+/// come out as they do with every loop. A loop of another pass over the same place is
+/// held, a repeat of a held loop is not, and a wrong loop beside held ones is held (it
+/// disagrees with them) and rejected by the consistency check.
+#[test]
+fn thinning_leaves_out_only_loops_that_repeat_a_held_one() {
+    let truth = vec![square(160, 0.0), square(160, 80.0)];
+    let drift = [(0.005, 0.0008), (-0.004, -0.0006)];
+    // Robot 1's keyframe k is where robot 0's k + 40 is (and k + 120, a lap later).
+    let loops: Vec<Loop> = (0..120).map(|k| true_loop(&truth, id(1, k), id(0, k + 40))).collect();
+    let build = |loop_spacing_m| {
+        let mut g = synthetic::graph_of(&truth, &drift, GraphConfig { loop_spacing_m, ..GraphConfig::default() });
+        let held = loops.iter().filter(|l| g.add_loop(**l).unwrap()).count();
+        (g, held)
+    };
+    let (mut all, held_all) = build(0.0);
+    let (mut thin, held) = build(5.0);
+    assert_eq!((held_all, all.thinned()), (120, 0));
+    assert!((35..=45).contains(&held), "{held} of 120 loops held");
+    assert_eq!((thin.loops().count(), thin.thinned()), (held, 120 - held));
+    all.optimise().unwrap();
+    thin.optimise().unwrap();
+    for a in 0..2u32 {
+        let (every, thinned) = (ate(&all, a, &truth[a as usize]), ate(&thin, a, &truth[a as usize]));
+        assert!(thinned <= 1.1 * every + 0.02, "agent {a}: ATE {every} with every loop, {thinned} thinned");
+    }
+    assert!(thin.add_loop(true_loop(&truth, id(1, 10), id(0, 130))).unwrap(), "another pass is held");
+    assert!(!thin.add_loop(true_loop(&truth, id(1, 11), id(0, 51))).unwrap(), "a repeat is left out");
+    let wrong = Loop { transform: Isometry3::translation(8.0, 0.0, 0.0), ..true_loop(&truth, id(1, 12), id(0, 52)) };
+    assert!(thin.add_loop(wrong).unwrap(), "a loop that disagrees with its neighbours is held");
+    thin.optimise().unwrap();
+    let used = |m: &Loop| thin.loops().find(|(l, _)| *l == m).map(|(_, used)| used);
+    assert_eq!(used(&wrong), Some(false), "the wrong loop is rejected");
+    assert_eq!(used(&true_loop(&truth, id(1, 10), id(0, 130))), Some(true));
 }

@@ -116,6 +116,7 @@ fn offline_graph(
         // A loop to a keyframe without odometry has no place in the graph.
         let _ = g.add_loop(l);
     }
+    tracing::info!(held = g.loops().count(), thinned = g.thinned(), "loops in the graph");
     g.optimise()?;
     Ok(g)
 }
@@ -319,12 +320,14 @@ pub fn wrong_loop_check(
                 nalgebra::Vector3::z() * rng.random_range(-0.35..0.35),
             );
             l.transform *= off;
-            wrong.push(n);
+            wrong.push((l.query, l.matched));
         }
         n += 1;
         Some(l)
     })?;
-    let rejected: Vec<usize> = dirty.loops().enumerate().filter(|(_, (_, used))| !used).map(|(k, _)| k).collect();
+    // Loops by their keyframes: the graph leaves out loops that repeat one it holds, so its
+    // list is not the stored one.
+    let rejected: Vec<_> = dirty.loops().filter(|(_, used)| !used).map(|(l, _)| (l.query, l.matched)).collect();
     let hit = rejected.iter().filter(|k| wrong.contains(k)).count();
     let mean_ate = |g: &PoseGraph| {
         let ates: Vec<f64> = g
