@@ -226,6 +226,36 @@ def swarm_map():
     return "\n".join(rows + wrong) + "\n\n" + provenance(reports)
 
 
+def loop_spacing():
+    """The loop-thinning distance swept on the development world 5: the stored graph of one
+    swarm optimised again at each `loop_spacing_m`, loops held and each agent's ATE."""
+    reports = load("dev_luf5_loop_spacing*.json")
+    if not reports:
+        return None
+    rows = ["| run | loop_spacing_m | loops held (thinned) | ATE optimised per agent (m) | mean ATE (m) | frame error per agent (m / deg) |",
+            "|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        for s in r["sweep"]:
+            ts = s["trajectories"]
+            ates = ", ".join(num(t["ate_optimised_m"], 3) for t in ts)
+            mean = sum(t["ate_optimised_m"] for t in ts) / max(len(ts), 1)
+            frames = ", ".join("reference" if t["frame_te_m"] is None else f"{num(t['frame_te_m'], 2)} / {num(t['frame_re_deg'], 2)}" for t in ts)
+            rows.append(f"| {name} | {s['loop_spacing_m']:g} | {s['loops_held']} ({s['thinned']}) | {ates} | {num(mean, 4)} | {frames} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
+def graph_bench():
+    """The pose graph's solver bench (criterion) at 10,000 keyframes."""
+    reports = load("graph_bench_*.json")
+    if not reports:
+        return None
+    rows = ["| run | bench (pose_graph_10k) | time (criterion: low / estimate / high, ms) |", "|---|---|---|"]
+    for name, r in reports.items():
+        for b, e in r["benches"].items():
+            rows.append(f"| {name} | {b} | {num(e['low_ms'], 1)} / {num(e['estimate_ms'], 1)} / {num(e['high_ms'], 1)} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
 def swarm_latency():
     """The same swarm with the map off, and on at two thread priorities: scan-to-reply latency
     on the agents, arrival-to-acknowledgement time in the broker, and CPU."""
@@ -405,7 +435,7 @@ def soak_shards():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
 
 
 def main():

@@ -243,7 +243,8 @@ fn a_killed_shard_loses_no_keyframe() {
     }
     assert_eq!(published.len(), 20, "{stats:?}");
     let after_kill = set.stats(2);
-    assert!(after_kill["shard"]["membership_changes"].as_u64().unwrap() >= 2, "{after_kill}");
+    // The kill is a change of the live set (the start is not counted).
+    assert!(after_kill["shard"]["membership_changes"].as_u64().unwrap() >= 1, "{after_kill}");
     assert!(!after_kill["shard"]["alive"].as_array().unwrap().contains(&1.into()), "{after_kill}");
     // Shard 1 comes back and takes what it owns from the others.
     set.restart(1);

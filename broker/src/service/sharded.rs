@@ -35,9 +35,10 @@ impl<L: BrokerLink> Broker<L> {
         tracing::info!(shard = shards.me(), synced = rows.len(), "joined the shards");
         self.shards = Some(shards);
         self.reassign()?;
-        // What the first assignment indexed or dropped is the start, not a change of owner.
+        // What the first assignment indexed or dropped is the start, not a change of owner
+        // or of the live set.
         if let Some(s) = self.shards.as_mut() {
-            (s.stats.taken_over, s.stats.handed_back) = (0, 0);
+            (s.stats.taken_over, s.stats.handed_back, s.stats.membership_changes) = (0, 0, 0);
         }
         Ok(self)
     }
