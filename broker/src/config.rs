@@ -262,6 +262,12 @@ impl BrokerConfig {
                 "[map]: loop_sigma, consistency_chi2 and cauchy_scale must be positive; odometry_scale_sigma, min_loop_separation_m, loop_spacing_m and interval_s not negative".into(),
             ));
         }
+        if !(self.map.max_share > 0.0 && self.map.max_share <= 1.0) {
+            return Err(BrokerConfigError::Invalid(format!(
+                "[map] max_share must be above 0 and at most 1 (a share of one core), not {}",
+                self.map.max_share
+            )));
+        }
         if let Some(p) = self.shard.problem() {
             return Err(BrokerConfigError::Invalid(p));
         }
@@ -323,6 +329,19 @@ mod tests {
         c.shard.endpoints.pop();
         assert!(c.check().unwrap_err().to_string().contains("needs 3 endpoints"));
         c.shard.endpoints.push("c".into());
+        assert!(c.check().is_ok());
+    }
+
+    /// A share of the map's updates outside (0, 1] is refused with the setting named.
+    #[test]
+    fn a_map_share_outside_0_to_1_is_refused() {
+        for share in [0.0, -0.5, 1.5, f64::NAN] {
+            let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
+            c.map.max_share = share;
+            assert!(c.check().unwrap_err().to_string().contains("[map] max_share"), "{share}");
+        }
+        let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
+        c.map.max_share = 1.0;
         assert!(c.check().is_ok());
     }
 

@@ -29,6 +29,11 @@ pub struct MapConfig {
     pub out: Option<PathBuf>,
     /// Fewest seconds between two optimisations.
     pub interval_s: f64,
+    /// Largest share of the time the incremental updates may take (0-1]: after an update
+    /// that took t, the next waits at least t * (1 / share - 1), so that a large graph (an
+    /// update took 0.7-0.9 s at 19,200 keyframes) is updated less often instead of keeping
+    /// the map's thread, and a core, busy. 1: only `interval_s` applies.
+    pub max_share: f64,
     /// Nice value of the map's thread (0-19; 0: the priority of the loop search). The map
     /// only refines poses, so on a busy machine it yields the cores to the loop search and
     /// the agents, but at 10 it still gets about a tenth of a contended core.
@@ -43,7 +48,15 @@ pub struct MapConfig {
 
 impl Default for MapConfig {
     fn default() -> Self {
-        Self { enabled: true, out: None, interval_s: 1.0, nice: 10, graph: GraphConfig::default(), dem_images_every: 0 }
+        Self {
+            enabled: true,
+            out: None,
+            interval_s: 1.0,
+            max_share: 0.2,
+            nice: 10,
+            graph: GraphConfig::default(),
+            dem_images_every: 0,
+        }
     }
 }
 
@@ -250,12 +263,22 @@ fn lower_priority(nice: i32) -> i32 {
     rustix::process::getpriority_process(me).unwrap_or_default()
 }
 
+/// The pause after an update that took `took`: at least `interval`, and long enough that
+/// updates take at most `share` of the time (`share` outside (0, 1]: `interval` alone).
+fn pause_after(interval: Duration, took: Duration, share: f64) -> Duration {
+    if !(share > 0.0 && share < 1.0) {
+        return interval;
+    }
+    interval.max(took.mul_f64(1.0 / share - 1.0))
+}
+
 /// The map thread: take events, update the graph when loops came in (one incremental step),
 /// optimise it to convergence when the broker hangs up, and write the map.
 fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
     stats.lock().expect("map lock").stats.nice = lower_priority(cfg.nice);
     let mut g = PoseGraph::new(cfg.graph.clone());
     let interval = Duration::from_secs_f64(cfg.interval_s.max(0.0));
+    let mut wait = interval;
     let mut pending = false;
     let mut last = Instant::now();
     loop {
@@ -267,10 +290,12 @@ fn serve(cfg: &MapConfig, rx: &mpsc::Receiver<Event>, stats: &Mutex<Shared>) {
         while let Ok(e) = rx.try_recv() {
             pending |= apply(&mut g, e, stats);
         }
-        if pending && last.elapsed() >= interval {
+        if pending && last.elapsed() >= wait {
+            let t = Instant::now();
             optimise(&mut g, stats, false);
             pending = false;
             last = Instant::now();
+            wait = pause_after(interval, t.elapsed(), cfg.max_share);
         }
     }
     if g.is_empty() {
@@ -411,6 +436,19 @@ pub fn write_map_mcap(path: &Path, g: &PoseGraph) -> Result<(), findernet::bag::
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Updates take at most their share of the time: a slow update is followed by a pause
+    /// four times as long at a share of 0.2, a fast one by the interval, and a share of 1
+    /// leaves the interval alone.
+    #[test]
+    fn a_slow_update_waits_in_proportion() {
+        let (interval, ms) = (Duration::from_secs(1), Duration::from_millis);
+        assert_eq!(pause_after(interval, ms(800), 0.2), ms(3200));
+        assert_eq!(pause_after(interval, ms(100), 0.2), interval);
+        assert_eq!(pause_after(interval, ms(800), 1.0), interval);
+        assert_eq!(pause_after(interval, ms(800), 0.5), interval);
+        assert_eq!(pause_after(interval, ms(1500), 0.5), ms(1500));
+    }
 
     /// The map's thread runs at the nice value of its settings, and only it: the thread
     /// that started it keeps its own. (That the shared thread pool is made at the broker's
