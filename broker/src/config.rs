@@ -262,9 +262,9 @@ impl BrokerConfig {
                 "[map]: loop_sigma, consistency_chi2 and cauchy_scale must be positive; odometry_scale_sigma, min_loop_separation_m, loop_spacing_m and interval_s not negative".into(),
             ));
         }
-        if !(self.map.max_share > 0.0 && self.map.max_share <= 1.0) {
+        if !(0.01..=1.0).contains(&self.map.max_share) {
             return Err(BrokerConfigError::Invalid(format!(
-                "[map] max_share must be above 0 and at most 1 (a share of one core), not {}",
+                "[map] max_share must be 0.01 to 1 (the share of the time the map's updates take), not {}",
                 self.map.max_share
             )));
         }
@@ -332,10 +332,10 @@ mod tests {
         assert!(c.check().is_ok());
     }
 
-    /// A share of the map's updates outside (0, 1] is refused with the setting named.
+    /// A share of the map's updates outside [0.01, 1] is refused with the setting named.
     #[test]
     fn a_map_share_outside_0_to_1_is_refused() {
-        for share in [0.0, -0.5, 1.5, f64::NAN] {
+        for share in [0.0, 0.001, -0.5, 1.5, f64::NAN] {
             let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
             c.map.max_share = share;
             assert!(c.check().unwrap_err().to_string().contains("[map] max_share"), "{share}");

@@ -29,9 +29,9 @@ pub struct MapConfig {
     pub out: Option<PathBuf>,
     /// Fewest seconds between two optimisations.
     pub interval_s: f64,
-    /// Largest share of the time the incremental updates may take (0-1]: after an update
+    /// Largest share of the time the incremental updates may take (0.01-1): after an update
     /// that took t, the next waits at least t * (1 / share - 1), so that a large graph (an
-    /// update took 0.7-0.9 s at 19,200 keyframes) is updated less often instead of keeping
+    /// update took 0.6-0.9 s at 19,200 keyframes) is updated less often instead of keeping
     /// the map's thread, and a core, busy. 1: only `interval_s` applies.
     pub max_share: f64,
     /// Nice value of the map's thread (0-19; 0: the priority of the loop search). The map
