@@ -368,14 +368,15 @@ def swarm_scale():
 
 
 def soak_probe():
-    """Soak probes at 16 agents x 2 keyframes/s into one broker: what was lost, latency
-    overall and per minute, and where the broker's time went (mean ms per search)."""
+    """Soaks at 16 agents x 2 keyframes/s into one broker: what was lost, latency overall,
+    in the first and last windows and per minute, and where the broker's time went (mean ms
+    per search)."""
     reports = load("soak_32kfs_*.json")
     if not reports:
         return None
-    rows = ["| run | made / stored / lost | keyframes/s | duplicates | loops | latency p50 / p99 (ms) | p99 per minute (ms) "
+    rows = ["| run | made / stored / lost | keyframes/s | duplicates | loops | latency p50 / p99 (ms) | p99 first / last window (ms) | p99 per minute (ms) "
             "| broker CPU (ms / keyframe) | head / decode / keypoints / verify (ms) | map: nodes, loops held, last optimisation (ms) | broker RSS warm -> end (MiB) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports.items():
         k, b = r["soak"], r["broker"]
         se, n = b["search"], max(b["search"]["searches"], 1)
@@ -384,7 +385,8 @@ def soak_probe():
         held = f"{m['loops']} ({m['thinned']} thinned)" if "thinned" in m else f"{m['loops']}"
         graph = f"{m['nodes']}, {held}, {m['last_optimise_ms']:.0f}" if m.get("optimisations") else "off"
         rows.append(f"| {name} | {k['keyframes_made']} / {k['keyframes_stored']} / {k['keyframes_lost']} | {num(k['throughput_kf_per_s'], 1)} "
-                    f"| {b['duplicates']} | {k['loops_found']} | {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} | {minutes} "
+                    f"| {b['duplicates']} | {k['loops_found']} | {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} "
+                    f"| {num(k['latency_p99_first_ms'], 0)} / {num(k['latency_p99_last_ms'], 0)} ({num(k['latency_window_s'], 0)} s) | {minutes} "
                     f"| {num(1e3 * b['usage']['cpu_s'] / max(b['stored'], 1), 1)} "
                     f"| {num(se['head_ms'] / n, 1)} / {num(se['decode_ms'] / n, 1)} / {num(se['keypoints_ms'] / n, 1)} / {num(se['verify_ms'] / n, 1)} "
                     f"| {graph} | {num(k['broker_rss_warm_mib'], 0)} -> {num(k['broker_rss_end_mib'], 0)} |")

@@ -6,10 +6,11 @@
 //! A query runs the retrieval pre-filter, then scores the candidates with the DYT and the
 //! learned distance (on the CPU, [`findernet::infer::PairScorer`]), and verifies the best
 //! ones geometrically with the DYT's yaw. The query is decoded and its keypoints found only
-//! when a candidate passes the distance; each candidate is decoded when its turn comes (the
-//! first usually verifies). Decoded DEMs of recent places are kept in a least-recently-used
-//! cache (`PlaceConfig::dem_cache`, about 150 KB each): a place matched again, or a query
-//! that becomes a place, is not decoded twice. Keeping decoded DEMs of every place instead
+//! when a candidate passes the distance, on one thread while the best candidate is decoded
+//! and its keypoints found on its turned DEM on another (it usually verifies); each further
+//! candidate is decoded when its turn comes. Decoded DEMs of recent places are kept in a
+//! least-recently-used cache (`PlaceConfig::dem_cache`, about 150 KB each): a place matched
+//! again, or a query that becomes a place, is not decoded twice. Keeping decoded DEMs of every place instead
 //! would cost 13 GB at 100k keyframes, keeping the keyframes 4 KB each.
 
 use std::num::NonZeroUsize;
@@ -20,9 +21,10 @@ use findernet::codec::Keyframe;
 use findernet::codec::reply::{KeyframeId, LoopReply};
 use findernet::index::ring_key;
 use findernet::infer::PairScorer;
+use findernet::keynet::features::LearnedFeatures;
 use findernet::keynet::net::KeyNet;
 use findernet::model::FinderNet;
-use findernet::register::{Keypoints, PreparedKeyframe, RegisterConfig, prepare_candidates, register_given_yaws};
+use findernet::register::{PreparedKeyframe, RegisterConfig, prepare_candidates, register_turned, turned_features};
 use lru::LruCache;
 use serde::{Deserialize, Serialize};
 
@@ -78,10 +80,12 @@ pub struct SearchCost {
     pub head_ms: f64,
     /// Decoding latents to DEMs (the query's and the verified candidates').
     pub decode_ms: f64,
-    /// The query's keypoints (the network on its upright DEM).
+    /// Keypoints: the network on the query's upright DEM and on each verified candidate's
+    /// DEM turned by the DYT yaw. The query's side and the first candidate's run on two
+    /// threads, so the stages' times add up to more than the search's.
     pub keypoints_ms: f64,
-    /// Registering the candidates: each one's keypoints on its DEM turned by the DYT yaw,
-    /// matching, RANSAC, the dense refinement and the lift to SE(3).
+    /// Registering the candidates: matching the keypoints, RANSAC, the dense refinement and
+    /// the lift to SE(3).
     pub verify_ms: f64,
     /// Candidates scored by the head.
     pub candidates: u64,
@@ -127,6 +131,14 @@ pub struct Found {
     pub cost: SearchCost,
     /// The query made ready for registration, when a candidate passed the distance.
     pub prepared: Option<Arc<PreparedKeyframe>>,
+}
+
+/// A candidate made ready for its registration: its decoded DEM and its keypoints on the DEM
+/// turned by each yaw hypothesis, with what they cost.
+struct CandidateSide {
+    prepared: Arc<PreparedKeyframe>,
+    turned: Vec<(f32, LearnedFeatures)>,
+    cost: SearchCost,
 }
 
 /// A place another shard offers for a query: its squared key distance, id and keyframe.
@@ -255,19 +267,37 @@ impl Places {
         ranked.truncate(self.cfg.verify);
         cost.candidates = cands.len() as u64;
         cost.head_ms = ms(t);
-        if ranked.is_empty() {
-            return Found { reply: None, cost, prepared: None };
-        }
-        let Some(q) = self.prepare_query(kf, &mut cost) else { return Found { reply: None, cost, prepared: None } };
+        let Some((k0, _, yaws0)) = ranked.first() else { return Found { reply: None, cost, prepared: None } };
+        // The query's side (decode, upright keypoints) and the best candidate's (decode
+        // unless cached, keypoints on its DEM turned by the DYT yaw) on two threads: the
+        // first candidate usually verifies, so its side is rarely computed for nothing.
+        let (_, m0, kf0) = &cands[*k0];
+        let cached = self.dems.get(m0).cloned();
+        let (query, mut first) = std::thread::scope(|s| {
+            let candidate = s.spawn(|| self.candidate_side(cached, kf0, yaws0));
+            let query = self.prepare_query(kf);
+            (query, candidate.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+        });
+        let Some((q, query_cost)) = query else { return Found { reply: None, cost, prepared: None } };
+        cost.add(&query_cost);
         let resolution = c.dem.resolution;
         let mut reply = None;
-        for (k, distance, yaws) in ranked {
+        for (rank, (k, distance, yaws)) in ranked.into_iter().enumerate() {
             let (_, matched, kf) = &cands[k];
-            let Some(p) = self.candidate(*matched, kf, &mut cost) else { continue };
+            let side = if rank == 0 {
+                first.take()
+            } else {
+                let cached = self.dems.get(matched).cloned();
+                self.candidate_side(cached, kf, &yaws)
+            };
+            let Some(side) = side else { continue };
+            cost.add(&side.cost);
+            if side.cost.decoded > 0 {
+                self.dems.put(*matched, side.prepared.clone());
+            }
             cost.verified += 1;
-            let keypoints = Keypoints::Learned(&self.keynet);
             let t = Instant::now();
-            let r = register_given_yaws(resolution, &q, &p, &yaws, &self.cfg.register, keypoints);
+            let r = register_turned(resolution, &q, &side.prepared, &side.turned, &self.cfg.register, &self.keynet);
             cost.verify_ms += ms(t);
             if let Some(r) = r.ok().filter(|r| r.planar.inliers >= self.cfg.min_inliers) {
                 let inliers = r.planar.inliers as u32;
@@ -278,8 +308,10 @@ impl Places {
         Found { reply, cost, prepared: Some(q) }
     }
 
-    /// The query decoded, with its keypoints (None if it does not fit the model).
-    fn prepare_query(&self, kf: &Keyframe, cost: &mut SearchCost) -> Option<Arc<PreparedKeyframe>> {
+    /// The query decoded, with its upright keypoints, and what that cost (None if it does
+    /// not fit the model).
+    fn prepare_query(&self, kf: &Keyframe) -> Option<(Arc<PreparedKeyframe>, SearchCost)> {
+        let mut cost = SearchCost::default();
         let t = Instant::now();
         let mut q = prepare_candidates(&self.model, &self.keynet, &[kf], &self.cfg.register).ok()?.pop()?;
         cost.decode_ms += ms(t);
@@ -289,21 +321,35 @@ impl Places {
         cost.keypoints_ms += ms(t);
         cost.decoded += 1;
         cost.queries_decoded += 1;
-        Some(Arc::new(q))
+        Some((Arc::new(q), cost))
     }
 
-    /// A candidate's decoded DEM, from the cache or decoded now (and cached).
-    fn candidate(&mut self, id: KeyframeId, kf: &Keyframe, cost: &mut SearchCost) -> Option<Arc<PreparedKeyframe>> {
-        if let Some(p) = self.dems.get(&id) {
-            cost.cache_hits += 1;
-            return Some(p.clone());
-        }
+    /// A candidate's side of its registration: its decoded DEM (`cached`, or decoded now)
+    /// and its keypoints on that DEM turned by each of `yaws`, with what they cost.
+    fn candidate_side(
+        &self,
+        cached: Option<Arc<PreparedKeyframe>>,
+        kf: &Keyframe,
+        yaws: &[f32],
+    ) -> Option<CandidateSide> {
+        let mut cost = SearchCost::default();
+        let prepared = match cached {
+            Some(p) => {
+                cost.cache_hits += 1;
+                p
+            }
+            None => {
+                let t = Instant::now();
+                let p = prepare_candidates(&self.model, &self.keynet, &[kf], &self.cfg.register).ok()?.pop()?;
+                cost.decode_ms += ms(t);
+                cost.decoded += 1;
+                Arc::new(p)
+            }
+        };
         let t = Instant::now();
-        let p = Arc::new(prepare_candidates(&self.model, &self.keynet, &[kf], &self.cfg.register).ok()?.pop()?);
-        cost.decode_ms += ms(t);
-        cost.decoded += 1;
-        self.dems.put(id, p.clone());
-        Some(p)
+        let turned = turned_features(&self.keynet, &prepared.dem, yaws, &self.cfg.register);
+        cost.keypoints_ms += ms(t);
+        Some(CandidateSide { prepared, turned, cost })
     }
 
     /// Add a keyframe (already checked to fit the model): its id and retrieval key, and its

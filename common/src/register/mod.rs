@@ -264,7 +264,22 @@ pub fn register_prepared_dems(
             (f.pop().expect("two feature sets"), fb)
         }
     };
-    let matches = match_learned(&fa, &fb, &cfg.learned);
+    planar_learned(a, b, &fa, &fb, yaw, resolution, cfg)
+}
+
+/// The learned keypoints' planar motion from both sides' features (b's on its DEM turned by
+/// `yaw`), with the classical fallback when they find no consensus and the configuration
+/// asks for it.
+fn planar_learned(
+    a: &PreparedDem,
+    b: &PreparedDem,
+    fa: &LearnedFeatures,
+    fb: &LearnedFeatures,
+    yaw: f32,
+    resolution: f32,
+    cfg: &RegisterConfig,
+) -> Result<PlanarMatch, RegisterError> {
+    let matches = match_learned(fa, fb, &cfg.learned);
     let (pa, pb) = matched_points(&matches, &fa.points, &fb.points);
     match planar_motion(a, b, &pa, &pb, yaw, resolution, cfg, [fa.len(), fb.len()], KeypointMethod::Learned) {
         Err(RegisterError::NoConsensus { .. }) if cfg.fallback => planar_classical(a, b, yaw, resolution, cfg),
@@ -345,10 +360,20 @@ pub fn register_hypotheses(
     cfg: &RegisterConfig,
     keypoints: Keypoints,
 ) -> Result<(f32, PlanarMatch), RegisterError> {
+    best_hypothesis(yaws, cfg, |_, yaw| register_prepared_dems(a, b, yaw, resolution, cfg, keypoints))
+}
+
+/// The motion with the most inliers over the yaw hypotheses (tried in turn by `one`), with
+/// the yaw that seeded it; the first error when none registers.
+fn best_hypothesis(
+    yaws: &[f32],
+    cfg: &RegisterConfig,
+    mut one: impl FnMut(usize, f32) -> Result<PlanarMatch, RegisterError>,
+) -> Result<(f32, PlanarMatch), RegisterError> {
     let mut best: Option<(f32, PlanarMatch)> = None;
     let mut first_error = None;
-    for &yaw in yaws {
-        match register_prepared_dems(a, b, yaw, resolution, cfg, keypoints) {
+    for (k, &yaw) in yaws.iter().enumerate() {
+        match one(k, yaw) {
             Ok(m) if best.as_ref().is_none_or(|(_, b)| m.inliers > b.inliers) => best = Some((yaw, m)),
             Ok(_) => {}
             Err(e) => {
@@ -359,6 +384,45 @@ pub fn register_hypotheses(
     best.ok_or_else(|| {
         first_error.unwrap_or(RegisterError::NoConsensus { inliers: 0, matches: 0, required: cfg.min_inliers })
     })
+}
+
+/// A candidate's learned features on its DEM turned by each yaw hypothesis, computed ahead
+/// of [`register_turned`] (a broker computes them beside the query's own features).
+pub fn turned_features(
+    net: &KeyNet,
+    b: &PreparedDem,
+    yaws: &[f32],
+    cfg: &RegisterConfig,
+) -> Vec<(f32, LearnedFeatures)> {
+    let turned: Vec<(&Grid, f32)> = yaws.iter().map(|&yaw| (&b.raw, yaw)).collect();
+    yaws.iter().copied().zip(features_turned(net, &turned, &cfg.learned)).collect()
+}
+
+/// [`register_given_yaws`] with learned keypoints whose candidate side is already computed
+/// ([`turned_features`], one entry per yaw hypothesis, most likely first); a's upright
+/// learned features are computed here unless they were prepared. The same registration as
+/// [`register_given_yaws`] with [`Keypoints::Learned`] gives for those hypotheses.
+pub fn register_turned(
+    resolution: f32,
+    a: &PreparedKeyframe,
+    b: &PreparedKeyframe,
+    turned: &[(f32, LearnedFeatures)],
+    cfg: &RegisterConfig,
+    net: &KeyNet,
+) -> Result<Registration, RegisterError> {
+    let start = Instant::now();
+    let computed;
+    let fa = match &a.dem.learned {
+        Some(f) => f,
+        None => {
+            computed = features_turned(net, &[(&a.dem.raw, 0.0)], &cfg.learned).remove(0);
+            &computed
+        }
+    };
+    let yaws: Vec<f32> = turned.iter().map(|(yaw, _)| *yaw).collect();
+    let (yaw, planar) =
+        best_hypothesis(&yaws, cfg, |k, yaw| planar_learned(&a.dem, &b.dem, fa, &turned[k].1, yaw, resolution, cfg))?;
+    Ok(registration(a, b, yaw, planar, ms(start)))
 }
 
 /// A keyframe made ready for registration, as a broker keeps it: its dequantised latent,
@@ -452,14 +516,25 @@ pub fn register_given_yaws(
     let start = Instant::now();
     let (yaw, planar) = register_hypotheses(&a.dem, &b.dem, yaws, resolution, cfg, keypoints)?;
     let planar_ms = ms(start);
+    Ok(registration(a, b, yaw, planar, planar_ms))
+}
+
+/// The registration of a planar match: its lift to SE(3) with both canonical frames.
+fn registration(
+    a: &PreparedKeyframe,
+    b: &PreparedKeyframe,
+    yaw: f32,
+    planar: PlanarMatch,
+    planar_ms: f64,
+) -> Registration {
     let m = planar.motion;
     let transform = lift(&a.ground, &b.ground, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]);
-    Ok(Registration {
+    Registration {
         transform,
         dyt_yaw: yaw,
         planar,
         timings: Timings { decode: 0.0, dyt: 0.0, planar: planar_ms, total: planar_ms },
-    })
+    }
 }
 
 /// Decode latents (flat, the model's latent shape) to DEM grids in metres.

@@ -106,3 +106,35 @@ fn wrong_latent_shape_is_an_error() {
         register_keyframes(&model, &ka, &kb, &RegisterConfig::default(), Keypoints::Classical, &device).unwrap_err();
     assert!(err.to_string().contains("[4, 16, 16]") && err.to_string().contains("[4, 32, 32]"), "{err}");
 }
+
+/// The candidate's side computed ahead ([`super::turned_features`]) gives the registration
+/// [`super::register_given_yaws`] computes itself, over a fan of yaw hypotheses (so a feature
+/// set paired with the wrong yaw would show), for a true pair and for two different places.
+#[test]
+fn candidate_side_computed_ahead_registers_alike() {
+    use super::{prepare_candidates, register_given_yaws, register_turned, turned_features};
+    let device = Device::flex();
+    let model = weights::embedded(&device).unwrap();
+    let net = crate::keynet::embedded(&device).unwrap();
+    let dir = crate::cloud::real_data_dir().join("kitti00_samples");
+    let kf = |i: usize| wire_keyframe(&model, &dir.join(format!("{i:06}.bin")), &device);
+    let cfg = RegisterConfig { yaw_fan_steps: 2, yaw_fan_deg: 4.0, ..RegisterConfig::default() };
+    let resolution = model.config.dem.resolution;
+    for (i, j) in [(94, 95), (94, 198)] {
+        let (a, b) = (kf(i), kf(j));
+        let p = prepare_candidates(&model, &net, &[&a, &b], &cfg).unwrap();
+        let yaws = cfg.with_fan(vec![0.05]);
+        let given = register_given_yaws(resolution, &p[0], &p[1], &yaws, &cfg, Keypoints::Learned(&net));
+        let turned = turned_features(&net, &p[1].dem, &yaws, &cfg);
+        assert_eq!(turned.iter().map(|t| t.0).collect::<Vec<_>>(), yaws);
+        let ahead = register_turned(resolution, &p[0], &p[1], &turned, &cfg, &net);
+        match (given, ahead) {
+            (Ok(g), Ok(h)) => {
+                assert_eq!((g.transform, g.dyt_yaw, g.planar.inliers), (h.transform, h.dyt_yaw, h.planar.inliers));
+                assert_eq!(g.planar.method, h.planar.method);
+            }
+            (Err(g), Err(h)) => assert_eq!(g.to_string(), h.to_string()),
+            (g, h) => panic!("{i}/{j}: {:?} against {:?}", g.map(|r| r.planar.inliers), h.map(|r| r.planar.inliers)),
+        }
+    }
+}
