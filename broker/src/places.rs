@@ -10,8 +10,8 @@
 //! and its keypoints found on its turned DEM on another (it usually verifies); each further
 //! candidate is decoded when its turn comes. Decoded DEMs of recent places are kept in a
 //! least-recently-used cache (`PlaceConfig::dem_cache`, about 150 KB each): a place matched
-//! again, or a query that becomes a place, is not decoded twice. Keeping decoded DEMs of every place instead
-//! would cost 13 GB at 100k keyframes, keeping the keyframes 4 KB each.
+//! again, or a query that becomes a place, is not decoded twice. Keeping decoded DEMs of
+//! every place instead would cost 13 GB at 100k keyframes, keeping the keyframes 4 KB each.
 
 use std::num::NonZeroUsize;
 use std::sync::Arc;
