@@ -89,6 +89,10 @@ pub struct ScheduleConfig {
     pub duration_s: Option<f64>,
     /// Stop making keyframes at this Unix time (milliseconds): one end for every restart.
     pub until_unix_ms: Option<u64>,
+    /// Make keyframes on the grid of this Unix time (milliseconds) plus whole periods, the
+    /// first on the next grid time: a restarted agent keeps its phase, and agents given
+    /// origins spread over the period make their keyframes out of step (none: from the start).
+    pub pace_origin_unix_ms: Option<u64>,
 }
 
 impl Default for ScheduleConfig {
@@ -101,6 +105,7 @@ impl Default for ScheduleConfig {
             keyframes: None,
             duration_s: None,
             until_unix_ms: None,
+            pace_origin_unix_ms: None,
         }
     }
 }
@@ -216,6 +221,11 @@ pub struct AgentFlags {
     /// [config: schedule.until_unix_ms]
     #[arg(long)]
     pub until_unix_ms: Option<u64>,
+    /// Make keyframes at this Unix time (milliseconds) plus whole periods, the first at the
+    /// next such time: a restarted agent keeps its phase, and agents given origins spread
+    /// over the period are out of step. [config: schedule.pace_origin_unix_ms]
+    #[arg(long, value_name = "UNIX_MS")]
+    pub pace_origin_unix_ms: Option<u64>,
     /// How to reach the broker: shared memory on its machine, or zenoh over the network.
     /// [config: link.kind, default ipc]
     #[arg(long, value_enum)]
@@ -303,6 +313,7 @@ impl AgentConfig {
         over_opt(&mut s.keyframes, &flags.keyframes);
         over_opt(&mut s.duration_s, &flags.duration);
         over_opt(&mut s.until_unix_ms, &flags.until_unix_ms);
+        over_opt(&mut s.pace_origin_unix_ms, &flags.pace_origin_unix_ms);
         let l = &mut c.link;
         over(&mut l.kind, &flags.link);
         over(&mut l.connect, &flags.connect);
@@ -332,6 +343,7 @@ impl AgentConfig {
             ("schedule.keyframes", s.keyframes.is_none()),
             ("schedule.duration_s", s.duration_s.is_none()),
             ("schedule.until_unix_ms", s.until_unix_ms.is_none()),
+            ("schedule.pace_origin_unix_ms", s.pace_origin_unix_ms.is_none()),
         ];
         keys.into_iter().filter(|k| k.1).map(|k| k.0).collect()
     }
@@ -377,14 +389,25 @@ impl AgentConfig {
             let at = Instant::now() + Duration::from_millis(u.saturating_sub(unix_ms()));
             end = Some(end.map_or(at, |e| e.min(at)));
         }
+        let period = Duration::from_secs_f64(1.0 / s.rate.max(1e-3));
+        let first = s.pace_origin_unix_ms.map(|origin| {
+            let now = unix_ms();
+            Instant::now() + Duration::from_millis(next_on_grid(origin, period.as_millis().max(1) as u64, now) - now)
+        });
         let d = &self.delivery;
         RunPlan {
             end,
-            period: Duration::from_secs_f64(1.0 / s.rate.max(1e-3)),
+            period,
+            first,
             drain: Duration::from_secs_f64(d.drain_timeout_s.max(0.0)),
             linger: Duration::from_secs_f64(d.linger_s.max(0.0)),
         }
     }
+}
+
+/// The first time at or after `now` on the grid `origin + k * period` (whole periods, k >= 0).
+fn next_on_grid(origin: u64, period: u64, now: u64) -> u64 {
+    if now <= origin { origin } else { origin + (now - origin).div_ceil(period) * period }
 }
 
 #[cfg(test)]
@@ -423,5 +446,18 @@ mod tests {
         c.schedule.rate = 2.0;
         c.delivery.linger_s = f64::NAN;
         assert!(c.check().unwrap_err().to_string().contains("delivery.linger_s"));
+    }
+
+    /// The pace grid: the origin itself while it is ahead, else the next whole period after
+    /// `now` (and `now` itself when it falls on the grid).
+    #[test]
+    fn the_first_keyframe_is_the_next_grid_time() {
+        assert_eq!(next_on_grid(10_000, 500, 9_000), 10_000);
+        assert_eq!(next_on_grid(10_000, 500, 10_000), 10_000);
+        assert_eq!(next_on_grid(10_000, 500, 10_001), 10_500);
+        assert_eq!(next_on_grid(10_000, 500, 11_250), 11_500);
+        assert_eq!(next_on_grid(10_000, 500, 11_500), 11_500);
+        let flags = AgentFlags { pace_origin_unix_ms: Some(10_000), ..AgentFlags::default() };
+        assert_eq!(AgentConfig::resolve(&flags).unwrap().schedule.pace_origin_unix_ms, Some(10_000));
     }
 }

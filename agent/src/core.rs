@@ -65,6 +65,8 @@ pub struct RunPlan {
     pub end: Option<Instant>,
     /// One keyframe per period.
     pub period: Duration,
+    /// Make the first keyframe at this time, listening until then (none: at once).
+    pub first: Option<Instant>,
     /// After the last keyframe, wait up to this long for every acknowledgement.
     pub drain: Duration,
     /// Then keep listening for loop replies this long.
@@ -150,7 +152,13 @@ impl<S: KeyframeSource, C: Clock> Agent<S, C> {
     /// Run the schedule: one keyframe per period until the plan's end or the schedule's,
     /// listening in between; then wait for the acknowledgements and linger for replies.
     pub fn run(&mut self, plan: &RunPlan) -> Result<(), Stopped> {
-        let paced = self.clock.now();
+        let paced = match plan.first {
+            Some(first) => {
+                self.listen_until(first)?;
+                first
+            }
+            None => self.clock.now(),
+        };
         let mut k = 0u32;
         while plan.end.is_none_or(|e| self.clock.now() < e) && self.source.scheduled(self.next) {
             self.make_next();

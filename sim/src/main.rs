@@ -394,6 +394,12 @@ struct SoakArgs {
     /// `places.redb` and `places_<i>.redb`.
     #[arg(long, default_value_t = 1)]
     brokers: usize,
+    /// Spread the agents' keyframe clocks evenly over the period (agent k's keyframes fall
+    /// k / agents of a period after agent 0's), as independent robots' clocks are. Without
+    /// it the agents start together and their keyframes arrive in step, a burst of one per
+    /// agent every period: the harder load.
+    #[arg(long)]
+    stagger: bool,
     /// Seconds between memory samples.
     #[arg(long, default_value_t = 1.0)]
     sample_every: f64,
@@ -515,6 +521,7 @@ fn cmd_soak(a: SoakArgs) -> Result<()> {
         bin_dir: a.bin_dir.map_or_else(soak::default_bin_dir, Ok)?,
         broker_args: a.broker_args,
         brokers: a.brokers,
+        stagger: a.stagger,
     };
     run_soak(&cfg, a.json)
 }
@@ -689,9 +696,10 @@ fn run_swarm(cfg: &SwarmConfig, radius: f64, json: bool) -> Result<()> {
 fn run_soak(cfg: &SoakConfig, json: bool) -> Result<()> {
     std::fs::create_dir_all(&cfg.out).with_context(|| cfg.out.display().to_string())?;
     eprintln!(
-        "soak: broker and {} agents ({} keyframes/s each) for {} s{}{}",
+        "soak: broker and {} agents ({} keyframes/s each{}) for {} s{}{}",
         cfg.agents,
         cfg.rate,
+        if cfg.stagger { ", clocks spread over the period" } else { ", in step" },
         cfg.duration,
         if cfg.chaos.is_some() { ", with chaos" } else { "" },
         if cfg.rogue { ", with a rogue publisher" } else { "" }
@@ -699,7 +707,7 @@ fn run_soak(cfg: &SoakConfig, json: bool) -> Result<()> {
     let bar = findernet::progress::bar(cfg.duration.ceil() as u64, "soak", "s");
     let (files, record) = soak::run(cfg, &|t| bar.set_position(t as u64))?;
     bar.finish_and_clear();
-    let r = soak::report::build(&files, &record, cfg.duration)?;
+    let r = soak::report::SoakReport { stagger: cfg.stagger, ..soak::report::build(&files, &record, cfg.duration)? };
     let json_text = serde_json::to_string_pretty(&r)?;
     std::fs::write(cfg.out.join("report.json"), &json_text)?;
     std::fs::write(cfg.out.join("record.json"), serde_json::to_string(&record)?)?;

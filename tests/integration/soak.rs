@@ -1,6 +1,7 @@
 //! `findernet-sim soak` with chaos, as CI runs it: three agents replay real KITTI scans in
 //! a loop for about a minute while the orchestrator kills agents and the broker (SIGKILL)
-//! and restarts them, and a rogue publisher sends damaged messages all along.
+//! and restarts them, and a rogue publisher sends damaged messages all along; their clocks
+//! are spread over the period (`--stagger`).
 
 use crate::util::{bin, real_data, run_err, run_ok};
 
@@ -46,6 +47,7 @@ fn short_soak_with_chaos_loses_nothing() {
             "--quiet-end",
             "15",
             "--rogue",
+            "--stagger",
             "--out",
             out.to_str().unwrap(),
             "--bin-dir",
@@ -75,6 +77,10 @@ fn short_soak_with_chaos_loses_nothing() {
         ["bad_magic", "too_short", "checksum", "wrong_version", "too_large", "non_finite", "does_not_fit_model"];
     assert!(reasons.keys().all(|k| known.contains(&k.as_str())), "{r}");
     assert!(out.join("report.svg").is_file());
+    // --stagger: the three agents' keyframes fall a third of the 500 ms period apart (167 ms
+    // between phases), restarted incarnations included; in step they would be ~0 ms apart.
+    assert_eq!(r["stagger"], true, "{r}");
+    assert!(r["phase_min_gap_ms"].as_f64().unwrap() > 100.0, "{r}");
 }
 
 /// A soak into two broker shards: nothing published is lost (the accounting reads both

@@ -28,6 +28,8 @@ struct FakeBroker {
     stop_after: Option<usize>,
     /// Every delivered keyframe, in order.
     delivered: Vec<u64>,
+    /// The clock's time at each delivery.
+    delivered_at: Vec<Instant>,
     /// Acknowledgements on their way to the agent.
     pending: Vec<Vec<u8>>,
 }
@@ -51,6 +53,7 @@ impl AgentLink for FakeLink {
         write(&mut bytes);
         let kf = Keyframe::decode(&bytes).expect("the agent sends keyframes");
         b.delivered.push(kf.seq);
+        b.delivered_at.push(self.clock.now());
         if !b.lose_once.remove(&kf.seq) {
             let id = KeyframeId { agent: kf.agent, seq: kf.seq };
             b.pending.push(Ack { keyframe: id, status: AckStatus::Stored }.encode());
@@ -131,6 +134,7 @@ fn plan(drain_s: u64) -> RunPlan {
     RunPlan {
         end: None,
         period: Duration::from_millis(500),
+        first: None,
         drain: Duration::from_secs(drain_s),
         linger: Duration::ZERO,
     }
@@ -150,6 +154,18 @@ fn a_lost_delivery_is_resent_until_acknowledged() {
     let ledger = rig.ledger();
     assert!((0..5).all(|s| ledger.state(s) == Some("acked")), "{ledger:?}");
     assert!(ledger.unacknowledged().is_empty());
+}
+
+/// A plan with a first keyframe time waits for it, listening, and paces the rest from it,
+/// not from when the run began (what spreads agents' clocks over the period).
+#[test]
+fn the_first_keyframe_waits_for_the_plans_time() {
+    let rig = Rig::new(FakeBroker::default());
+    let mut agent = rig.agent(3, 64);
+    let t0 = rig.clock.now();
+    agent.run(&RunPlan { first: Some(t0 + Duration::from_millis(300)), ..plan(30) }).unwrap();
+    let after: Vec<u128> = rig.broker.borrow().delivered_at.iter().map(|t| (*t - t0).as_millis()).collect();
+    assert_eq!(after, [300, 800, 1300]);
 }
 
 /// With nobody receiving, keyframes stay in the outbox as made and never sent, and the

@@ -60,6 +60,8 @@ pub struct SoakConfig {
     pub broker_args: Vec<String>,
     /// Broker shards sharing the place database (1: one broker; shards run without chaos).
     pub brokers: usize,
+    /// Spread the agents' keyframe clocks over the period; otherwise they start together.
+    pub stagger: bool,
 }
 
 /// One process killed and started again.
@@ -95,6 +97,11 @@ pub struct RunRecord {
     pub kills: Vec<Kill>,
     /// Every broker process, in order.
     pub brokers: Vec<BrokerLife>,
+    /// The agents' keyframe period (ms).
+    pub period_ms: f64,
+    /// Each agent's pace origin (Unix ms) with `stagger`: its keyframes fall on it plus
+    /// whole periods.
+    pub pace_origins: BTreeMap<u32, u64>,
     /// Start times (Unix ms) of each agent's processes.
     pub agent_starts: BTreeMap<u32, Vec<u64>>,
     /// Resident memory samples per process name: (seconds into the run, MiB).
@@ -190,7 +197,7 @@ impl Run<'_> {
         // Agents sharing a sequence start at evenly spaced places along it.
         let sharing = cfg.agents.div_ceil(cfg.replay.len());
         let phase = (a / cfg.replay.len()) as f64 / sharing as f64;
-        let args: Vec<String> = vec![
+        let mut args: Vec<String> = vec![
             "--agent".into(),
             a.to_string(),
             "--replay".into(),
@@ -211,6 +218,11 @@ impl Run<'_> {
             "--linger".into(),
             "0.5".into(),
         ];
+        if cfg.stagger {
+            let origin = pace_origin(self.record.start_ms, a, cfg.agents, cfg.rate);
+            self.record.pace_origins.insert(a as u32, origin);
+            args.extend(["--pace-origin-unix-ms".into(), origin.to_string()]);
+        }
         let log = cfg.out.join(format!("agent_{a}.log"));
         self.record.agent_starts.entry(a as u32).or_default().push(unix_ms());
         Proc::spawn(&format!("agent {a}"), &cfg.bin_dir.join("findernet-agent"), &args, &log, false)
@@ -297,6 +309,12 @@ fn all_ended(agents: &mut [Proc], out: &std::path::Path) -> Result<bool> {
     Ok(done)
 }
 
+/// Agent `a`'s pace origin (Unix ms) when `agents` agents making `rate` keyframes/s spread
+/// their clocks evenly over one period from `start_ms`, as independent robots' clocks are.
+pub fn pace_origin(start_ms: u64, a: usize, agents: usize, rate: f64) -> u64 {
+    start_ms + (1e3 / rate * a as f64 / agents.max(1) as f64).round() as u64
+}
+
 /// Run the soak: start the broker and the agents, sample memory, kill and restart
 /// processes if asked, wait for every agent to drain, stop the broker. `progress` gets the
 /// seconds elapsed.
@@ -317,7 +335,12 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
         cfg,
         files,
         prefix: format!("fnsk_{}_", std::process::id()),
-        record: RunRecord { start_ms, end_ms: start_ms + (cfg.duration * 1e3) as u64, ..RunRecord::default() },
+        record: RunRecord {
+            start_ms,
+            end_ms: start_ms + (cfg.duration * 1e3) as u64,
+            period_ms: 1e3 / cfg.rate,
+            ..RunRecord::default()
+        },
         t0: Instant::now(),
     };
     if cfg.brokers > 1 && cfg.chaos.is_some() {
@@ -372,4 +395,18 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
 /// The default binary folder: next to this program.
 pub fn default_bin_dir() -> Result<PathBuf> {
     Ok(std::env::current_exe()?.parent().context("program folder")?.to_path_buf())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Spread clocks: 16 agents at 2 keyframes/s are 31-32 ms apart, all within one period.
+    #[test]
+    fn pace_origins_spread_over_one_period() {
+        let origins: Vec<u64> = (0..16).map(|a| pace_origin(1_000, a, 16, 2.0) - 1_000).collect();
+        assert_eq!(origins[..3], [0, 31, 63]);
+        assert_eq!(origins[15], 469);
+        assert!(origins.windows(2).all(|w| (31..=32).contains(&(w[1] - w[0]))), "{origins:?}");
+    }
 }

@@ -24,6 +24,8 @@ pub struct SoakReport {
     pub agents: usize,
     /// Seconds of keyframes.
     pub duration_s: f64,
+    /// The agents' keyframe clocks were spread over the period (`--stagger`), not in step.
+    pub stagger: bool,
     /// Keyframes the agents made (their ledgers; each once).
     pub keyframes_made: u64,
     /// Of those, delivered to the link.
@@ -52,6 +54,12 @@ pub struct SoakReport {
     pub latency_window_s: f64,
     /// Per minute.
     pub latency_by_minute: Vec<MinuteLatency>,
+    /// Each agent's keyframe phase: the circular mean of its keyframes' making times within
+    /// the period, from the run's start (ms).
+    pub agent_phase_ms: BTreeMap<String, f64>,
+    /// The smallest circular gap between two agents' phases (ms): near 0 when agents make
+    /// their keyframes in step, a period over the agents when their clocks are spread.
+    pub phase_min_gap_ms: f64,
     /// Broker resident memory after warm-up (the first window) and at the end of the
     /// longest-lived broker process (MiB), and the growth between them.
     pub broker_rss_warm_mib: f64,
@@ -128,6 +136,14 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     r.latency_p99_first_ms = quantile(&mut first, 0.99);
     r.latency_p99_last_ms = quantile(&mut last, 0.99);
     r.latency_by_minute = by_minute(&timed, duration);
+    if rec.period_ms > 0.0 {
+        for (a, j) in &journals {
+            let made: Vec<u64> = j.made.values().copied().collect();
+            r.agent_phase_ms.insert(format!("agent_{a}"), circular_phase(&made, rec.start_ms, rec.period_ms));
+        }
+        let phases: Vec<f64> = r.agent_phase_ms.values().copied().collect();
+        r.phase_min_gap_ms = min_circular_gap(&phases, rec.period_ms);
+    }
     memory(&mut r, rec, window);
     r.kills_agent = rec.kills.iter().filter(|k| k.process != "broker").count();
     r.kills_broker = rec.kills.iter().filter(|k| k.process == "broker").count();
@@ -144,6 +160,22 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     r.messages_rejected = r.rejected_by_reason.values().sum();
     r.loops_found = std::fs::read_to_string(&files.loops).map_or(0, |t| t.lines().count());
     Ok(r)
+}
+
+/// The circular mean of `times` (Unix ms) modulo `period` from `origin` (ms, in [0, period)).
+fn circular_phase(times: &[u64], origin: u64, period: f64) -> f64 {
+    let turn = |t: u64| (t as f64 - origin as f64) / period * std::f64::consts::TAU;
+    let (s, c) = times.iter().fold((0.0, 0.0), |(s, c), &t| (s + turn(t).sin(), c + turn(t).cos()));
+    (s.atan2(c) / std::f64::consts::TAU * period).rem_euclid(period)
+}
+
+/// The smallest distance between two of `phases` on a circle of `period` (the period itself
+/// for fewer than two).
+fn min_circular_gap(phases: &[f64], period: f64) -> f64 {
+    let mut sorted = phases.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let wrap = sorted.first().zip(sorted.last()).map_or(period, |(f, l)| f + period - l);
+    sorted.windows(2).map(|w| w[1] - w[0]).fold(if sorted.len() < 2 { period } else { wrap }, f64::min)
 }
 
 /// Memory figures: the broker's growth within its longest-lived process, every peak.
@@ -198,7 +230,9 @@ fn max_reconnect_ms(journals: &[(u32, JournalState)], rec: &RunRecord) -> f64 {
 /// The report as terminal text.
 pub fn text(r: &SoakReport) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "soak: {} agents, {:.0} s", r.agents, r.duration_s);
+    let clocks = if r.stagger { "clocks spread" } else { "in step" };
+    let _ = writeln!(s, "soak: {} agents ({clocks}), {:.0} s", r.agents, r.duration_s);
+    let _ = writeln!(s, "  smallest gap between two agents' keyframe phases: {:.0} ms", r.phase_min_gap_ms);
     let _ = writeln!(s, "  {} ({:.2} stored/s)", r.accounting.text(), r.throughput_kf_per_s);
     let (p50, p99, window) = (r.latency_p50_ms, r.latency_p99_ms, r.latency_window_s);
     let (first, last) = (r.latency_p99_first_ms, r.latency_p99_last_ms);
@@ -286,6 +320,19 @@ mod tests {
         // Agent 0 restarted at 5000, acknowledged at 5300: 300 ms. Broker ready at 9000:
         // agent 0 at 9900 (900 ms), agent 1 at 9500 (500 ms).
         assert_eq!(max_reconnect_ms(&[(0, j0), (1, j1)], &rec), 900.0);
+    }
+
+    /// Phases are circular: times either side of the period's start average to it, not to
+    /// the middle, and gaps wrap around.
+    #[test]
+    fn agent_phases_and_their_smallest_gap() {
+        let off = |phase: f64, want: f64| (phase - want).rem_euclid(500.0).min((want - phase).rem_euclid(500.0));
+        assert!(off(circular_phase(&[1490, 2010, 2490, 3010], 1000, 500.0), 0.0) < 1e-6);
+        assert!(off(circular_phase(&[1100, 1600, 2100], 1000, 500.0), 100.0) < 1e-6);
+        assert!(off(circular_phase(&[1100, 1600, 2100], 1000, 500.0), 400.0) > 199.0);
+        assert!((min_circular_gap(&[10.0, 480.0, 250.0], 500.0) - 30.0).abs() < 1e-9);
+        assert!((min_circular_gap(&[0.0, 166.0, 333.0], 500.0) - 166.0).abs() < 1e-9);
+        assert_eq!(min_circular_gap(&[42.0], 500.0), 500.0);
     }
 
     /// The database check of a ready line is read from its `damaged=` field.
