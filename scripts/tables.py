@@ -374,9 +374,10 @@ def soak_probe():
     reports = load("soak_32kfs_*.json")
     if not reports:
         return None
-    rows = ["| run | made / stored / lost | keyframes/s | duplicates | loops | latency p50 / p99 (ms) | p99 first / last window (ms) | p99 per minute (ms) "
+    rows = ["| run | agents' clocks (smallest phase gap, ms) | made / stored / lost | keyframes/s | duplicates | loops | keyframes with a loop, minutes 1-5 "
+            "| latency p50 / p99 (ms) | p99 first / last window (ms) | p99 per minute (ms) "
             "| broker CPU (ms / keyframe) | head / decode / keypoints / verify (ms) | map: nodes, loops held, last optimisation (ms) | broker RSS warm -> end (MiB) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports.items():
         k, b = r["soak"], r["broker"]
         se, n = b["search"], max(b["search"]["searches"], 1)
@@ -384,8 +385,11 @@ def soak_probe():
         m = b["map"]
         held = f"{m['loops']} ({m['thinned']} thinned)" if "thinned" in m else f"{m['loops']}"
         graph = f"{m['nodes']}, {held}, {m['last_optimise_ms']:.0f}" if m.get("optimisations") else "off"
-        rows.append(f"| {name} | {k['keyframes_made']} / {k['keyframes_stored']} / {k['keyframes_lost']} | {num(k['throughput_kf_per_s'], 1)} "
-                    f"| {b['duplicates']} | {k['loops_found']} | {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} "
+        # Reports from before the soak measured phases and loop shares have neither.
+        clocks = (f"{'spread' if k['stagger'] else 'in step'} ({num(k['phase_min_gap_ms'], 0)})" if "phase_min_gap_ms" in k else "-")
+        share = ", ".join(num(v, 2) for v in k.get("loop_share_by_minute", [])[:5]) or "-"
+        rows.append(f"| {name} | {clocks} | {k['keyframes_made']} / {k['keyframes_stored']} / {k['keyframes_lost']} | {num(k['throughput_kf_per_s'], 1)} "
+                    f"| {b['duplicates']} | {k['loops_found']} | {share} | {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} "
                     f"| {num(k['latency_p99_first_ms'], 0)} / {num(k['latency_p99_last_ms'], 0)} ({num(k['latency_window_s'], 0)} s) | {minutes} "
                     f"| {num(1e3 * b['usage']['cpu_s'] / max(b['stored'], 1), 1)} "
                     f"| {num(se['head_ms'] / n, 1)} / {num(se['decode_ms'] / n, 1)} / {num(se['keypoints_ms'] / n, 1)} / {num(se['verify_ms'] / n, 1)} "

@@ -390,10 +390,7 @@ impl AgentConfig {
             end = Some(end.map_or(at, |e| e.min(at)));
         }
         let period = Duration::from_secs_f64(1.0 / s.rate.max(1e-3));
-        let first = s.pace_origin_unix_ms.map(|origin| {
-            let now = unix_ms();
-            Instant::now() + Duration::from_millis(next_on_grid(origin, period.as_millis().max(1) as u64, now) - now)
-        });
+        let first = s.pace_origin_unix_ms.map(|origin| Instant::now() + wait_for_grid(origin, period, unix_ms()));
         let d = &self.delivery;
         RunPlan {
             end,
@@ -406,6 +403,15 @@ impl AgentConfig {
 }
 
 /// The first time at or after `now` on the grid `origin + k * period` (whole periods, k >= 0).
+/// How long from `now_ms` to the next time on the grid `origin_ms` + k x `period`; on the grid
+/// in nanoseconds, so that a period of a non-whole number of ms (rate 3) keeps its phase for
+/// days, where a grid in ms would slip by a third of a ms a period.
+fn wait_for_grid(origin_ms: u64, period: Duration, now_ms: u64) -> Duration {
+    const NS: u64 = 1_000_000;
+    let next = next_on_grid(origin_ms * NS, (period.as_nanos() as u64).max(1), now_ms * NS);
+    Duration::from_nanos(next - now_ms * NS)
+}
+
 fn next_on_grid(origin: u64, period: u64, now: u64) -> u64 {
     if now <= origin { origin } else { origin + (now - origin).div_ceil(period) * period }
 }
@@ -457,6 +463,12 @@ mod tests {
         assert_eq!(next_on_grid(10_000, 500, 10_001), 10_500);
         assert_eq!(next_on_grid(10_000, 500, 11_250), 11_500);
         assert_eq!(next_on_grid(10_000, 500, 11_500), 11_500);
+        // At 3 keyframes a second an hour after the origin, the next keyframe is on the
+        // third-of-a-second grid within a microsecond or so (a grid in ms would be 63 ms off it).
+        let wait = wait_for_grid(1_000, Duration::from_secs_f64(1.0 / 3.0), 1_000 + 3_600_000).as_secs_f64();
+        let periods = (3_600.0 + wait) * 3.0;
+        assert!(wait > 0.0 && wait <= 1.0 / 3.0 + 1e-9, "waits {wait} s");
+        assert!((periods - periods.round()).abs() / 3.0 < 1e-5, "{periods} periods from the origin");
         let flags = AgentFlags { pace_origin_unix_ms: Some(10_000), ..AgentFlags::default() };
         assert_eq!(AgentConfig::resolve(&flags).unwrap().schedule.pace_origin_unix_ms, Some(10_000));
     }

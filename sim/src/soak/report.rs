@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 
 use anyhow::{Context, Result};
 use findernet::chart::{Chart, Panel, Series};
+use findernet::codec::reply::KeyframeId;
 use findernet_agent::journal::JournalState;
 use serde::Serialize;
 
@@ -54,6 +55,10 @@ pub struct SoakReport {
     pub latency_window_s: f64,
     /// Per minute.
     pub latency_by_minute: Vec<MinuteLatency>,
+    /// Per minute of the run, the share of the keyframes made in it whose search found a
+    /// loop: a keyframe with a loop is decoded and registered, one without stops at the
+    /// learned distance, so this is how the broker's work per keyframe changes over the run.
+    pub loop_share_by_minute: Vec<f64>,
     /// Each agent's keyframe phase: the circular mean of its keyframes' making times within
     /// the period, from the run's start (ms).
     pub agent_phase_ms: BTreeMap<String, f64>,
@@ -158,8 +163,34 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
             serde_json::from_str::<crate::swarm::report::BrokerFile>(&text).map(|b| b.rejected).unwrap_or_default();
     }
     r.messages_rejected = r.rejected_by_reason.values().sum();
-    r.loops_found = std::fs::read_to_string(&files.loops).map_or(0, |t| t.lines().count());
+    let loops = std::fs::read_to_string(&files.loops).unwrap_or_default();
+    r.loops_found = loops.lines().count();
+    r.loop_share_by_minute = loop_share_by_minute(&journals, &loops, rec.start_ms, duration);
     Ok(r)
+}
+
+/// Per minute of a run of `duration` s from `start_ms`, the share of the keyframes made in
+/// it (the journals' first making times) that are the query of a loop in `loops` (the
+/// broker's JSON lines; lines that do not parse are not counted).
+fn loop_share_by_minute(journals: &[(u32, JournalState)], loops: &str, start_ms: u64, duration: f64) -> Vec<f64> {
+    #[derive(serde::Deserialize)]
+    struct LoopLine {
+        query: KeyframeId,
+    }
+    let queries: std::collections::HashSet<KeyframeId> =
+        loops.lines().filter_map(|l| serde_json::from_str::<LoopLine>(l).ok()).map(|l| l.query).collect();
+    let minutes = (duration / 60.0).ceil().max(1.0) as usize;
+    let (mut made, mut with_loop) = (vec![0u64; minutes], vec![0u64; minutes]);
+    for (agent, j) in journals {
+        for (&seq, &at) in &j.made {
+            let m = (at.saturating_sub(start_ms) / 60_000) as usize;
+            if m < minutes {
+                made[m] += 1;
+                with_loop[m] += u64::from(queries.contains(&KeyframeId { agent: *agent, seq }));
+            }
+        }
+    }
+    made.iter().zip(&with_loop).map(|(&n, &l)| if n == 0 { f64::NAN } else { l as f64 / n as f64 }).collect()
 }
 
 /// The circular mean of `times` (Unix ms) modulo `period` from `origin` (ms, in [0, period)).
@@ -252,6 +283,9 @@ pub fn text(r: &SoakReport) -> String {
         let _ = writeln!(s, "  rogue sent {:?}; broker refused {:?}", r.rogue_sent, r.rejected_by_reason);
     }
     let _ = writeln!(s, "  loops found: {}", r.loops_found);
+    if let (Some(first), Some(last)) = (r.loop_share_by_minute.first(), r.loop_share_by_minute.last()) {
+        let _ = writeln!(s, "  keyframes with a loop: {first:.2} in the first minute, {last:.2} in the last");
+    }
     s
 }
 
@@ -333,6 +367,25 @@ mod tests {
         assert!((min_circular_gap(&[10.0, 480.0, 250.0], 500.0) - 30.0).abs() < 1e-9);
         assert!((min_circular_gap(&[0.0, 166.0, 333.0], 500.0) - 166.0).abs() < 1e-9);
         assert_eq!(min_circular_gap(&[42.0], 500.0), 500.0);
+    }
+
+    /// The loop share of a minute counts the keyframes made in it that were a loop's query,
+    /// by agent and number; a minute without keyframes has none (NaN).
+    #[test]
+    fn loop_share_per_minute_of_making() {
+        let j0 = JournalState::parse("made 0 1000\nmade 1 2000\nmade 2 61000\nmade 3 62000\n");
+        let j1 = JournalState::parse("made 0 1500\n");
+        let loops = concat!(
+            r#"{"query":{"agent":0,"seq":1},"matched":{"agent":1,"seq":0}}"#,
+            "\n",
+            r#"{"query":{"agent":1,"seq":0},"matched":{"agent":0,"seq":0}}"#,
+            "\n",
+            r#"{"query":{"agent":0,"seq":3},"matched":{"agent":0,"seq":2}}"#,
+            "\nnot json\n",
+        );
+        let share = loop_share_by_minute(&[(0, j0), (1, j1)], loops, 1000, 180.0);
+        assert_eq!(share[..2], [2.0 / 3.0, 0.5]);
+        assert!(share[2].is_nan());
     }
 
     /// The database check of a ready line is read from its `damaged=` field.
