@@ -327,7 +327,18 @@ def query_scale():
     """The broker's query against databases of distinct places (`cargo bench --workspace
     --bench query` with FINDERNET_BENCH_JSON): latency per kind of query, where the time went
     and how the answers compare with the truth."""
-    reports = load("query_places*.json")
+    return query_table("query_places*.json")
+
+
+def query_corners_kept():
+    """The same query bench at 1,000 places before and after the prepared DEMs kept their
+    classical keypoints, the two executables taking turns."""
+    return query_table("query_corners_kept_*.json")
+
+
+def query_table(pattern):
+    """One row per database size of each query bench report matching `pattern`."""
+    reports = load(pattern)
     if not reports:
         return None
     rows = ["| run | places | queries (with a loop / without) | p50 / p99 (ms) | with a loop p50 / p99 | without p50 / p99 "
@@ -441,7 +452,7 @@ def soak_shards():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
 
 
 def main():

@@ -18,6 +18,7 @@ pub mod matching;
 pub mod se2;
 pub mod se3;
 
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use burn::prelude::*;
@@ -190,6 +191,11 @@ pub enum RegisterError {
 /// A DEM made ready for registration: smoothed, with its classical keypoints and their
 /// upright descriptors, and its learned features when a network is used (its side of a pair
 /// when it is the reference).
+///
+/// The classical keypoints and descriptors are kept once computed, so a DEM registered
+/// against several others (a query against its candidates, a cached place against later
+/// queries) detects and describes them once; they are those of the first keypoint
+/// configuration asked (a DEM is prepared and registered under one configuration).
 #[derive(Clone, Debug)]
 pub struct PreparedDem {
     /// The DEM as decoded (heights in metres): what the keypoint network reads.
@@ -197,8 +203,10 @@ pub struct PreparedDem {
     /// The DEM smoothed by the keypoint configuration's sigma.
     pub smooth: Grid,
     /// Classical keypoints with upright descriptors (with [`Keypoints::Classical`]; with
-    /// learned keypoints they are computed only if the fallback needs them).
-    pub upright: Option<Features>,
+    /// learned keypoints they are computed when the fallback first needs them).
+    upright: OnceLock<Features>,
+    /// The classical keypoints alone (a candidate's side describes them steered by the yaw).
+    corners: OnceLock<Vec<[f32; 2]>>,
     /// Learned keypoints and descriptors, upright (with [`Keypoints::Learned`]).
     pub learned: Option<LearnedFeatures>,
 }
@@ -232,15 +240,25 @@ impl PreparedDem {
             .zip(learned)
             .map(|(raw, learned)| {
                 let smooth = raw.blurred(cfg.keypoints.smooth_sigma);
-                let upright = classical.then(|| classical_upright(&smooth, &cfg.keypoints));
-                Self { raw, smooth, upright, learned }
+                let dem = Self { raw, smooth, upright: OnceLock::new(), corners: OnceLock::new(), learned };
+                if classical {
+                    dem.upright(&cfg.keypoints);
+                }
+                dem
             })
             .collect()
     }
-}
 
-fn classical_upright(smooth: &Grid, cfg: &KeypointConfig) -> Features {
-    describe_points(smooth, detect(smooth, cfg), 0.0, cfg)
+    /// The classical keypoints of the smoothed DEM (detected on first use, then kept).
+    pub fn corners(&self, cfg: &KeypointConfig) -> &[[f32; 2]] {
+        self.corners.get_or_init(|| detect(&self.smooth, cfg))
+    }
+
+    /// The classical keypoints with their upright descriptors (computed on first use, then
+    /// kept): the reference side of a classical registration.
+    pub fn upright(&self, cfg: &KeypointConfig) -> &Features {
+        self.upright.get_or_init(|| describe_points(&self.smooth, self.corners(cfg).to_vec(), 0.0, cfg))
+    }
 }
 
 /// Planar motion between two prepared DEMs (`resolution` metres per cell), seeded by `yaw`:
@@ -287,8 +305,8 @@ fn planar_learned(
     }
 }
 
-/// The classical keypoints' planar motion (a's upright features computed now if they were
-/// not prepared).
+/// The classical keypoints' planar motion (a's upright features and b's keypoints computed
+/// now if they were not yet, and kept).
 fn planar_classical(
     a: &PreparedDem,
     b: &PreparedDem,
@@ -296,19 +314,8 @@ fn planar_classical(
     resolution: f32,
     cfg: &RegisterConfig,
 ) -> Result<PlanarMatch, RegisterError> {
-    let computed;
-    let fa = match &a.upright {
-        Some(f) => f,
-        None => {
-            computed = classical_upright(&a.smooth, &cfg.keypoints);
-            &computed
-        }
-    };
-    let points_b = match &b.upright {
-        Some(f) => f.points.clone(),
-        None => detect(&b.smooth, &cfg.keypoints),
-    };
-    let fb = describe_points(&b.smooth, points_b, yaw, &cfg.keypoints);
+    let fa = a.upright(&cfg.keypoints);
+    let fb = describe_points(&b.smooth, b.corners(&cfg.keypoints).to_vec(), yaw, &cfg.keypoints);
     let matches = match_features(fa, &fb, &cfg.keypoints);
     let (pa, pb) = matched_points(&matches, &fa.points, &fb.points);
     let found = [fa.points.len(), fb.points.len()];

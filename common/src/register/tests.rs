@@ -26,6 +26,12 @@ fn kitti00_truth(i: usize, j: usize) -> Isometry3<f64> {
     relative_velo(&poses[i], &poses[j], &tr)
 }
 
+/// The shipped model and keypoint network on the CPU.
+fn shipped() -> (Device, FinderNet, KeyNet) {
+    let (device, model, net) = shipped();
+    (device, model, net)
+}
+
 /// Both keypoint kinds, each alone (no fallback): the learned ones must stand on their own.
 fn methods(net: &KeyNet) -> [(Keypoints<'_>, KeypointMethod); 2] {
     [(Keypoints::Learned(net), KeypointMethod::Learned), (Keypoints::Classical, KeypointMethod::Classical)]
@@ -54,9 +60,7 @@ fn register(
 /// with many more inliers than a pair of different places gets (if that pair registers).
 #[test]
 fn kitti_consecutive_pairs_register_from_latents() {
-    let device = Device::flex();
-    let model = weights::embedded(&device).unwrap();
-    let net = crate::keynet::embedded(&device).unwrap();
+    let (device, model, net) = shipped();
     let dir = crate::cloud::real_data_dir().join("kitti00_samples");
     let f = |i: usize| dir.join(format!("{i:06}.bin"));
     let (ka, kb) = (wire_keyframe(&model, &f(94), &device), wire_keyframe(&model, &f(198), &device));
@@ -81,9 +85,7 @@ fn kitti_consecutive_pairs_register_from_latents() {
 /// registers within 0.3 m and 1 degree of its GICP transform.
 #[test]
 fn small_gicp_pair_registers_from_latents() {
-    let device = Device::flex();
-    let model = weights::embedded(&device).unwrap();
-    let net = crate::keynet::embedded(&device).unwrap();
+    let (device, model, net) = shipped();
     let dir = crate::cloud::real_data_dir().join("registration_pairs/small_gicp");
     let truth = read_transform(&dir.join("T_target_source.txt")).unwrap();
     for m in methods(&net) {
@@ -113,9 +115,7 @@ fn wrong_latent_shape_is_an_error() {
 #[test]
 fn candidate_side_computed_ahead_registers_alike() {
     use super::{prepare_candidates, register_given_yaws, register_turned, turned_features};
-    let device = Device::flex();
-    let model = weights::embedded(&device).unwrap();
-    let net = crate::keynet::embedded(&device).unwrap();
+    let (device, model, net) = shipped();
     let dir = crate::cloud::real_data_dir().join("kitti00_samples");
     let kf = |i: usize| wire_keyframe(&model, &dir.join(format!("{i:06}.bin")), &device);
     let cfg = RegisterConfig { yaw_fan_steps: 2, yaw_fan_deg: 4.0, ..RegisterConfig::default() };
@@ -128,13 +128,52 @@ fn candidate_side_computed_ahead_registers_alike() {
         let turned = turned_features(&net, &p[1].dem, &yaws, &cfg);
         assert_eq!(turned.iter().map(|t| t.0).collect::<Vec<_>>(), yaws);
         let ahead = register_turned(resolution, &p[0], &p[1], &turned, &cfg, &net);
-        match (given, ahead) {
-            (Ok(g), Ok(h)) => {
-                assert_eq!((g.transform, g.dyt_yaw, g.planar.inliers), (h.transform, h.dyt_yaw, h.planar.inliers));
-                assert_eq!(g.planar.method, h.planar.method);
-            }
-            (Err(g), Err(h)) => assert_eq!(g.to_string(), h.to_string()),
-            (g, h) => panic!("{i}/{j}: {:?} against {:?}", g.map(|r| r.planar.inliers), h.map(|r| r.planar.inliers)),
+        assert_same_registration(given, ahead, &format!("{i}/{j}"));
+    }
+}
+
+/// Two registrations agree: the same transform, yaw, inliers and keypoints, or the same error.
+fn assert_same_registration(
+    g: Result<super::Registration, super::RegisterError>,
+    h: Result<super::Registration, super::RegisterError>,
+    what: &str,
+) {
+    match (g, h) {
+        (Ok(g), Ok(h)) => {
+            assert_eq!(
+                (g.transform, g.dyt_yaw, g.planar.inliers),
+                (h.transform, h.dyt_yaw, h.planar.inliers),
+                "{what}"
+            );
+            assert_eq!(g.planar.method, h.planar.method, "{what}");
         }
+        (Err(g), Err(h)) => assert_eq!(g.to_string(), h.to_string(), "{what}"),
+        (g, h) => panic!("{what}: {:?} against {:?}", g.map(|r| r.planar.inliers), h.map(|r| r.planar.inliers)),
+    }
+}
+
+/// A DEM prepared for learned keypoints computes no classical ones ahead; they are computed
+/// when a registration first needs them and kept, and registrations from the kept ones,
+/// under another yaw each time, are those of DEMs freshly prepared (so a query registered
+/// against several candidates detects and describes its corners once).
+#[test]
+fn classical_keypoints_are_kept_and_register_alike() {
+    use super::{prepare_candidates, register_given_yaws};
+    let (device, model, net) = shipped();
+    let dir = crate::cloud::real_data_dir().join("kitti00_samples");
+    let (a, b) = (
+        wire_keyframe(&model, &dir.join("000094.bin"), &device),
+        wire_keyframe(&model, &dir.join("000095.bin"), &device),
+    );
+    let cfg = RegisterConfig::default();
+    let resolution = model.config.dem.resolution;
+    let kept = prepare_candidates(&model, &net, &[&a, &b], &cfg).unwrap();
+    assert!(kept[0].dem.corners.get().is_none() && kept[1].dem.corners.get().is_none(), "no classical keypoints ahead");
+    for yaw in [0.02f32, -0.4, 0.02] {
+        let fresh = prepare_candidates(&model, &net, &[&a, &b], &cfg).unwrap();
+        let once = register_given_yaws(resolution, &fresh[0], &fresh[1], &[yaw], &cfg, Keypoints::Classical);
+        let again = register_given_yaws(resolution, &kept[0], &kept[1], &[yaw], &cfg, Keypoints::Classical);
+        assert!(kept[0].dem.corners.get().is_some() && kept[1].dem.corners.get().is_some(), "kept after use");
+        assert_same_registration(once, again, &format!("yaw {yaw}"));
     }
 }
