@@ -28,7 +28,9 @@ fn kitti00_truth(i: usize, j: usize) -> Isometry3<f64> {
 
 /// The shipped model and keypoint network on the CPU.
 fn shipped() -> (Device, FinderNet, KeyNet) {
-    let (device, model, net) = shipped();
+    let device = Device::flex();
+    let model = weights::embedded(&device).unwrap();
+    let net = crate::keynet::embedded(&device).unwrap();
     (device, model, net)
 }
 
@@ -85,7 +87,7 @@ fn kitti_consecutive_pairs_register_from_latents() {
 /// registers within 0.3 m and 1 degree of its GICP transform.
 #[test]
 fn small_gicp_pair_registers_from_latents() {
-    let (device, model, net) = shipped();
+    let (_, model, net) = shipped();
     let dir = crate::cloud::real_data_dir().join("registration_pairs/small_gicp");
     let truth = read_transform(&dir.join("T_target_source.txt")).unwrap();
     for m in methods(&net) {
