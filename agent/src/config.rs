@@ -402,16 +402,16 @@ impl AgentConfig {
     }
 }
 
-/// The first time at or after `now` on the grid `origin + k * period` (whole periods, k >= 0).
 /// How long from `now_ms` to the next time on the grid `origin_ms` + k x `period`; on the grid
 /// in nanoseconds, so that a period of a non-whole number of ms (rate 3) keeps its phase for
 /// days, where a grid in ms would slip by a third of a ms a period.
 fn wait_for_grid(origin_ms: u64, period: Duration, now_ms: u64) -> Duration {
-    const NS: u64 = 1_000_000;
-    let next = next_on_grid(origin_ms * NS, (period.as_nanos() as u64).max(1), now_ms * NS);
-    Duration::from_nanos(next - now_ms * NS)
+    const NS_PER_MS: u64 = 1_000_000;
+    let next = next_on_grid(origin_ms * NS_PER_MS, (period.as_nanos() as u64).max(1), now_ms * NS_PER_MS);
+    Duration::from_nanos(next - now_ms * NS_PER_MS)
 }
 
+/// The first time at or after `now` on the grid `origin + k * period` (whole periods, k >= 0).
 fn next_on_grid(origin: u64, period: u64, now: u64) -> u64 {
     if now <= origin { origin } else { origin + (now - origin).div_ceil(period) * period }
 }
