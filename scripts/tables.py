@@ -336,6 +336,13 @@ def query_corners_kept():
     return query_table("query_corners_kept_*.json")
 
 
+def query_ahead():
+    """The query bench at 100,000 places before and after the key index's scan was compiled
+    for the machine's vector unit and a search made its later candidates ready two at a
+    time, the two executables taking turns."""
+    return query_table("query_ahead_*.json")
+
+
 def query_table(pattern):
     """One row per database size of each query bench report matching `pattern`."""
     reports = load(pattern)
@@ -452,7 +459,7 @@ def soak_shards():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
 
 
 def main():

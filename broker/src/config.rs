@@ -268,6 +268,12 @@ impl BrokerConfig {
                 self.map.max_share
             )));
         }
+        if !(1..=2).contains(&self.places.verify_threads) {
+            return Err(BrokerConfigError::Invalid(format!(
+                "[places] verify_threads must be 1 or 2 (threads a search prepares its registrations on), not {}",
+                self.places.verify_threads
+            )));
+        }
         if let Some(p) = self.shard.problem() {
             return Err(BrokerConfigError::Invalid(p));
         }
@@ -345,16 +351,23 @@ mod tests {
         assert!(c.check().is_ok());
     }
 
-    /// A map thread priority outside the nice range is refused with the setting named.
+    /// A map thread priority outside the nice range, and a search on other than one or two
+    /// threads, are refused with the setting named; the ends of the ranges are taken.
     #[test]
-    fn a_map_nice_outside_0_to_19_is_refused() {
-        for nice in [-1, 20] {
+    fn a_map_nice_or_verify_threads_out_of_range_is_refused() {
+        let with = |set: &dyn Fn(&mut BrokerConfig)| {
             let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
-            c.map.nice = nice;
-            assert!(c.check().unwrap_err().to_string().contains("[map] nice"), "{nice}");
+            set(&mut c);
+            c.check().map(|_| ()).map_err(|e| e.to_string())
+        };
+        for nice in [-1, 20] {
+            assert!(with(&|c| c.map.nice = nice).unwrap_err().contains("[map] nice"), "{nice}");
         }
-        let mut c = BrokerConfig { db: Some("p.redb".into()), ..BrokerConfig::default() };
-        c.map.nice = 19;
-        assert!(c.check().is_ok());
+        for threads in [0, 3] {
+            let refused = with(&|c| c.places.verify_threads = threads).unwrap_err();
+            assert!(refused.contains("[places] verify_threads"), "{threads}");
+        }
+        assert!(with(&|c| c.map.nice = 19).is_ok());
+        assert!(with(&|c| c.places.verify_threads = 1).is_ok());
     }
 }

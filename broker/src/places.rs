@@ -7,8 +7,9 @@
 //! learned distance (on the CPU, [`findernet::infer::PairScorer`]), and verifies the best
 //! ones geometrically with the DYT's yaw. The query is decoded and its keypoints found only
 //! when a candidate passes the distance, on one thread while the best candidate is decoded
-//! and its keypoints found on its turned DEM on another (it usually verifies); each further
-//! candidate is decoded when its turn comes. Decoded DEMs of recent places are kept in a
+//! and its keypoints found on its turned DEM on another (it usually verifies); when it fails,
+//! the next two candidates are made ready the same way, two at once, and registered in
+//! order (`PlaceConfig::verify_threads` = 1 does it all on one thread). Decoded DEMs of recent places are kept in a
 //! least-recently-used cache (`PlaceConfig::dem_cache`, about 150 KB each): a place matched
 //! again, or a query that becomes a place, is not decoded twice. Keeping decoded DEMs of
 //! every place instead would cost 13 GB at 100k keyframes, keeping the keyframes 4 KB each.
@@ -40,6 +41,11 @@ pub struct PlaceConfig {
     pub max_distance: f32,
     /// Candidates (best first) verified by registration per query.
     pub verify: usize,
+    /// Threads a search prepares its registrations on, 1 or 2. With 2 the query's side
+    /// (decode, keypoints) and the best candidate's are computed at once, and when the best
+    /// fails, the next two candidates' sides at once (the second of them for nothing when
+    /// the first verifies; its decoded DEM is cached). The loop found is the same either way.
+    pub verify_threads: usize,
     /// Fewest registration inliers of an accepted loop.
     pub min_inliers: usize,
     /// Keyframes of an agent's own recent past that are not loop candidates for it.
@@ -60,6 +66,7 @@ impl Default for PlaceConfig {
             candidates: 5,
             max_distance: 10.0,
             verify: 3,
+            verify_threads: 2,
             min_inliers: 8,
             own_recent: 50,
             merge_radius: 1.0,
@@ -101,6 +108,9 @@ pub struct SearchCost {
     pub shards_ms: f64,
     /// Candidates the other shards offered.
     pub shard_candidates: u64,
+    /// Candidates whose side was prepared ahead, on the second thread, and not registered
+    /// because one before them verified (their time is in the stages above).
+    pub prepared_unused: u64,
 }
 
 impl SearchCost {
@@ -119,6 +129,7 @@ impl SearchCost {
         self.queries_decoded += o.queries_decoded;
         self.shards_ms += o.shards_ms;
         self.shard_candidates += o.shard_candidates;
+        self.prepared_unused += o.prepared_unused;
     }
 }
 
@@ -273,39 +284,66 @@ impl Places {
         // first candidate usually verifies, so its side is rarely computed for nothing.
         let (_, m0, kf0) = &cands[*k0];
         let cached = self.dems.get(m0).cloned();
-        let (query, mut first) = std::thread::scope(|s| {
-            let candidate = s.spawn(|| self.candidate_side(cached, kf0, yaws0));
-            let query = self.prepare_query(kf);
-            (query, candidate.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
-        });
+        let threads = self.cfg.verify_threads;
+        let (query, first) = two_ways(threads, || self.prepare_query(kf), || self.candidate_side(cached, kf0, yaws0));
         let Some((q, query_cost)) = query else { return Found { reply: None, cost, prepared: None } };
         cost.add(&query_cost);
         let resolution = c.dem.resolution;
         let mut reply = None;
-        for (rank, (k, distance, yaws)) in ranked.into_iter().enumerate() {
-            let (_, matched, kf) = &cands[k];
-            let side = if rank == 0 {
-                first.take()
-            } else {
-                let cached = self.dems.get(matched).cloned();
-                self.candidate_side(cached, kf, &yaws)
-            };
-            let Some(side) = side else { continue };
-            cost.add(&side.cost);
-            if side.cost.decoded > 0 {
-                self.dems.put(*matched, side.prepared.clone());
-            }
-            cost.verified += 1;
-            let t = Instant::now();
-            let r = register_turned(resolution, &q, &side.prepared, &side.turned, &self.cfg.register, &self.keynet);
-            cost.verify_ms += ms(t);
-            if let Some(r) = r.ok().filter(|r| r.planar.inliers >= self.cfg.min_inliers) {
-                let inliers = r.planar.inliers as u32;
-                reply = Some(LoopReply { query: id, matched: *matched, transform: r.transform, distance, inliers });
-                break;
-            }
+        let mut verify_ms = 0.0;
+        let mut registered = Vec::new();
+        let unused = first_accepted(
+            ranked.len(),
+            first,
+            self.cfg.verify_threads,
+            |rank| self.side_of(&cands, &ranked[rank]),
+            |rank, side: CandidateSide| {
+                let (k, distance, _) = &ranked[rank];
+                let matched = cands[*k].1;
+                let t = Instant::now();
+                let r = register_turned(resolution, &q, &side.prepared, &side.turned, &self.cfg.register, &self.keynet);
+                verify_ms += ms(t);
+                registered.push((matched, side));
+                let r = r.ok().filter(|r| r.planar.inliers >= self.cfg.min_inliers);
+                reply = r.map(|r| LoopReply {
+                    query: id,
+                    matched,
+                    transform: r.transform,
+                    distance: *distance,
+                    inliers: r.planar.inliers as u32,
+                });
+                reply.is_some()
+            },
+        );
+        cost.verify_ms += verify_ms;
+        cost.verified += registered.len() as u64;
+        for (matched, side) in &registered {
+            self.account(&mut cost, *matched, side);
         }
+        // A side prepared ahead and never registered: its cost was spent, and its decoded
+        // DEM is kept for the next search that meets the place.
+        for (rank, side) in &unused {
+            self.account(&mut cost, cands[ranked[*rank].0].1, side);
+        }
+        cost.prepared_unused += unused.len() as u64;
         Found { reply, cost, prepared: Some(q) }
+    }
+
+    /// The side of a ranked candidate (its DEM from the cache when there).
+    fn side_of(&self, cands: &[Candidate], (k, _, yaws): &(usize, f32, Vec<f32>)) -> Option<CandidateSide> {
+        let (_, matched, kf) = &cands[*k];
+        self.candidate_side(self.dems.peek(matched).cloned(), kf, yaws)
+    }
+
+    /// Add a prepared side's cost to the search's, and cache the DEM it decoded (or mark
+    /// the cached one as used now).
+    fn account(&mut self, cost: &mut SearchCost, matched: KeyframeId, side: &CandidateSide) {
+        cost.add(&side.cost);
+        if side.cost.decoded > 0 {
+            self.dems.put(matched, side.prepared.clone());
+        } else {
+            self.dems.promote(&matched);
+        }
     }
 
     /// The query decoded, with its upright keypoints, and what that cost (None if it does
@@ -363,6 +401,52 @@ impl Places {
     }
 }
 
+/// `a` and `b`, on two threads when there are two ([`PlaceConfig::verify_threads`]), one
+/// after the other on this thread otherwise.
+fn two_ways<A: Send, B: Send>(threads: usize, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+    if threads < 2 {
+        return (a(), b());
+    }
+    std::thread::scope(|s| {
+        let second = s.spawn(b);
+        let first = a();
+        (first, second.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+    })
+}
+
+/// Try `n` ranked candidates in rank order until `accept` takes one: each is given its side
+/// from `prepare` (the best's is `first`; a candidate without a side is skipped). When one
+/// fails and there are two threads, the next two sides are prepared at once, so a search
+/// that tries three candidates waits for two preparations, not three. Returns the sides
+/// prepared ahead and never tried (with their ranks), after an accepted candidate.
+fn first_accepted<S: Send>(
+    n: usize,
+    first: Option<S>,
+    threads: usize,
+    prepare: impl Fn(usize) -> Option<S> + Sync,
+    mut accept: impl FnMut(usize, S) -> bool,
+) -> Vec<(usize, S)> {
+    let mut sides: Vec<Option<Option<S>>> = (0..n).map(|_| None).collect();
+    if let Some(slot) = sides.first_mut() {
+        *slot = Some(first);
+    }
+    for rank in 0..n {
+        if sides[rank].is_none() {
+            let ahead = threads > 1 && rank + 1 < n;
+            let (now, next) = two_ways(threads, || prepare(rank), || ahead.then(|| prepare(rank + 1)));
+            sides[rank] = Some(now);
+            if let Some(next) = next {
+                sides[rank + 1] = Some(next);
+            }
+        }
+        let Some(side) = sides[rank].take().flatten() else { continue };
+        if accept(rank, side) {
+            break;
+        }
+    }
+    sides.into_iter().enumerate().filter_map(|(rank, s)| Some((rank, s.flatten()?))).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use burn::prelude::*;
@@ -371,22 +455,33 @@ mod tests {
 
     use super::*;
 
-    /// Keyframes of KITTI 00 frames 94 and 95 (one place, 1 m apart) as agents make them.
-    fn real_pair() -> (Places, Keyframe, Keyframe) {
+    fn real_root() -> std::path::PathBuf {
+        std::env::var_os("FINDERNET_REAL_DATA")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into())
+    }
+
+    /// The keyframe an agent makes of a real scan (`file` under the real data folder).
+    fn real_keyframe(file: &str, agent: u32, seq: u64) -> Keyframe {
+        let device = Device::flex();
+        let model = findernet::model::weights::embedded(&device).unwrap();
+        let cloud = read_cloud(&real_root().join(file)).unwrap().cloud;
+        Keyframe { agent, seq, ..keyframe_of(&model, &cloud, DEFAULT_BITS, &device).unwrap().0 }
+    }
+
+    /// An empty index with the shipped networks and the given settings.
+    fn places_with(cfg: PlaceConfig) -> Places {
         let device = Device::flex();
         let model = findernet::model::weights::embedded(&device).unwrap();
         let keynet = findernet::keynet::embedded(&device).unwrap();
-        let root = std::env::var_os("FINDERNET_REAL_DATA")
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into())
-            .join("kitti00_samples");
-        let kf = |f: &str, agent, seq| Keyframe {
-            agent,
-            seq,
-            ..keyframe_of(&model, &read_cloud(&root.join(f)).unwrap().cloud, DEFAULT_BITS, &device).unwrap().0
-        };
-        let (a, b) = (kf("000095.bin", 2, 0), kf("000094.bin", 1, 0));
-        (Places::new(model, keynet, PlaceConfig::default()), a, b)
+        Places::new(model, keynet, cfg)
+    }
+
+    /// Keyframes of KITTI 00 frames 94 and 95 (one place, 1 m apart) as agents make them.
+    fn real_pair() -> (Places, Keyframe, Keyframe) {
+        let (a, b) =
+            (real_keyframe("kitti00_samples/000095.bin", 2, 0), real_keyframe("kitti00_samples/000094.bin", 1, 0));
+        (places_with(PlaceConfig::default()), a, b)
     }
 
     fn id(k: &Keyframe) -> KeyframeId {
@@ -427,5 +522,85 @@ mod tests {
         // The query becomes a place with the DEM its search decoded.
         places.insert(id(&query), &query, first.prepared);
         assert!(places.dems.contains(&id(&query)));
+    }
+
+    /// A search on one thread and on two finds the same loop and verifies the same
+    /// candidates: with four places passing the distance (KITTI 00 frames 94, 198, 199 and an
+    /// NCLT scan) and the query frame 95, and again when no registration is accepted, where
+    /// all three candidates are verified in turn and none was prepared for nothing.
+    #[test]
+    fn one_thread_and_two_verify_alike() {
+        let query = real_keyframe("kitti00_samples/000095.bin", 9, 0);
+        let stored: Vec<Keyframe> = [
+            "kitti00_samples/000094.bin",
+            "kitti00_samples/000198.bin",
+            "kitti00_samples/000199.bin",
+            "other/nclt_1326652795280148.bin",
+        ]
+        .iter()
+        .enumerate()
+        .map(|(a, f)| real_keyframe(f, a as u32, 0))
+        .collect();
+        let fetch = |p: KeyframeId| stored.get(p.agent as usize).cloned();
+        for min_inliers in [PlaceConfig::default().min_inliers, usize::MAX] {
+            let [one, two] = &[1, 2].map(|verify_threads| {
+                let cfg = PlaceConfig { max_distance: f32::MAX, verify_threads, min_inliers, ..PlaceConfig::default() };
+                let mut places = places_with(cfg);
+                for kf in &stored {
+                    places.insert(id(kf), kf, None);
+                }
+                places.search(id(&query), &query, &fetch)
+            });
+            let answer = |f: &Found| f.reply.as_ref().map(|r| (r.matched, r.inliers, r.transform));
+            assert_eq!(answer(one), answer(two), "min_inliers {min_inliers}");
+            let counts = |f: &Found| (f.cost.candidates, f.cost.verified, f.cost.decoded, f.cost.prepared_unused);
+            assert_eq!(counts(one), counts(two), "min_inliers {min_inliers}");
+            if min_inliers == usize::MAX {
+                assert!(one.reply.is_none());
+                assert_eq!(counts(two), (4, 3, 4, 0), "three verified, the query and three candidates decoded");
+            } else {
+                assert_eq!(answer(two).map(|a| a.0), Some(id(&stored[0])), "frames 94 and 95 are a loop");
+            }
+        }
+    }
+
+    /// Candidates are tried in rank order until one is accepted; with two threads the two
+    /// after a failed one are prepared together (so the second may be prepared for
+    /// nothing, and is given back), with one thread none is prepared ahead; a candidate
+    /// without a side is skipped.
+    #[test]
+    fn candidates_are_tried_in_rank_order_and_prepared_two_at_a_time() {
+        use std::sync::Mutex;
+        // (threads, the rank accepted, candidates without a side) ->
+        // (ranks tried, ranks prepared, unused ranks)
+        type Case = (usize, Option<usize>, &'static [usize]);
+        let cases: [(Case, [&[usize]; 3]); 6] = [
+            ((2, Some(0), &[]), [&[0], &[], &[]]),
+            ((2, Some(1), &[]), [&[0, 1], &[1, 2], &[2]]),
+            ((2, Some(2), &[]), [&[0, 1, 2], &[1, 2], &[]]),
+            ((2, None, &[1]), [&[0, 2, 3], &[1, 2, 3], &[]]),
+            ((1, Some(1), &[]), [&[0, 1], &[1], &[]]),
+            ((1, None, &[2]), [&[0, 1, 3], &[1, 2, 3], &[]]),
+        ];
+        for ((threads, accepted, missing), [tried, prepared, unused]) in cases {
+            let n = if accepted.is_some() { 3 } else { 4 };
+            let made = Mutex::new(Vec::new());
+            let mut seen = Vec::new();
+            let prepare = |rank: usize| {
+                made.lock().unwrap().push(rank);
+                (!missing.contains(&rank)).then_some(rank)
+            };
+            let left = first_accepted(n, Some(0), threads, prepare, |rank, side| {
+                assert_eq!(rank, side, "each candidate gets its own side");
+                seen.push(rank);
+                Some(rank) == accepted
+            });
+            let mut made = made.into_inner().unwrap();
+            made.sort();
+            let case = (threads, accepted, missing);
+            assert_eq!(seen, tried, "tried, {case:?}");
+            assert_eq!(made, prepared, "prepared, {case:?}");
+            assert_eq!(left.iter().map(|l| l.0).collect::<Vec<_>>(), unused, "unused, {case:?}");
+        }
     }
 }

@@ -1,6 +1,8 @@
 //! The retrieval pre-filter's exact scan at 10,000 and 100,000 keys: the sketched scan
 //! (`KeyIndex::new`, bounds from 8-value sketches) against every full distance computed
-//! (`KeyIndex::plain`, the baseline; both give the same neighbours). The keys are unit
+//! (`KeyIndex::plain`, the baseline; both give the same neighbours), each also as the
+//! portable build's code (`_portable`: `KeyIndex::nearest_portable`, SSE2) against the scan
+//! compiled for the vector unit the CPU has (AVX2 on most x86-64). The keys are unit
 //! vectors near a 6-dimensional subspace of the 48 dimensions, as ring keys are; the query
 //! bench (`cargo bench --workspace --bench query`) measures the same on real places.
 //!
@@ -40,6 +42,9 @@ fn bench(c: &mut Criterion) {
             let mut q = queries.iter().cycle();
             g.bench_function(format!("{name}_{end}"), |b| {
                 b.iter(|| black_box(index.nearest(q.next().expect("cycled"), end, 5)))
+            });
+            g.bench_function(format!("{name}_{end}_portable"), |b| {
+                b.iter(|| black_box(index.nearest_portable(q.next().expect("cycled"), end, 5)))
             });
         }
     }

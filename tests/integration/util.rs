@@ -7,7 +7,10 @@ use std::sync::{Mutex, OnceLock, PoisonError};
 use std::time::SystemTime;
 
 /// Path of a workspace executable in the same target profile folder as this test. It must
-/// be newer than every source file of the workspace: a test never runs a stale build.
+/// be newer than every workspace file it was built from: a test never runs a stale build.
+/// Those files are the ones cargo's dep-info (`<name>.d` beside it) lists, so a change to a
+/// test-only module, which the executable does not contain, does not make it stale; without
+/// a dep-info file, every source of its crates counts.
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/integration-HASH -> target/<profile>/<name>
@@ -20,7 +23,9 @@ pub fn bin(name: &str) -> PathBuf {
         path.display()
     );
     let built = modified(&path).expect("executable time");
-    if let Some((changed, source)) = newest_source(name) {
+    let listed = dir.join(format!("{name}.d"));
+    let newest = std::fs::read_to_string(&listed).ok().map_or_else(|| newest_source(name), |d| newest_listed(&d));
+    if let Some((changed, source)) = newest {
         assert!(
             built >= changed,
             "{} is older than {}: run `cargo build --workspace --bins` first",
@@ -33,6 +38,21 @@ pub fn bin(name: &str) -> PathBuf {
 
 fn modified(path: &Path) -> Option<SystemTime> {
     std::fs::metadata(path).and_then(|m| m.modified()).ok()
+}
+
+/// The most recently changed workspace file among those a dep-info file lists as the
+/// executable's inputs (`target: input input ...`, spaces in a path escaped), and when.
+fn newest_listed(dep_info: &str) -> Option<(SystemTime, PathBuf)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent()?;
+    let (_, inputs) = dep_info.lines().next()?.split_once(": ")?;
+    let unescaped = inputs.replace("\\ ", "\u{0}");
+    unescaped
+        .split(' ')
+        .filter(|f| !f.is_empty())
+        .map(|f| PathBuf::from(f.replace('\u{0}', " ")))
+        .filter(|p| p.starts_with(root))
+        .filter_map(|p| Some((modified(&p)?, p)))
+        .max_by_key(|(t, _)| *t)
 }
 
 /// The folders an executable is built from (its crate and the workspace crates it uses).
@@ -111,4 +131,24 @@ pub fn run_err(name: &str, args: &[&str]) -> String {
     assert_eq!(out.status.code(), Some(1), "{name} {args:?} should fail with exit code 1: {stderr}");
     assert!(!stderr.contains("panicked"), "{name} {args:?} panicked: {stderr}");
     stderr
+}
+
+/// A dep-info line gives the newest of the workspace files it lists (escaped spaces read
+/// back), and files outside the workspace, such as registry sources, do not count.
+#[test]
+fn dep_info_inputs_outside_the_workspace_do_not_count() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root");
+    let dir = tempfile::tempdir_in(root.join("target")).expect("a folder in the workspace");
+    let (old, new) = (dir.path().join("old input.rs"), dir.path().join("new.rs"));
+    std::fs::write(&old, "").unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    std::fs::write(&new, "").unwrap();
+    let outside = std::env::temp_dir().join("findernet_dep_info_outside.rs");
+    assert!(!outside.starts_with(root), "the temporary folder is outside the workspace");
+    std::fs::write(&outside, "").unwrap();
+    let esc = |p: &Path| p.display().to_string().replace(' ', "\\ ");
+    let line = format!("target/debug/x: {} {} {}\n{}:\n", esc(&old), esc(&new), esc(&outside), esc(&new));
+    assert_eq!(newest_listed(&line).map(|n| n.1), Some(new.clone()));
+    let line = format!("target/debug/x: {} {}\n", esc(&old), esc(&outside));
+    assert_eq!(newest_listed(&line).map(|n| n.1), Some(old), "the escaped space is part of the path");
 }

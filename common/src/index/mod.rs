@@ -7,8 +7,10 @@
 //! took 0.62 ms a query for 5 neighbours against 0.65 ms for a plain scan), and a scan can
 //! be restricted to any prefix `0..end` of the insertion order (the evaluation's "database
 //! = frames before i - 50") and to the keys a predicate keeps. The distance is summed in
-//! eight lanes, which the compiler vectorises; indexes past 131,072 keys are scanned on
-//! rayon's threads.
+//! eight lanes, which the compiler vectorises, and the scan is compiled for the vector unit
+//! the machine has, chosen at run time (pulp's `Arch`: AVX2 on most x86-64 CPUs, the
+//! portable build's SSE2 otherwise); indexes past 131,072 keys are scanned on rayon's
+//! threads.
 //!
 //! From [`SKETCH_FROM`] keys on, each key also has a [`sketch`] of a few values whose
 //! distance bounds the key distance from below. The scan computes the bounds of eight keys
@@ -18,10 +20,11 @@
 pub mod ringkey;
 pub mod sketch;
 
+use pulp::{Arch, Simd, WithSimd};
 use rayon::prelude::*;
 
 pub use ringkey::{KEY_DIM, RingKey, ring_key};
-use sketch::{LANES, SketchBlocks, Sketcher};
+use sketch::{LANES, SketchBlocks, SketchQuery, Sketcher};
 
 /// Keys scanned by one thread: indexes up to this size are scanned on the calling thread.
 /// In the broker's search, between model calls, waking rayon's threads cost more than they
@@ -53,6 +56,7 @@ fn refit_at(n: usize) -> bool {
 
 /// Squared Euclidean distance, summed in eight lanes and then in a fixed order: every query
 /// uses this one function, so equal keys tie the same way everywhere.
+#[inline(always)]
 fn squared<const K: usize>(a: &[f32; K], b: &[f32; K]) -> f32 {
     let mut lanes = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
@@ -74,6 +78,7 @@ fn norm2<const K: usize>(a: &[f32; K]) -> f32 {
 
 /// The distance a key must beat to enter `top` (sorted, at most `k` long): the last one's
 /// once `top` is full, infinity before.
+#[inline(always)]
 fn worst(top: &[(f32, usize)], k: usize) -> f32 {
     if top.len() == k { top.last().map_or(f32::INFINITY, |w| w.0) } else { f32::INFINITY }
 }
@@ -150,6 +155,13 @@ impl<const K: usize> KeyIndex<K> {
         self.scan(key, end, k, &keep).0
     }
 
+    /// [`Self::nearest`] with the scan compiled for the baseline x86-64 vector unit (SSE2)
+    /// whatever the CPU has: the same result, the baseline the run-time choice is measured
+    /// against (`cargo bench --workspace --bench index`).
+    pub fn nearest_portable(&self, key: &[f32; K], end: usize, k: usize) -> Vec<usize> {
+        self.scored_on(Arch::Scalar, key, end, k, &|_| true).0.into_iter().map(|(_, j)| j).collect()
+    }
+
     /// [`Self::nearest_where`] with each key's squared distance to `key`.
     pub fn nearest_scored_where(
         &self,
@@ -182,6 +194,19 @@ impl<const K: usize> KeyIndex<K> {
         k: usize,
         keep: &(impl Fn(usize) -> bool + Sync),
     ) -> (Vec<(f32, usize)>, usize) {
+        self.scored_on(Arch::new(), key, end, k, keep)
+    }
+
+    /// [`Self::scored`] with the scan compiled for `arch` (the machine's widest vector
+    /// unit, or [`Arch::Scalar`], the portable code; both give the same result).
+    fn scored_on(
+        &self,
+        arch: Arch,
+        key: &[f32; K],
+        end: usize,
+        k: usize,
+        keep: &(impl Fn(usize) -> bool + Sync),
+    ) -> (Vec<(f32, usize)>, usize) {
         let end = end.min(self.keys.len());
         if k == 0 {
             return (Vec::new(), 0);
@@ -190,35 +215,7 @@ impl<const K: usize> KeyIndex<K> {
         let bound =
             self.sketcher.as_ref().filter(|_| key.iter().all(|v| v.is_finite())).map(|s| s.query(key, &self.sketches));
         let scan = |from: usize, to: usize| {
-            let mut top: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
-            let mut full = 0;
-            let mut visit = |j: usize, top: &mut Vec<(f32, usize)>| {
-                full += 1;
-                let d = squared(key, &self.keys[j]);
-                let enters = top.len() < k || top.last().is_some_and(|w: &(f32, usize)| d < w.0);
-                if enters && keep(j) {
-                    offer(top, k, d, j);
-                }
-            };
-            match &bound {
-                None => (from..to).for_each(|j| visit(j, &mut top)),
-                // `from` is a multiple of CHUNK, so of LANES: blocks start at `from`.
-                Some(q) => {
-                    for b in from / LANES..to.div_ceil(LANES) {
-                        let may = q.may_beat(self.sketches.block(b), worst(&top, k));
-                        if !may.contains(&true) {
-                            continue;
-                        }
-                        for lane in (0..LANES).filter(|&l| may[l]) {
-                            let j = b * LANES + lane;
-                            if j < to {
-                                visit(j, &mut top);
-                            }
-                        }
-                    }
-                }
-            }
-            (top, full)
+            arch.dispatch(RangeScan { index: self, key, bound: bound.as_ref(), from, to, k, keep })
         };
         let (mut found, full) = if end <= CHUNK {
             scan(0, end)
@@ -234,6 +231,60 @@ impl<const K: usize> KeyIndex<K> {
         found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         found.truncate(k);
         (found, full)
+    }
+}
+
+/// One thread's part of a query: the nearest kept keys among `from..to` (bounded by their
+/// sketches when `bound` is given), and how many full distances that took. Run through
+/// [`Arch::dispatch`], so the scan is compiled for the machine's vector unit (AVX2 and FMA
+/// where the CPU has them: eight lanes of f32 in one register, twice SSE2's). No
+/// floating-point operation is fused or reordered by that, so the distances, and the
+/// result, are the portable code's to the bit.
+struct RangeScan<'a, const K: usize, F> {
+    index: &'a KeyIndex<K>,
+    key: &'a [f32; K],
+    bound: Option<&'a SketchQuery>,
+    from: usize,
+    to: usize,
+    k: usize,
+    keep: &'a F,
+}
+
+impl<const K: usize, F: Fn(usize) -> bool> WithSimd for RangeScan<'_, K, F> {
+    type Output = (Vec<(f32, usize)>, usize);
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, _: S) -> Self::Output {
+        let Self { index, key, bound, from, to, k, keep } = self;
+        let mut top: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
+        let mut full = 0;
+        let mut visit = |j: usize, top: &mut Vec<(f32, usize)>| {
+            full += 1;
+            let d = squared(key, &index.keys[j]);
+            let enters = top.len() < k || top.last().is_some_and(|w: &(f32, usize)| d < w.0);
+            if enters && keep(j) {
+                offer(top, k, d, j);
+            }
+        };
+        match bound {
+            None => (from..to).for_each(|j| visit(j, &mut top)),
+            // `from` is a multiple of CHUNK, so of LANES: blocks start at `from`.
+            Some(q) => {
+                for b in from / LANES..to.div_ceil(LANES) {
+                    let may = q.may_beat(index.sketches.block(b), worst(&top, k));
+                    if may == 0 {
+                        continue;
+                    }
+                    for lane in (0..LANES).filter(|&l| (may >> l) & 1 == 1) {
+                        let j = b * LANES + lane;
+                        if j < to {
+                            visit(j, &mut top);
+                        }
+                    }
+                }
+            }
+        }
+        (top, full)
     }
 }
 
@@ -333,6 +384,36 @@ mod tests {
                         assert!(full * 4 < end, "{full} full distances of {end}");
                     }
                 }
+            }
+        }
+    }
+
+    /// The scan compiled for the machine's vector unit and the portable scan give the same
+    /// neighbours with the same squared distances to the bit and the same count of full
+    /// distances, sketched and plain. (Where the CPU has no AVX2, both are the portable one.)
+    #[test]
+    fn the_vector_unit_scan_is_the_portable_one_to_the_bit() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        let (mut sketched, mut plain) = (KeyIndex::<KEY_DIM>::new(), KeyIndex::<KEY_DIM>::plain());
+        let basis: Vec<[f32; KEY_DIM]> = (0..3).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+        for _ in 0..2 * SKETCH_FROM + 5 {
+            let w: [f32; 3] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let key =
+                std::array::from_fn(|i| (0..3).map(|b| w[b] * basis[b][i]).sum::<f32>() + rng.random_range(0.0..0.05));
+            sketched.add(key);
+            plain.add(key);
+        }
+        let keep = |j: usize| j % 5 != 2;
+        for q in 0..20 {
+            let key =
+                if q % 2 == 0 { *plain.key(q * 400) } else { std::array::from_fn(|_| rng.random_range(-0.5..0.5)) };
+            for index in [&sketched, &plain] {
+                let end = index.len() - q;
+                let fast = index.scored_on(Arch::new(), &key, end, 6, &keep);
+                let portable = index.scored_on(Arch::Scalar, &key, end, 6, &keep);
+                assert_eq!(fast.1, portable.1, "full distances, query {q}");
+                let bits = |v: &[(f32, usize)]| v.iter().map(|(d, j)| (d.to_bits(), *j)).collect::<Vec<_>>();
+                assert_eq!(bits(&fast.0), bits(&portable.0), "query {q}");
             }
         }
     }

@@ -205,23 +205,28 @@ impl SketchBlocks {
     }
 
     /// Block `b` (keys `b * LANES ..`).
+    #[inline(always)]
     pub fn block(&self, b: usize) -> &SketchBlock {
         &self.blocks[b]
     }
 }
 
 impl SketchQuery {
-    /// The squared distance from the query's exact sketch to each stored sketch of `block`.
+    /// The squared distance from the query's exact sketch to each stored sketch of `block`
+    /// (summed in two halves, even and odd values, so that the additions of a block do not
+    /// wait for each other in one long chain).
+    #[inline(always)]
     fn block_squared(&self, block: &SketchBlock) -> [f32; LANES] {
-        let mut acc = [0f32; LANES];
+        let mut halves = [[0f32; LANES]; 2];
         for v in 0..SKETCH {
             let (codes, off, step) = (&block.codes[v], self.offset[v], self.step[v]);
+            let acc = &mut halves[v % 2];
             for l in 0..LANES {
                 let d = f32::from(codes[l]) * step - off;
                 acc[l] += d * d;
             }
         }
-        acc
+        std::array::from_fn(|l| halves[0][l] + halves[1][l])
     }
 
     /// For each key of `block`, a number at most its key's distance (not squared) from
@@ -232,16 +237,28 @@ impl SketchQuery {
         std::array::from_fn(|l| acc[l].sqrt() - block.error[l] - self.slack)
     }
 
-    /// For each key of `block`, whether its lower bound, squared, can be at most `beat` (a
-    /// squared distance; infinity keeps every key). The same test as on
-    /// [`Self::lower_bounds`], without a square root per key.
-    pub fn may_beat(&self, block: &SketchBlock, beat: f32) -> [bool; LANES] {
+    /// Which keys of `block` have a lower bound that, squared, can be at most `beat` (a
+    /// squared distance; infinity keeps every key): bit `l` for lane `l`. The same test as
+    /// on [`Self::lower_bounds`], without a square root per key, and a mask rather than an
+    /// array so that a block none of whose keys can enter is one comparison with zero.
+    #[inline(always)]
+    pub fn may_beat(&self, block: &SketchBlock, beat: f32) -> u8 {
         let acc = self.block_squared(block);
         let root = beat.sqrt() + self.slack;
-        std::array::from_fn(|l| {
-            let reach = root + block.error[l];
-            acc[l] <= reach * reach
-        })
+        let mut reach2 = [0f32; LANES];
+        for (r, e) in reach2.iter_mut().zip(&block.error) {
+            *r = (root + e) * (root + e);
+        }
+        // Whether any lane may enter, as one vector comparison and a test; the lanes' bits
+        // only for the few blocks where one may.
+        let mut any = false;
+        for l in 0..LANES {
+            any |= acc[l] <= reach2[l];
+        }
+        if !any {
+            return 0;
+        }
+        (0..LANES).filter(|&l| acc[l] <= reach2[l]).fold(0, |m, l| m | 1 << l)
     }
 }
 
@@ -304,7 +321,7 @@ mod tests {
         let s = Sketcher::<16>::fit(&with_nan);
         assert!(s.sketch(&keys[0]).iter().all(|v| v.is_finite()));
         let blocks = stored(&s, &with_nan[3]);
-        assert!(s.query(&keys[0], &blocks).may_beat(blocks.block(0), 0.0)[0]);
+        assert_eq!(s.query(&keys[0], &blocks).may_beat(blocks.block(0), 0.0) & 1, 1);
         // Axes fitted on no finite key at all still bound finite keys from below.
         let s = Sketcher::<16>::fit(&[[f32::NAN; 16]; 3]);
         let blocks = stored(&s, &keys[1]);
@@ -337,7 +354,7 @@ mod tests {
             let query = s.query(&q, &blocks);
             for beat in [got * got * 0.99 - 1e-3, got * got + 1e-3, f32::INFINITY] {
                 let by_bound = got.max(0.0) * got.max(0.0) <= beat;
-                assert_eq!(query.may_beat(block, beat)[lane], by_bound, "key {k}, beat {beat}");
+                assert_eq!((query.may_beat(block, beat) >> lane) & 1 == 1, by_bound, "key {k}, beat {beat}");
             }
         }
     }
