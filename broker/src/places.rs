@@ -152,6 +152,10 @@ struct CandidateSide {
     cost: SearchCost,
 }
 
+/// A candidate that passed the learned distance: its index among the candidates, its
+/// distance and the yaws its registration tries.
+type Ranked = (usize, f32, Vec<f32>);
+
 /// A place another shard offers for a query: its squared key distance, id and keyframe.
 pub type Candidate = (f32, KeyframeId, Keyframe);
 
@@ -265,7 +269,7 @@ impl Places {
         cands.truncate(self.cfg.candidates);
         let t = Instant::now();
         let query = self.scorer.query(&latent);
-        let mut ranked: Vec<(usize, f32, Vec<f32>)> = cands
+        let mut ranked: Vec<Ranked> = cands
             .iter()
             .enumerate()
             .map(|(k, (_, _, kf))| (k, self.scorer.score(&query, &kf.latent.dequantise())))
@@ -288,7 +292,22 @@ impl Places {
         let (query, first) = two_ways(threads, || self.prepare_query(kf), || self.candidate_side(cached, kf0, yaws0));
         let Some((q, query_cost)) = query else { return Found { reply: None, cost, prepared: None } };
         cost.add(&query_cost);
-        let resolution = c.dem.resolution;
+        let reply = self.verify(id, &q, &cands, &ranked, first, &mut cost);
+        Found { reply, cost, prepared: Some(q) }
+    }
+
+    /// Register the ranked candidates in order, the first one's side given, until one has
+    /// enough inliers: that loop, with what it cost added to `cost`.
+    fn verify(
+        &mut self,
+        id: KeyframeId,
+        q: &PreparedKeyframe,
+        cands: &[Candidate],
+        ranked: &[Ranked],
+        first: Option<CandidateSide>,
+        cost: &mut SearchCost,
+    ) -> Option<LoopReply> {
+        let resolution = self.model.config.dem.resolution;
         let mut reply = None;
         let mut verify_ms = 0.0;
         let mut registered = Vec::new();
@@ -296,12 +315,12 @@ impl Places {
             ranked.len(),
             first,
             self.cfg.verify_threads,
-            |rank| self.side_of(&cands, &ranked[rank]),
+            |rank| self.side_of(cands, &ranked[rank]),
             |rank, side: CandidateSide| {
                 let (k, distance, _) = &ranked[rank];
                 let matched = cands[*k].1;
                 let t = Instant::now();
-                let r = register_turned(resolution, &q, &side.prepared, &side.turned, &self.cfg.register, &self.keynet);
+                let r = register_turned(resolution, q, &side.prepared, &side.turned, &self.cfg.register, &self.keynet);
                 verify_ms += ms(t);
                 registered.push((matched, side));
                 let r = r.ok().filter(|r| r.planar.inliers >= self.cfg.min_inliers);
@@ -318,19 +337,19 @@ impl Places {
         cost.verify_ms += verify_ms;
         cost.verified += registered.len() as u64;
         for (matched, side) in &registered {
-            self.account(&mut cost, *matched, side);
+            self.account(cost, *matched, side);
         }
         // A side prepared ahead and never registered: its cost was spent, and its decoded
         // DEM is kept for the next search that meets the place.
         for (rank, side) in &unused {
-            self.account(&mut cost, cands[ranked[*rank].0].1, side);
+            self.account(cost, cands[ranked[*rank].0].1, side);
         }
         cost.prepared_unused += unused.len() as u64;
-        Found { reply, cost, prepared: Some(q) }
+        reply
     }
 
     /// The side of a ranked candidate (its DEM from the cache when there).
-    fn side_of(&self, cands: &[Candidate], (k, _, yaws): &(usize, f32, Vec<f32>)) -> Option<CandidateSide> {
+    fn side_of(&self, cands: &[Candidate], (k, _, yaws): &Ranked) -> Option<CandidateSide> {
         let (_, matched, kf) = &cands[*k];
         self.candidate_side(self.dems.peek(matched).cloned(), kf, yaws)
     }
