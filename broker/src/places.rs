@@ -9,10 +9,11 @@
 //! when a candidate passes the distance, on one thread while the best candidate is decoded
 //! and its keypoints found on its turned DEM on another (it usually verifies); when it fails,
 //! the next two candidates are made ready the same way, two at once, and registered in
-//! order (`PlaceConfig::verify_threads` = 1 does it all on one thread). Decoded DEMs of recent places are kept in a
-//! least-recently-used cache (`PlaceConfig::dem_cache`, about 150 KB each): a place matched
-//! again, or a query that becomes a place, is not decoded twice. Keeping decoded DEMs of
-//! every place instead would cost 13 GB at 100k keyframes, keeping the keyframes 4 KB each.
+//! order (`PlaceConfig::verify_threads` = 1 does it all on one thread). Decoded DEMs of
+//! recent places are kept in a least-recently-used cache (`PlaceConfig::dem_cache`, about
+//! 150 KB each): a place matched again, or a query that becomes a place, is not decoded
+//! twice. Keeping decoded DEMs of every place instead would cost 13 GB at 100k keyframes,
+//! keeping the keyframes 4 KB each.
 
 use std::num::NonZeroUsize;
 use std::sync::Arc;
