@@ -285,8 +285,9 @@ impl Places {
         cost.head_ms = ms(t);
         let Some((k0, _, yaws0)) = ranked.first() else { return Found { reply: None, cost, prepared: None } };
         // The query's side (decode, upright keypoints) and the best candidate's (decode
-        // unless cached, keypoints on its DEM turned by the DYT yaw) on two threads: the
-        // first candidate usually verifies, so its side is rarely computed for nothing.
+        // unless cached, keypoints on its DEM turned by the DYT yaw) at once when the search
+        // has two threads: the first candidate usually verifies, so its side is rarely
+        // computed for nothing.
         let (_, m0, kf0) = &cands[*k0];
         let cached = self.dems.get(m0).cloned();
         let threads = self.cfg.verify_threads;
@@ -481,12 +482,16 @@ mod tests {
             .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/real").into())
     }
 
-    /// The keyframe an agent makes of a real scan (`file` under the real data folder).
-    fn real_keyframe(file: &str, agent: u32, seq: u64) -> Keyframe {
+    /// The keyframes agents make of real scans (files under the real data folder), the
+    /// i-th as agent i's keyframe 0.
+    fn real_keyframes(files: &[&str]) -> Vec<Keyframe> {
         let device = Device::flex();
         let model = findernet::model::weights::embedded(&device).unwrap();
-        let cloud = read_cloud(&real_root().join(file)).unwrap().cloud;
-        Keyframe { agent, seq, ..keyframe_of(&model, &cloud, DEFAULT_BITS, &device).unwrap().0 }
+        let keyframe = |(agent, file): (usize, &&str)| {
+            let cloud = read_cloud(&real_root().join(file)).unwrap().cloud;
+            Keyframe { agent: agent as u32, seq: 0, ..keyframe_of(&model, &cloud, DEFAULT_BITS, &device).unwrap().0 }
+        };
+        files.iter().enumerate().map(keyframe).collect()
     }
 
     /// An empty index with the shipped networks and the given settings.
@@ -499,8 +504,7 @@ mod tests {
 
     /// Keyframes of KITTI 00 frames 94 and 95 (one place, 1 m apart) as agents make them.
     fn real_pair() -> (Places, Keyframe, Keyframe) {
-        let (a, b) =
-            (real_keyframe("kitti00_samples/000095.bin", 2, 0), real_keyframe("kitti00_samples/000094.bin", 1, 0));
+        let [b, a] = real_keyframes(&["kitti00_samples/000094.bin", "kitti00_samples/000095.bin"]).try_into().unwrap();
         (places_with(PlaceConfig::default()), a, b)
     }
 
@@ -550,17 +554,15 @@ mod tests {
     /// all three candidates are verified in turn and none was prepared for nothing.
     #[test]
     fn one_thread_and_two_verify_alike() {
-        let query = real_keyframe("kitti00_samples/000095.bin", 9, 0);
-        let stored: Vec<Keyframe> = [
+        let mut stored = real_keyframes(&[
             "kitti00_samples/000094.bin",
             "kitti00_samples/000198.bin",
             "kitti00_samples/000199.bin",
             "other/nclt_1326652795280148.bin",
-        ]
-        .iter()
-        .enumerate()
-        .map(|(a, f)| real_keyframe(f, a as u32, 0))
-        .collect();
+            "kitti00_samples/000095.bin",
+        ]);
+        // The last is the query, of an agent of its own.
+        let query = stored.pop().unwrap();
         let fetch = |p: KeyframeId| stored.get(p.agent as usize).cloned();
         for min_inliers in [PlaceConfig::default().min_inliers, usize::MAX] {
             let [one, two] = &[1, 2].map(|verify_threads| {

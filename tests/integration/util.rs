@@ -138,7 +138,7 @@ pub fn run_err(name: &str, args: &[&str]) -> String {
 #[test]
 fn dep_info_inputs_outside_the_workspace_do_not_count() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root");
-    let dir = tempfile::tempdir_in(root.join("target")).expect("a folder in the workspace");
+    let dir = tempfile::tempdir_in(env!("CARGO_MANIFEST_DIR")).expect("a folder in the workspace");
     let (old, new) = (dir.path().join("old input.rs"), dir.path().join("new.rs"));
     std::fs::write(&old, "").unwrap();
     std::thread::sleep(std::time::Duration::from_millis(20));
