@@ -62,6 +62,7 @@ impl Default for MapConfig {
 
 /// What the map holds and did, as the broker's stats report it.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct MapStats {
     /// Keyframes in the graph.
     pub nodes: u64,
@@ -80,6 +81,9 @@ pub struct MapStats {
     pub last_optimise_ms: f64,
     /// Longest optimisation (ms).
     pub max_optimise_ms: f64,
+    /// Optimisations that needed Levenberg-Marquardt's damping (the first, and updates
+    /// whose Gauss-Newton step did not lower the error).
+    pub damped: u64,
     /// Stored keyframes without odometry (not in the graph).
     pub without_odometry: u64,
     /// Keyframes or loops the graph refused (a reason is logged).
@@ -212,11 +216,12 @@ fn apply(g: &mut PoseGraph, e: Event, shared: &Mutex<Shared>) -> bool {
     })
 }
 
-/// Each agent's pose update after optimisation number `n`.
+/// Each agent's pose update after optimisation number `n`: its latest keyframe's pose and
+/// its frame (a few lookups per agent, whatever the graph's size).
 fn updates(g: &PoseGraph, n: u64) -> BTreeMap<u32, PoseUpdate> {
     let mut out = BTreeMap::new();
     for agent in g.agents() {
-        let (Some((last, pose)), Some(f)) = (g.trajectory(agent).last().copied(), g.frame(agent)) else { continue };
+        let (Some((last, pose)), Some(f)) = (g.latest(agent), g.frame(agent)) else { continue };
         let keyframe = KeyframeId { agent, seq: last.seq };
         out.insert(agent, PoseUpdate { keyframe, pose, reference: f.reference, frame: f.transform, optimisation: n });
     }
@@ -224,15 +229,19 @@ fn updates(g: &PoseGraph, n: u64) -> BTreeMap<u32, PoseUpdate> {
 }
 
 /// Optimise `g` (to convergence with `fully`, else one incremental step) and leave the
-/// agents' pose updates and the counters for the broker.
+/// agents' pose updates and the counters for the broker. Everything is computed before the
+/// lock is taken: the broker's loop takes the same lock after every batch, and this thread
+/// runs at a lower priority, so work done under the lock would hold the broker up.
 fn optimise(g: &mut PoseGraph, shared: &Mutex<Shared>, fully: bool) {
     let t = Instant::now();
     let result = if fully { g.optimise() } else { g.update() };
     let ms = t.elapsed().as_secs_f64() * 1e3;
+    let number = shared.lock().expect("map lock").stats.optimisations + 1;
+    let fresh = result.is_ok().then(|| updates(g, number));
+    let (nodes, loops, thinned) = (g.len() as u64, g.loops().count() as u64, g.thinned() as u64);
     let mut sh = shared.lock().expect("map lock");
-    if result.is_ok() {
-        let n = sh.stats.optimisations + 1;
-        sh.updates = updates(g, n);
+    if let Some(u) = fresh {
+        sh.updates = u;
     }
     let s = &mut sh.stats;
     match result {
@@ -240,15 +249,14 @@ fn optimise(g: &mut PoseGraph, shared: &Mutex<Shared>, fully: bool) {
             s.optimisations += 1;
             s.last_optimise_ms = ms;
             s.max_optimise_ms = s.max_optimise_ms.max(ms);
+            s.damped += u64::from(summary.damped);
             s.accepted_loops = summary.accepted as u64;
             s.groups = summary.groups as u64;
             tracing::debug!(?summary, ms, "pose graph optimised");
         }
         Err(e) => tracing::warn!(error = %e, "pose graph optimisation failed; the last estimate is kept"),
     }
-    s.nodes = g.len() as u64;
-    s.loops = g.loops().count() as u64;
-    s.thinned = g.thinned() as u64;
+    (s.nodes, s.loops, s.thinned) = (nodes, loops, thinned);
 }
 
 /// Set the calling thread's nice value (on Linux each thread has its own) and return the

@@ -206,6 +206,9 @@ pub struct Summary {
     pub accepted: usize,
     /// LM iterations run.
     pub iterations: usize,
+    /// Whether Levenberg-Marquardt's damping was needed: a cold start, or an update whose
+    /// Gauss-Newton step did not lower the error.
+    pub damped: bool,
     /// Groups of agents sharing a frame.
     pub groups: usize,
 }
@@ -330,9 +333,22 @@ impl PoseGraph {
         self.loops.iter().zip(self.accepted.iter().copied())
     }
 
-    /// The agents, in order.
+    /// The agents, in order (one lookup per agent, not a walk over every keyframe).
     pub fn agents(&self) -> Vec<u32> {
-        self.nodes.keys().map(|id| id.agent).collect::<BTreeSet<_>>().into_iter().collect()
+        let mut out = Vec::new();
+        let mut from = NodeId { agent: 0, seq: 0 };
+        while let Some((id, _)) = self.nodes.range(from..).next() {
+            out.push(id.agent);
+            let Some(next) = id.agent.checked_add(1) else { break };
+            from = NodeId { agent: next, seq: 0 };
+        }
+        out
+    }
+
+    /// An agent's latest keyframe and its pose (as [`PoseGraph::pose`] gives it).
+    pub fn latest(&self, agent: u32) -> Option<(NodeId, Isometry3<f64>)> {
+        let (id, _) = self.nodes.range(NodeId { agent, seq: 0 }..=NodeId { agent, seq: u64::MAX }).next_back()?;
+        Some((*id, self.pose(*id)?))
     }
 
     /// The optimised pose of a keyframe in its group's frame. A keyframe added since the
@@ -369,10 +385,9 @@ impl PoseGraph {
     /// An agent's frame in its group, at its latest keyframe (None for an agent with no
     /// keyframe).
     pub fn frame(&self, agent: u32) -> Option<AgentFrame> {
-        let last = *self.ids_of(agent).last()?;
-        let node = &self.nodes[&last];
+        let (last, pose) = self.latest(agent)?;
         let reference = self.reference.get(&agent).copied().unwrap_or(agent);
-        Some(AgentFrame { reference, transform: self.pose(last)? * node.odometry.inverse() })
+        Some(AgentFrame { reference, transform: pose * self.nodes[&last].odometry.inverse() })
     }
 
     /// Select the consistent loops, place new keyframes, and optimise to convergence.
@@ -382,8 +397,10 @@ impl PoseGraph {
 
     /// The incremental update after new keyframes and loops: as [`PoseGraph::optimise`], but
     /// from the last solution one Gauss-Newton step only (as iSAM2 updates; the next update
-    /// goes on from there). Without a last solution, or when the step does not lower the
-    /// error, it optimises to convergence.
+    /// goes on from there). When the step does not lower the error, one damped
+    /// Levenberg-Marquardt step is tried instead, with at most five dampings, so an update
+    /// never costs more than six linear solves. Without a last solution (the first update,
+    /// or an agent that joined another's frame) it optimises to convergence.
     pub fn update(&mut self) -> Result<Summary, GraphError> {
         self.solve(true)
     }
@@ -406,6 +423,7 @@ impl PoseGraph {
             loops: self.loops.len(),
             accepted: self.accepted.iter().filter(|a| **a).count(),
             iterations: solved.iterations,
+            damped: solved.damped,
             groups,
         })
     }

@@ -100,18 +100,34 @@ pub(super) struct Solution {
     pub scales: BTreeMap<u32, f64>,
     /// LM iterations run.
     pub iterations: usize,
+    /// Whether Levenberg-Marquardt ran (a cold start, or a Gauss-Newton step that did not
+    /// lower the error).
+    pub damped: bool,
 }
+
+/// What one run of the optimiser reached.
+struct Run {
+    values: Values,
+    /// Steps taken.
+    steps: usize,
+    /// Whether Levenberg-Marquardt ran.
+    damped: bool,
+}
+
+/// The damping an incremental update's fallback may try in one Levenberg-Marquardt step:
+/// 1e-10 (where factrs starts), 1e-7, 1e-4, 0.1 and 100 times the diagonal, five linear
+/// solves at most. With factrs' defaults (a factor of 10 up to 1e5) a step that fails
+/// tries 16, each a factorisation of the whole graph: 6.9 s at 52,000 keyframes in a soak.
+const UPDATE_DAMPING: (f64, f64) = (1e3, 1e2);
 
 /// Solve from `values`. A warm start (the last solution, new keyframes placed by odometry;
 /// `warm` is its budget of steps) is near the answer, and Gauss-Newton steps converge from
-/// there at the least cost per step; a cold one, or a Gauss-Newton run that ends worse than
-/// it began, gets Levenberg-Marquardt's damping, up to `max_iterations`.
-fn run(
-    mut graph: Graph,
-    values: Values,
-    warm: Option<usize>,
-    max_iterations: usize,
-) -> Result<(Values, usize), GraphError> {
+/// there at the least cost per step. A Gauss-Newton run that ends worse than it began gets
+/// Levenberg-Marquardt's damping within the same budget of steps, each trying at most five
+/// dampings ([`UPDATE_DAMPING`]); a step none of them makes lower keeps the start, so an
+/// update costs a bounded number of solves whatever the graph. A cold start gets
+/// Levenberg-Marquardt up to `max_iterations`.
+fn run(mut graph: Graph, values: Values, warm: Option<usize>, max_iterations: usize) -> Result<Run, GraphError> {
     let start = graph.error(&values);
     let progress = Rc::new(Progress::default());
     // The iteration cap is a time budget, and a step that no damping makes lower is a
@@ -132,16 +148,21 @@ fn run(
         if let Ok(v) = stepped
             && graph.error(&v) <= start
         {
-            return Ok((v, progress.steps.get()));
+            return Ok(Run { values: v, steps: progress.steps.get(), damped: false });
         }
         progress.last.borrow_mut().take();
+        progress.steps.set(0);
     }
     let mut params = LevenParams::default();
     params.base.max_iterations = max_iterations;
+    if let Some(steps) = warm {
+        params.base.max_iterations = steps.max(1);
+        (params.lambda_factor, params.lambda_max) = UPDATE_DAMPING;
+    }
     let mut lm = LevenMarquardt::new(params, graph);
     lm.observers_mut().add(Steps(progress.clone()));
     let solved = reached(lm.optimize(values.clone()), &values)?;
-    Ok((solved, progress.steps.get()))
+    Ok(Run { values: solved, steps: progress.steps.get(), damped: true })
 }
 
 /// The factrs form of a covariance (rotation then translation).
@@ -206,7 +227,7 @@ pub(super) fn optimise(
         .build();
         graph.add_factor(f);
     }
-    let (solved, iterations) = run(graph, values, warm, g.cfg.max_iterations.max(1))?;
+    let Run { values: solved, steps: iterations, damped } = run(graph, values, warm, g.cfg.max_iterations.max(1))?;
     let mut poses = index
         .iter()
         .map(|(id, k)| {
@@ -231,5 +252,65 @@ pub(super) fn optimise(
         let (from, to) = (poses[&c.from], poses[&c.to]);
         condense::fill(c, &from, &to, scale, &mut poses);
     }
-    Ok(Solution { poses, scales, iterations })
+    Ok(Solution { poses, scales, iterations, damped })
+}
+
+#[cfg(test)]
+mod tests {
+    use factrs::residuals::Residual1;
+
+    use super::*;
+
+    assign_symbols!(Y: VectorVar1);
+
+    /// r(y) = atan(y): from |y| above 1.39, the Gauss-Newton step overshoots to a larger
+    /// error on the other side (Newton's method on atan diverges there).
+    #[derive(Clone, Debug)]
+    struct Atan;
+
+    #[factrs::mark]
+    impl Residual1 for Atan {
+        type Differ = ForwardProp<Const<1>>;
+        type V1 = VectorVar1;
+        type DimIn = Const<1>;
+        type DimOut = Const<1>;
+
+        fn residual1<T: Numeric>(&self, y: VectorVar1<T>) -> VectorX<T> {
+            VectorX::from_element(1, y[0].atan())
+        }
+    }
+
+    fn atan_problem(start: f64) -> (Graph, Values) {
+        let mut graph = Graph::new();
+        let unit = GaussianNoise::<1>::from_scalar_sigma(1.0);
+        graph.add_factor(FactorBuilder::<1>::new1(Atan, Y(0)).noise(unit).build());
+        let mut values = Values::new();
+        values.insert(Y(0), VectorVar1::new(start));
+        (graph, values)
+    }
+
+    fn y_of(values: &Values) -> f64 {
+        let y: &VectorVar1 = values.get(Y(0)).expect("the variable");
+        y[0]
+    }
+
+    /// An update whose Gauss-Newton step ends worse than it began takes one damped step
+    /// within its budget, lower than the start, instead of running Levenberg-Marquardt to
+    /// convergence; a cold start still converges.
+    #[test]
+    fn an_update_whose_step_overshoots_takes_one_damped_step() {
+        let (graph, values) = atan_problem(2.0);
+        let stepped = run(graph, values, Some(1), 30).unwrap();
+        let y = y_of(&stepped.values);
+        assert!(stepped.damped);
+        assert_eq!(stepped.steps, 1, "one damped step, not a run to convergence");
+        assert!(y.abs() < 2.0 && y > 0.0, "the damped step goes down the slope it started on: y = {y}");
+        let (graph, values) = atan_problem(2.0);
+        let cold = run(graph, values, None, 30).unwrap();
+        let y = y_of(&cold.values);
+        assert!(cold.steps > 1 && y.abs() < 1e-3, "cold: {} steps to y = {y}", cold.steps);
+        let (graph, values) = atan_problem(0.5);
+        let near = run(graph, values, Some(1), 30).unwrap();
+        assert!(!near.damped && near.steps == 1, "a Gauss-Newton step that lowers the error is kept");
+    }
 }

@@ -276,6 +276,7 @@ fn new_keyframes_continue_from_the_corrected_pose() {
     let (n99, n100) = (*full.nodes.get(&id(0, 99)).unwrap(), *full.nodes.get(&id(0, 100)).unwrap());
     g.add_node(id(0, 100), n100).unwrap();
     let placed = g.pose(id(0, 100)).unwrap();
+    assert_eq!(g.latest(0), Some((id(0, 100), placed)), "the latest keyframe is the one just added");
     let mut step = n99.odometry.inverse() * n100.odometry;
     step.translation.vector *= g.scale(0);
     let expected = corrected * step;
@@ -285,6 +286,29 @@ fn new_keyframes_continue_from_the_corrected_pose() {
     let (te, _, _) = crate::register::se3::errors(&g.pose(id(0, 100)).unwrap(), &truth[0][100]);
     let (te_prev, _, _) = crate::register::se3::errors(&corrected, &truth[0][99]);
     assert!(te < te_prev + 0.2, "new keyframe off by {te} m, its predecessor by {te_prev} m");
+}
+
+/// The agents are listed once each, in order, whatever their numbers (the highest
+/// possible too), and each one's latest keyframe is its highest sequence number, with the
+/// pose its trajectory ends at.
+#[test]
+fn agents_and_their_latest_keyframes() {
+    let truth = vec![square(12, 0.0)];
+    let one = graph_of(&truth, &[(0.0, 0.0)]);
+    let mut g = PoseGraph::new(GraphConfig::default());
+    for agent in [u32::MAX, 7, 0] {
+        for (nid, n) in one.nodes() {
+            g.add_node(id(agent, nid.seq * 3), *n).unwrap();
+        }
+    }
+    assert_eq!(g.agents(), vec![0, 7, u32::MAX]);
+    for agent in g.agents() {
+        let last = *g.trajectory(agent).last().unwrap();
+        assert_eq!(g.latest(agent), Some(last));
+        assert_eq!(last.0, id(agent, 33));
+    }
+    assert_eq!(g.latest(3), None);
+    assert!(PoseGraph::new(GraphConfig::default()).agents().is_empty());
 }
 
 /// Bad input is refused with the reason: a NaN pose, a zero deviation, a loop to a
