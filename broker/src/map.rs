@@ -81,8 +81,9 @@ pub struct MapStats {
     pub last_optimise_ms: f64,
     /// Longest optimisation (ms).
     pub max_optimise_ms: f64,
-    /// Optimisations that needed Levenberg-Marquardt's damping (the first, and updates
-    /// whose Gauss-Newton step did not lower the error).
+    /// Optimisations that needed Levenberg-Marquardt's damping (cold starts: the first, and
+    /// those after an agent joined another's frame; and updates whose Gauss-Newton step did
+    /// not lower the error).
     pub damped: u64,
     /// Stored keyframes without odometry (not in the graph).
     pub without_odometry: u64,

@@ -117,7 +117,8 @@ struct Run {
 /// The damping an incremental update's fallback may try in one Levenberg-Marquardt step:
 /// 1e-10 (where factrs starts), 1e-7, 1e-4, 0.1 and 100 times the diagonal, five linear
 /// solves at most. With factrs' defaults (a factor of 10 up to 1e5) a step that fails
-/// tries 16, each a factorisation of the whole graph: 6.9 s at 52,000 keyframes in a soak.
+/// tries 16, each a factorisation of the whole graph (session 38's 6.9 s update at about
+/// 52,000 keyframes fits that).
 const UPDATE_DAMPING: (f64, f64) = (1e3, 1e2);
 
 /// Solve from `values`. A warm start (the last solution, new keyframes placed by odometry;
