@@ -415,6 +415,30 @@ def soak_probe():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
+def soak_cpu():
+    """Soaks whose orchestrator sampled CPU (every process's and the machine's, /proc): the
+    broker's CPU per keyframe in the first and last windows, its cores and the machine's per
+    minute, the hypervisor's steal, and the latency windows with the acknowledgements that
+    overlapped heavy steal set apart."""
+    reports = {n: r for n, r in load("soak_32kfs_*.json").items() if "cpu_by_minute" in r["soak"]}
+    if not reports:
+        return None
+    rows = ["| run | broker CPU per keyframe, first / last window (ms) | broker cores per minute (min-max from minute 5) | machine busy per minute (%) "
+            "| heavy steal (s) / acknowledgements it touched | p99 first / last window (ms) | the same without those acknowledgements (ms) |",
+            "|---|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        k = r["soak"]
+        minutes = k["cpu_by_minute"]
+        later = [m["broker_cores"] for m in minutes[5:]] or [m["broker_cores"] for m in minutes]
+        busy = [m["machine_busy_pct"] for m in minutes]
+        rows.append(f"| {name} | {num(k['broker_ms_per_keyframe_first'], 1)} / {num(k['broker_ms_per_keyframe_last'], 1)} "
+                    f"| {num(min(later), 2)}-{num(max(later), 2)} | {num(min(busy), 0)}-{num(max(busy), 0)} "
+                    f"| {num(k['heavy_steal_s'], 0)} / {k['acks_during_heavy_steal']} "
+                    f"| {num(k['latency_p99_first_ms'], 0)} / {num(k['latency_p99_last_ms'], 0)} "
+                    f"| {num(k['latency_p99_first_no_steal_ms'], 0)} / {num(k['latency_p99_last_no_steal_ms'], 0)} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
 def shard_scale():
     """The same swarm into 1, 2 and 3 broker shards on this machine's two cores (and one run
     with a shard killed): what was lost, loops, latency and the CPU summed over the shards."""
@@ -459,7 +483,7 @@ def soak_shards():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "shard_scale": shard_scale, "soak_shards": soak_shards}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "shard_scale": shard_scale, "soak_shards": soak_shards}
 
 
 def main():

@@ -68,8 +68,9 @@ enum Command {
     SwarmMap(SwarmMapArgs),
     /// Replay recorded sequences in a loop through real agent processes and one broker for a
     /// long time; with --chaos, kill and restart them at random. Reports keyframes
-    /// published / stored / refused / lost, throughput, latency over time, memory of every
-    /// process over time, kills and reconnection times.
+    /// published / stored / refused / lost, throughput, latency over time, memory and CPU of
+    /// every process over time, the machine's CPU and the hypervisor's steal, kills and
+    /// reconnection times.
     Soak(SoakArgs),
     /// Send damaged keyframe messages to a running broker (what `soak --rogue` starts).
     Rogue {
@@ -351,8 +352,9 @@ struct SwarmArgs {
 
 /// Replay recorded sequences in a loop through real agent processes and one broker for a
 /// long time; with --chaos, kill and restart them at random. Reports keyframes
-/// published / stored / refused / lost, throughput, latency over time, memory of every
-/// process over time, kills and reconnection times.
+/// published / stored / refused / lost, throughput, latency over time, memory and CPU of
+/// every process over time, the machine's CPU and the hypervisor's steal, kills and
+/// reconnection times.
 #[derive(clap::Args)]
 struct SoakArgs {
     /// Agent processes.
@@ -400,7 +402,7 @@ struct SoakArgs {
     /// agent every period: the harder load.
     #[arg(long)]
     stagger: bool,
-    /// Seconds between memory samples.
+    /// Seconds between samples of memory and CPU.
     #[arg(long, default_value_t = 1.0)]
     sample_every: f64,
     /// Output folder: database, journals, logs, report.json, report.svg.
@@ -711,7 +713,7 @@ fn run_soak(cfg: &SoakConfig, json: bool) -> Result<()> {
     let json_text = serde_json::to_string_pretty(&r)?;
     std::fs::write(cfg.out.join("report.json"), &json_text)?;
     std::fs::write(cfg.out.join("record.json"), serde_json::to_string(&record)?)?;
-    std::fs::write(cfg.out.join("report.svg"), soak::report::svg(&r, &record))?;
+    std::fs::write(cfg.out.join("report.svg"), soak::picture::svg(&r, &record))?;
     if json {
         println!("{json_text}");
     } else {

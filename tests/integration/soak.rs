@@ -81,6 +81,22 @@ fn short_soak_with_chaos_loses_nothing() {
     // between phases), restarted incarnations included; in step they would be ~0 ms apart.
     assert_eq!(r["stagger"], true, "{r}");
     assert!(r["phase_min_gap_ms"].as_f64().unwrap() > 100.0, "{r}");
+    assert_cpu_sampled(&r);
+}
+
+/// The report's CPU per minute: the broker (all its processes, every shard) and the agents
+/// used CPU in every minute, the machine was busy then, and the broker's CPU per keyframe
+/// is a positive figure.
+fn assert_cpu_sampled(r: &serde_json::Value) {
+    let minutes = r["cpu_by_minute"].as_array().unwrap();
+    assert!(!minutes.is_empty(), "{r}");
+    for m in minutes {
+        let f = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+        assert!(f("broker_cores") > 0.0 && f("agents_cores") > 0.0, "{m}");
+        assert!(f("machine_busy_pct") > 0.0 && f("machine_busy_pct") <= 100.0, "{m}");
+    }
+    assert!(r["broker_ms_per_keyframe_first"].as_f64().is_some_and(|v| v > 0.0), "{r}");
+    assert!(r["machine_cores"].as_f64().is_some_and(|v| v >= 1.0), "{r}");
 }
 
 /// A soak into two broker shards: nothing published is lost (the accounting reads both
@@ -114,6 +130,7 @@ fn short_soak_into_two_shards_loses_nothing() {
     assert_eq!(r["db_consistent"], true, "{r}");
     assert!(r["loops_found"].as_u64() >= Some(5), "{r}");
     assert!(out.join("places_1.redb").is_file() && out.join("broker_stats_1.json").is_file());
+    assert_cpu_sampled(&r);
     let err = run_err("findernet-sim", &args(&["--chaos"]).iter().map(String::as_str).collect::<Vec<_>>());
     assert!(err.contains("--chaos kills and restarts the one broker"), "{err}");
 }

@@ -1,10 +1,13 @@
 //! `findernet-sim soak`: recorded sequences replayed in a loop through real agent processes
-//! and one broker for a long time, with the memory of every process sampled as it runs.
+//! and one broker for a long time, with the memory and CPU time of every process, and the
+//! machine's CPU time, sampled as it runs.
 //! With chaos, agents and the broker are killed at random (SIGKILL) and restarted at once:
 //! the broker restores and checks its database, agents resend what was not acknowledged.
 //! A rogue publisher may send damaged messages all along. The report ([`report`]) counts
 //! every published keyframe against the database at the end.
 
+pub mod cpu;
+pub mod picture;
 pub mod report;
 pub mod rogue;
 
@@ -50,7 +53,7 @@ pub struct SoakConfig {
     pub chaos: Option<Chaos>,
     /// Run a rogue publisher of damaged messages.
     pub rogue: bool,
-    /// Seconds between memory samples.
+    /// Seconds between samples of memory and CPU.
     pub sample_every: f64,
     /// Output folder (database, journals, logs, report).
     pub out: PathBuf,
@@ -106,6 +109,11 @@ pub struct RunRecord {
     pub agent_starts: BTreeMap<u32, Vec<u64>>,
     /// Resident memory samples per process name: (seconds into the run, MiB).
     pub memory: BTreeMap<String, Vec<(f64, f64)>>,
+    /// CPU samples per process name: (seconds into the run, CPU seconds that process has
+    /// used so far).
+    pub cpu: BTreeMap<String, Vec<(f64, f64)>>,
+    /// The machine's CPU time samples: (seconds into the run, its times so far).
+    pub machine: Vec<(f64, cpu::MachineTimes)>,
 }
 
 /// The files of a soak run.
@@ -242,10 +250,14 @@ impl Run<'_> {
         Proc::spawn("rogue", &std::env::current_exe()?, &args, &log, false)
     }
 
+    /// Sample a process's resident memory and CPU time.
     fn sample(&mut self, name: &str, p: &Proc) {
+        let t = self.t0.elapsed().as_secs_f64();
         if let Some(rss) = p.rss_mib() {
-            let t = self.t0.elapsed().as_secs_f64();
             self.record.memory.entry(name.to_owned()).or_default().push((t, rss));
+        }
+        if let Some(cpu) = cpu::process_cpu_s(p.child.id()) {
+            self.record.cpu.entry(name.to_owned()).or_default().push((t, cpu));
         }
     }
 }
@@ -356,6 +368,9 @@ pub fn run(cfg: &SoakConfig, progress: &dyn Fn(f64)) -> Result<(SoakFiles, RunRe
     loop {
         let now = Instant::now();
         if now >= next_sample {
+            if let Some(m) = cpu::MachineTimes::now() {
+                run.record.machine.push((run.t0.elapsed().as_secs_f64(), m));
+            }
             for (i, b) in brokers.iter().enumerate() {
                 run.sample(&if i == 0 { "broker".into() } else { format!("broker_{i}") }, b);
             }

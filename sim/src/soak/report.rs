@@ -1,17 +1,18 @@
 //! The soak report: keyframes published, stored, refused and lost (journals against the
 //! database), throughput, scan-to-acknowledgement latency per minute, memory of every
-//! process over time, kills and reconnection times, the broker's database checks, and what
+//! process over time, CPU per minute (the broker's, the agents', the machine's and its
+//! steal), kills and reconnection times, the broker's database checks, and what
 //! the rogue sent against what the broker refused.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use anyhow::{Context, Result};
-use findernet::chart::{Chart, Panel, Series};
 use findernet::codec::reply::KeyframeId;
 use findernet_agent::journal::JournalState;
 use serde::Serialize;
 
+use super::cpu::{self, MinuteCpu};
 use super::rogue::RogueStats;
 use super::{RunRecord, SoakFiles};
 use crate::accounting::{Accounting, account, stored_ids};
@@ -91,6 +92,30 @@ pub struct SoakReport {
     pub rejected_by_reason: BTreeMap<String, u64>,
     /// Loops found (all broker processes).
     pub loops_found: usize,
+    /// Per minute: the broker's and the agents' CPU, the machine's busy and steal shares,
+    /// and the broker's CPU per keyframe acknowledged ([`cpu::by_minute`]).
+    pub cpu_by_minute: Vec<MinuteCpu>,
+    /// The broker's CPU per keyframe acknowledged in the first window (ms).
+    pub broker_ms_per_keyframe_first: f64,
+    /// The same in the last window (ms).
+    pub broker_ms_per_keyframe_last: f64,
+    /// The largest share of the machine the hypervisor took in one sample interval
+    /// (steal, percent), and when that interval ended (s into the run).
+    pub steal_max_pct: f64,
+    /// See `steal_max_pct`.
+    pub steal_max_at_s: f64,
+    /// Cores of the machine the run had.
+    pub machine_cores: f64,
+    /// Seconds of the run in sample intervals where the hypervisor took at least
+    /// [`cpu::HEAVY_STEAL_PCT`] of the machine.
+    pub heavy_steal_s: f64,
+    /// Acknowledgements whose span from scan to acknowledgement overlapped such an interval.
+    pub acks_during_heavy_steal: usize,
+    /// p99 over the first window without those acknowledgements (ms): the latency with the
+    /// hypervisor's pauses set apart. The latency lines are judged on every acknowledgement.
+    pub latency_p99_first_no_steal_ms: f64,
+    /// The same over the last window (ms).
+    pub latency_p99_last_no_steal_ms: f64,
 }
 
 /// Whether a broker ready line reports an undamaged database (`damaged=0`).
@@ -141,6 +166,13 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     r.latency_p99_first_ms = quantile(&mut first, 0.99);
     r.latency_p99_last_ms = quantile(&mut last, 0.99);
     r.latency_by_minute = by_minute(&timed, duration);
+    let acks: Vec<f64> = timed.iter().map(|t| t.0).collect();
+    r.cpu_by_minute = cpu::by_minute(&rec.cpu, &rec.machine, &acks, duration);
+    r.broker_ms_per_keyframe_first = cpu::broker_ms_per_keyframe(&rec.cpu, &acks, 0.0, window);
+    r.broker_ms_per_keyframe_last = cpu::broker_ms_per_keyframe(&rec.cpu, &acks, duration - window, duration);
+    (r.steal_max_at_s, r.steal_max_pct) = cpu::worst_steal(&rec.machine);
+    r.machine_cores = std::thread::available_parallelism().map_or(1.0, |n| n.get() as f64);
+    steal_apart(&mut r, rec, &timed, window);
     if rec.period_ms > 0.0 {
         for (a, j) in &journals {
             let made: Vec<u64> = j.made.values().copied().collect();
@@ -167,6 +199,24 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     r.loops_found = loops.lines().count();
     r.loop_share_by_minute = loop_share_by_minute(&journals, &loops, rec.start_ms, duration);
     Ok(r)
+}
+
+/// The latency windows again without the acknowledgements whose span overlapped heavy
+/// steal, and how much there was ([`cpu::HEAVY_STEAL_PCT`]); `timed` holds (s into the run,
+/// latency ms) of every acknowledgement.
+fn steal_apart(r: &mut SoakReport, rec: &RunRecord, timed: &[(f64, f64)], window: f64) {
+    let heavy = cpu::steal_intervals(&rec.machine, cpu::HEAVY_STEAL_PCT);
+    r.heavy_steal_s = heavy.iter().map(|i| i.1 - i.0).sum();
+    let (clear, stolen): (Vec<_>, Vec<_>) =
+        timed.iter().copied().partition(|(at, ms)| !cpu::overlaps(&heavy, at - ms / 1e3, *at));
+    r.acks_during_heavy_steal = stolen.len();
+    let p99_in = |inside: &dyn Fn(f64) -> bool| {
+        let mut v: Vec<f64> = clear.iter().filter(|t: &&(f64, f64)| inside(t.0)).map(|t| t.1).collect();
+        quantile(&mut v, 0.99)
+    };
+    let duration = r.duration_s;
+    r.latency_p99_first_no_steal_ms = p99_in(&|t| t < window);
+    r.latency_p99_last_no_steal_ms = p99_in(&|t| t >= duration - window && t <= duration);
 }
 
 /// Per minute of a run of `duration` s from `start_ms`, the share of the keyframes made in
@@ -271,6 +321,16 @@ pub fn text(r: &SoakReport) -> String {
     let _ = writeln!(s, "  p99 in the first {window:.0} s {first:.1} ms, in the last {window:.0} s {last:.1} ms");
     let _ = writeln!(
         s,
+        "  broker CPU per keyframe: {:.1} ms in the first {window:.0} s, {:.1} ms in the last; most steal {:.1} % (at {:.0} s)",
+        r.broker_ms_per_keyframe_first, r.broker_ms_per_keyframe_last, r.steal_max_pct, r.steal_max_at_s
+    );
+    let _ = writeln!(
+        s,
+        "  {} acknowledgements during heavy steal ({:.0} s of it); without them p99 first {:.1} ms, last {:.1} ms",
+        r.acks_during_heavy_steal, r.heavy_steal_s, r.latency_p99_first_no_steal_ms, r.latency_p99_last_no_steal_ms
+    );
+    let _ = writeln!(
+        s,
         "  broker memory: {:.1} MiB after warm-up, {:.1} MiB at the end ({:+.1} %)",
         r.broker_rss_warm_mib, r.broker_rss_end_mib, r.rss_growth_pct
     );
@@ -287,51 +347,6 @@ pub fn text(r: &SoakReport) -> String {
         let _ = writeln!(s, "  keyframes with a loop: {first:.2} in the first minute, {last:.2} in the last");
     }
     s
-}
-
-/// Latency per minute and every process's memory over time, as an SVG page of two panels;
-/// kills are marked under the time axis (the broker's black, agents' grey).
-pub fn svg(r: &SoakReport, rec: &RunRecord) -> String {
-    let minutes = r.latency_by_minute.iter().filter(|m| m.count > 0);
-    let at = |m: &MinuteLatency| m.minute as f64 * 60.0 + 30.0;
-    let p50 = minutes.clone().map(|m| (at(m), m.p50_ms)).collect();
-    let p99 = minutes.map(|m| (at(m), m.p99_ms)).collect();
-    let marks = rec
-        .kills
-        .iter()
-        .map(|k| (k.at_s, if k.process == "broker" { "black" } else { "grey" }.to_owned()))
-        .collect::<Vec<_>>();
-    let time = Some((0.0, r.duration_s.max(1.0)));
-    let latency = Panel {
-        title: "scan-to-acknowledgement latency per minute".into(),
-        x_label: "time (s); kills marked below the axis".into(),
-        y_label: "latency (ms)".into(),
-        x_range: time,
-        series: vec![Series::new("p50", p50), Series::new("p99", p99)],
-        marks: marks.clone(),
-        ..Panel::default()
-    };
-    let mut agents_named = false;
-    let memory = rec.memory.iter().map(|(name, series)| {
-        let step = (series.len() / 300).max(1);
-        let points = series.iter().step_by(step).copied().collect();
-        if name == "broker" {
-            return Series::new("broker", points).coloured("black");
-        }
-        // One legend entry for all the agents.
-        let label = if std::mem::replace(&mut agents_named, true) { "" } else { "agents" };
-        Series::new(label, points).coloured("#aaa")
-    });
-    let memory = Panel {
-        title: "resident memory of every process (agents grey)".into(),
-        x_label: "time (s)".into(),
-        y_label: "MiB".into(),
-        x_range: time,
-        series: memory.collect(),
-        marks,
-        ..Panel::default()
-    };
-    Chart::new(900.0, 300.0, vec![latency, memory]).svg()
 }
 
 #[cfg(test)]
@@ -389,6 +404,24 @@ mod tests {
     }
 
     /// The database check of a ready line is read from its `damaged=` field.
+    /// Acknowledgements whose span from scan to acknowledgement overlaps a second of heavy
+    /// steal are set apart, even one made before it and acknowledged after; the others
+    /// give the windows' p99.
+    #[test]
+    fn acknowledgements_during_heavy_steal_set_apart() {
+        let at = |t: f64, steal: f64| (t, super::cpu::MachineTimes { busy_s: t, idle_s: t - steal, steal_s: steal });
+        let rec = RunRecord {
+            machine: vec![at(0.0, 0.0), at(10.0, 0.0), at(11.0, 0.5), at(30.0, 0.5)],
+            ..RunRecord::default()
+        };
+        let mut r = SoakReport { duration_s: 30.0, ..SoakReport::default() };
+        let timed = [(10.5, 100.0), (12.0, 1500.0), (20.0, 50.0), (25.0, 60.0)];
+        steal_apart(&mut r, &rec, &timed, 10.0);
+        assert_eq!((r.heavy_steal_s, r.acks_during_heavy_steal), (1.0, 2));
+        assert!(r.latency_p99_first_no_steal_ms.is_nan());
+        assert!((50.0..=60.0).contains(&r.latency_p99_last_no_steal_ms));
+    }
+
     #[test]
     fn ready_line_check() {
         assert!(ready_line_consistent("findernet-broker ready (prefix x) keyframes=10 loops=2 damaged=0"));

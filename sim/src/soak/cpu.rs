@@ -1,0 +1,243 @@
+//! CPU time over a soak: every process's and the whole machine's, read from `/proc` with
+//! the memory samples and summed per minute of the run. It tells what the broker's cost
+//! per keyframe does as the map fills, and whether a slow stretch was the broker's own
+//! work, the agents', or the machine (a busy machine, or time the hypervisor took away:
+//! steal).
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+/// Clock ticks per second of the times in `/proc` (the kernel's USER_HZ, 100 on every
+/// architecture Linux reports them for here: x86-64 and aarch64).
+const TICKS_PER_S: f64 = 100.0;
+
+/// The machine's CPU time so far, summed over its cores (seconds), from `/proc/stat`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct MachineTimes {
+    /// Running something: user, nice, system, irq and softirq time.
+    pub busy_s: f64,
+    /// Idle, or waiting for IO.
+    pub idle_s: f64,
+    /// Taken by the hypervisor for other guests while this one wanted to run.
+    pub steal_s: f64,
+}
+
+impl MachineTimes {
+    /// Now, or `None` where `/proc/stat` cannot be read.
+    pub fn now() -> Option<Self> {
+        parse_machine(&std::fs::read_to_string("/proc/stat").ok()?)
+    }
+
+    fn total(&self) -> f64 {
+        self.busy_s + self.idle_s + self.steal_s
+    }
+}
+
+/// The `cpu` line of a `/proc/stat` text: user nice system idle iowait irq softirq steal.
+fn parse_machine(stat: &str) -> Option<MachineTimes> {
+    let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let ticks: Vec<f64> = line.split_whitespace().skip(1).map(str::parse).collect::<Result<_, _>>().ok()?;
+    let sum = |columns: &[usize]| columns.iter().map(|&k| ticks.get(k)).sum::<Option<f64>>().map(|t| t / TICKS_PER_S);
+    Some(MachineTimes { busy_s: sum(&[0, 1, 2, 5, 6])?, idle_s: sum(&[3, 4])?, steal_s: sum(&[7]).unwrap_or(0.0) })
+}
+
+/// CPU time (user and system, seconds) process `pid` has used, or `None` once it ended.
+pub fn process_cpu_s(pid: u32) -> Option<f64> {
+    parse_process(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
+}
+
+/// utime and stime (fields 14 and 15) of a `/proc/<pid>/stat` text. The command name in
+/// parentheses may hold spaces and parentheses itself, so fields count from the last ')'.
+fn parse_process(stat: &str) -> Option<f64> {
+    let fields: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
+    let ticks = |k: usize| fields.get(k)?.parse::<f64>().ok();
+    Some((ticks(11)? + ticks(12)?) / TICKS_PER_S)
+}
+
+/// CPU use in one minute of the run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MinuteCpu {
+    /// Minute of the run (0-based).
+    pub minute: usize,
+    /// Cores the broker used on average (all shards).
+    pub broker_cores: f64,
+    /// Cores all agents used on average.
+    pub agents_cores: f64,
+    /// Share of the machine's cores running something (percent).
+    pub machine_busy_pct: f64,
+    /// Share of the machine's time the hypervisor took (steal, percent).
+    pub steal_pct: f64,
+    /// The broker's CPU per keyframe acknowledged in the minute (ms; NaN without any).
+    pub broker_ms_per_keyframe: f64,
+}
+
+/// The increments of a series of cumulative `(seconds into the run, value)` samples, each
+/// at the middle of its interval. A value that falls is a process started again: its
+/// increment is what the new process used.
+fn increments(series: &[(f64, f64)]) -> impl Iterator<Item = (f64, f64)> + '_ {
+    series.windows(2).map(|w| (0.5 * (w[0].0 + w[1].0), if w[1].1 >= w[0].1 { w[1].1 - w[0].1 } else { w[1].1 }))
+}
+
+/// Whether a process of the CPU samples is a broker (`broker`, or shard `broker_<k>`).
+fn is_broker(name: &str) -> bool {
+    name.starts_with("broker")
+}
+
+/// The brokers' CPU per keyframe acknowledged in `[from, to)` s of the run (ms; NaN without
+/// an acknowledgement): `processes` holds the CPU samples by process name, `acks` the
+/// acknowledgements' times (s into the run).
+pub fn broker_ms_per_keyframe(processes: &BTreeMap<String, Vec<(f64, f64)>>, acks: &[f64], from: f64, to: f64) -> f64 {
+    let inside = |t: f64| t >= from && t < to;
+    let cpu: f64 = processes
+        .iter()
+        .filter(|(name, _)| is_broker(name))
+        .flat_map(|(_, series)| increments(series))
+        .filter_map(|(t, d)| inside(t).then_some(d))
+        .sum();
+    let n = acks.iter().filter(|&&t| inside(t)).count();
+    if n == 0 { f64::NAN } else { 1e3 * cpu / n as f64 }
+}
+
+/// Per minute of a run `duration` s long: the brokers' and the agents' cores (from
+/// `processes`, CPU samples by process name: `broker`, `broker_<k>`, `agent_<k>`), the
+/// machine's busy and steal shares (from `machine`), and the brokers' CPU per keyframe
+/// acknowledged (`acks`: their times, s into the run).
+pub fn by_minute(
+    processes: &BTreeMap<String, Vec<(f64, f64)>>,
+    machine: &[(f64, MachineTimes)],
+    acks: &[f64],
+    duration: f64,
+) -> Vec<MinuteCpu> {
+    let minutes = (duration / 60.0).ceil().max(1.0) as usize;
+    let minute_of = |t: f64| ((t / 60.0) as usize).min(minutes - 1);
+    let (mut broker, mut agents) = (vec![0.0; minutes], vec![0.0; minutes]);
+    for (name, series) in processes {
+        let sums = if is_broker(name) { &mut broker } else { &mut agents };
+        for (t, d) in increments(series) {
+            sums[minute_of(t)] += d;
+        }
+    }
+    let mut times = vec![MachineTimes::default(); minutes];
+    for w in machine.windows(2) {
+        let m = &mut times[minute_of(0.5 * (w[0].0 + w[1].0))];
+        m.busy_s += w[1].1.busy_s - w[0].1.busy_s;
+        m.idle_s += w[1].1.idle_s - w[0].1.idle_s;
+        m.steal_s += w[1].1.steal_s - w[0].1.steal_s;
+    }
+    (0..minutes)
+        .map(|m| {
+            let start = 60.0 * m as f64;
+            let span = (duration - start).clamp(1e-9, 60.0);
+            let share = |v: f64| 100.0 * v / times[m].total().max(1e-9);
+            MinuteCpu {
+                minute: m,
+                broker_cores: broker[m] / span,
+                agents_cores: agents[m] / span,
+                machine_busy_pct: share(times[m].busy_s),
+                steal_pct: share(times[m].steal_s),
+                broker_ms_per_keyframe: broker_ms_per_keyframe(processes, acks, start, start + 60.0),
+            }
+        })
+        .collect()
+}
+
+/// The sample interval in which the hypervisor took the largest share of the machine:
+/// (seconds into the run at its end, percent); `(0, 0)` with fewer than two samples.
+pub fn worst_steal(machine: &[(f64, MachineTimes)]) -> (f64, f64) {
+    machine.windows(2).fold((0.0, 0.0), |worst, w| {
+        let total = w[1].1.total() - w[0].1.total();
+        let pct = if total > 0.0 { 100.0 * (w[1].1.steal_s - w[0].1.steal_s) / total } else { 0.0 };
+        if pct > worst.1 { (w[1].0, pct) } else { worst }
+    })
+}
+
+/// Steal this large (percent of the machine over a sample interval) is a pause of this
+/// guest that no process here caused: on an otherwise idle machine steal stays near 1 %,
+/// and the slow acknowledgements of session 42's soak came in the seconds it reached 15-27 %.
+pub const HEAVY_STEAL_PCT: f64 = 10.0;
+
+/// The sample intervals in which the hypervisor took at least `pct` percent of the
+/// machine: (start, end), seconds into the run.
+pub fn steal_intervals(machine: &[(f64, MachineTimes)], pct: f64) -> Vec<(f64, f64)> {
+    machine
+        .windows(2)
+        .filter(|w| {
+            let total = w[1].1.total() - w[0].1.total();
+            total > 0.0 && 100.0 * (w[1].1.steal_s - w[0].1.steal_s) >= pct * total
+        })
+        .map(|w| (w[0].0, w[1].0))
+        .collect()
+}
+
+/// Whether the span `[from, to]` (s into the run) overlaps one of `intervals` (sorted).
+pub fn overlaps(intervals: &[(f64, f64)], from: f64, to: f64) -> bool {
+    let k = intervals.partition_point(|i| i.1 < from);
+    intervals.get(k).is_some_and(|i| i.0 <= to)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The machine line sums user, nice, system, irq and softirq as busy, idle and iowait
+    /// as idle, and steal on its own, in seconds; the per-core lines are not read.
+    #[test]
+    fn machine_times_from_proc_stat() {
+        let stat = "cpu  100 20 30 400 50 6 7 80 0 0\ncpu0 1 1 1 1 1 1 1 1 0 0\n";
+        let m = parse_machine(stat).unwrap();
+        assert_eq!(m, MachineTimes { busy_s: 1.63, idle_s: 4.5, steal_s: 0.8 });
+        assert_eq!(parse_machine("intr 5\n"), None);
+    }
+
+    /// A process's CPU is utime plus stime, counted after its name, which may hold spaces
+    /// and parentheses.
+    #[test]
+    fn process_times_after_a_name_with_parentheses() {
+        let stat = "42 (agent (7) x) S 1 42 42 0 -1 4194560 500 0 0 0 250 50 0 0 20 0 3 0";
+        assert_eq!(parse_process(stat), Some(3.0));
+        assert_eq!(parse_process("42 (x) S 1"), None);
+    }
+
+    /// Each minute gets the CPU used in it: a restarted process's counter starts again
+    /// from zero, the broker's and the agents' are kept apart, the machine's shares and the
+    /// broker's cost per keyframe are the minute's own.
+    #[test]
+    fn cpu_per_minute_with_a_restart() {
+        let mut p = BTreeMap::new();
+        p.insert("broker".to_string(), vec![(0.0, 0.0), (30.0, 6.0), (60.0, 12.0), (90.0, 3.0), (120.0, 9.0)]);
+        p.insert("agent_0".to_string(), vec![(0.0, 1.0), (60.0, 4.0), (120.0, 10.0)]);
+        let at = |t: f64, busy: f64, steal: f64| {
+            (t, MachineTimes { busy_s: busy, idle_s: 2.0 * t - busy - steal, steal_s: steal })
+        };
+        let machine = [at(0.0, 0.0, 0.0), at(60.0, 60.0, 0.0), at(120.0, 150.0, 12.0)];
+        let acks: Vec<f64> = (0..120).map(|k| k as f64 * 0.5).collect();
+        let m = by_minute(&p, &machine, &acks, 120.0);
+        assert_eq!(m.len(), 2);
+        assert!((m[0].broker_cores - 0.2).abs() < 1e-12 && (m[1].broker_cores - 0.15).abs() < 1e-12);
+        assert!((m[0].agents_cores - 0.05).abs() < 1e-12 && (m[1].agents_cores - 0.1).abs() < 1e-12);
+        assert!((m[0].machine_busy_pct - 50.0).abs() < 1e-9 && (m[1].machine_busy_pct - 75.0).abs() < 1e-9);
+        assert!((m[1].steal_pct - 10.0).abs() < 1e-9);
+        assert!((m[0].broker_ms_per_keyframe - 100.0).abs() < 1e-9 && m[1].broker_ms_per_keyframe.is_nan());
+        assert!((broker_ms_per_keyframe(&p, &acks, 0.0, 30.0) - 100.0).abs() < 1e-9);
+        assert_eq!(worst_steal(&machine), (120.0, 10.0));
+        assert_eq!(worst_steal(&machine[..1]), (0.0, 0.0));
+        assert_eq!(steal_intervals(&machine, 10.0), vec![(60.0, 120.0)]);
+        assert!(steal_intervals(&machine, 10.1).is_empty());
+    }
+
+    /// A span overlaps an interval it touches or holds, not one it falls between.
+    #[test]
+    fn spans_against_intervals() {
+        let i = [(10.0, 11.0), (20.0, 22.0)];
+        assert!(
+            overlaps(&i, 10.5, 10.6) && overlaps(&i, 9.0, 10.0) && overlaps(&i, 21.0, 30.0) && overlaps(&i, 0.0, 50.0)
+        );
+        assert!(
+            !overlaps(&i, 11.5, 19.9)
+                && !overlaps(&i, 0.0, 9.9)
+                && !overlaps(&i, 22.1, 23.0)
+                && !overlaps(&[], 0.0, 1.0)
+        );
+    }
+}
