@@ -8,8 +8,8 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-/// Clock ticks per second of the times in `/proc` (the kernel's USER_HZ, 100 on every
-/// architecture Linux reports them for here: x86-64 and aarch64).
+/// Clock ticks per second of the times in `/proc`: the kernel's USER_HZ, assumed to be 100
+/// (what x86-64 and aarch64 Linux report, whatever the kernel's own tick rate).
 const TICKS_PER_S: f64 = 100.0;
 
 /// The machine's CPU time so far, summed over its cores (seconds), from `/proc/stat`.
@@ -74,7 +74,8 @@ pub struct MinuteCpu {
 
 /// The increments of a series of cumulative `(seconds into the run, value)` samples, each
 /// at the middle of its interval. A value that falls is a process started again: its
-/// increment is what the new process used.
+/// increment is what the new process used (a restart whose new process used more by its
+/// first sample than the old one had goes unseen; samples are a second apart).
 fn increments(series: &[(f64, f64)]) -> impl Iterator<Item = (f64, f64)> + '_ {
     series.windows(2).map(|w| (0.5 * (w[0].0 + w[1].0), if w[1].1 >= w[0].1 { w[1].1 - w[0].1 } else { w[1].1 }))
 }
@@ -110,17 +111,21 @@ pub fn by_minute(
     duration: f64,
 ) -> Vec<MinuteCpu> {
     let minutes = (duration / 60.0).ceil().max(1.0) as usize;
-    let minute_of = |t: f64| ((t / 60.0) as usize).min(minutes - 1);
+    // CPU used after the run (while the agents drain) belongs to no minute.
+    let minute_of = |t: f64| (t < duration).then(|| ((t / 60.0) as usize).min(minutes - 1));
     let (mut broker, mut agents) = (vec![0.0; minutes], vec![0.0; minutes]);
     for (name, series) in processes {
         let sums = if is_broker(name) { &mut broker } else { &mut agents };
         for (t, d) in increments(series) {
-            sums[minute_of(t)] += d;
+            if let Some(m) = minute_of(t) {
+                sums[m] += d;
+            }
         }
     }
     let mut times = vec![MachineTimes::default(); minutes];
     for w in machine.windows(2) {
-        let m = &mut times[minute_of(0.5 * (w[0].0 + w[1].0))];
+        let Some(m) = minute_of(0.5 * (w[0].0 + w[1].0)) else { continue };
+        let m = &mut times[m];
         m.busy_s += w[1].1.busy_s - w[0].1.busy_s;
         m.idle_s += w[1].1.idle_s - w[0].1.idle_s;
         m.steal_s += w[1].1.steal_s - w[0].1.steal_s;
@@ -142,6 +147,14 @@ pub fn by_minute(
         .collect()
 }
 
+/// The machine's cores, from its CPU time over the samples (all of it, idle included, per
+/// second of the run); `None` with fewer than two samples a second apart.
+pub fn cores(machine: &[(f64, MachineTimes)]) -> Option<f64> {
+    let (first, last) = (machine.first()?, machine.last()?);
+    let seconds = last.0 - first.0;
+    (seconds >= 1.0).then(|| ((last.1.total() - first.1.total()) / seconds).round().max(1.0))
+}
+
 /// The sample interval in which the hypervisor took the largest share of the machine:
 /// (seconds into the run at its end, percent); `(0, 0)` with fewer than two samples.
 pub fn worst_steal(machine: &[(f64, MachineTimes)]) -> (f64, f64) {
@@ -153,8 +166,9 @@ pub fn worst_steal(machine: &[(f64, MachineTimes)]) -> (f64, f64) {
 }
 
 /// Steal this large (percent of the machine over a sample interval) is a pause of this
-/// guest that no process here caused: on an otherwise idle machine steal stays near 1 %,
-/// and the slow acknowledgements of session 42's soak came in the seconds it reached 15-27 %.
+/// guest that no process here caused. In the 30-minute in-step soak of
+/// `docs/results/soak_32kfs_30min_map_in_step_cpu.json` steal was under 1 % in 26 of 30
+/// minutes, and its slowest minute was the one with most.
 pub const HEAVY_STEAL_PCT: f64 = 10.0;
 
 /// The sample intervals in which the hypervisor took at least `pct` percent of the
@@ -170,7 +184,8 @@ pub fn steal_intervals(machine: &[(f64, MachineTimes)], pct: f64) -> Vec<(f64, f
         .collect()
 }
 
-/// Whether the span `[from, to]` (s into the run) overlaps one of `intervals` (sorted).
+/// Whether the span `[from, to]` (s into the run) overlaps one of `intervals` (disjoint and
+/// in time order, as [`steal_intervals`] gives them).
 pub fn overlaps(intervals: &[(f64, f64)], from: f64, to: f64) -> bool {
     let k = intervals.partition_point(|i| i.1 < from);
     intervals.get(k).is_some_and(|i| i.0 <= to)
@@ -206,7 +221,10 @@ mod tests {
     fn cpu_per_minute_with_a_restart() {
         let mut p = BTreeMap::new();
         p.insert("broker".to_string(), vec![(0.0, 0.0), (30.0, 6.0), (60.0, 12.0), (90.0, 3.0), (120.0, 9.0)]);
-        p.insert("agent_0".to_string(), vec![(0.0, 1.0), (60.0, 4.0), (120.0, 10.0)]);
+        p.insert("agent_0".to_string(), vec![(0.0, 1.0), (60.0, 4.0), (120.0, 10.0), (150.0, 90.0)]);
+        // Each interval counts where its middle falls: 50-66 s in minute 0, 54-70 s in 1.
+        p.insert("agent_1".to_string(), vec![(50.0, 0.0), (66.0, 0.6)]);
+        p.insert("agent_2".to_string(), vec![(54.0, 0.0), (70.0, 0.6)]);
         let at = |t: f64, busy: f64, steal: f64| {
             (t, MachineTimes { busy_s: busy, idle_s: 2.0 * t - busy - steal, steal_s: steal })
         };
@@ -215,7 +233,8 @@ mod tests {
         let m = by_minute(&p, &machine, &acks, 120.0);
         assert_eq!(m.len(), 2);
         assert!((m[0].broker_cores - 0.2).abs() < 1e-12 && (m[1].broker_cores - 0.15).abs() < 1e-12);
-        assert!((m[0].agents_cores - 0.05).abs() < 1e-12 && (m[1].agents_cores - 0.1).abs() < 1e-12);
+        // agent_0's 80 s after the end (the drain) count in no minute.
+        assert!((m[0].agents_cores - 0.06).abs() < 1e-12 && (m[1].agents_cores - 0.11).abs() < 1e-12);
         assert!((m[0].machine_busy_pct - 50.0).abs() < 1e-9 && (m[1].machine_busy_pct - 75.0).abs() < 1e-9);
         assert!((m[1].steal_pct - 10.0).abs() < 1e-9);
         assert!((m[0].broker_ms_per_keyframe - 100.0).abs() < 1e-9 && m[1].broker_ms_per_keyframe.is_nan());
@@ -223,6 +242,7 @@ mod tests {
         assert_eq!(worst_steal(&machine), (120.0, 10.0));
         assert_eq!(worst_steal(&machine[..1]), (0.0, 0.0));
         assert_eq!(steal_intervals(&machine, 10.0), vec![(60.0, 120.0)]);
+        assert_eq!((cores(&machine), cores(&machine[..1])), (Some(2.0), None));
         assert!(steal_intervals(&machine, 10.1).is_empty());
     }
 
@@ -233,6 +253,7 @@ mod tests {
         assert!(
             overlaps(&i, 10.5, 10.6) && overlaps(&i, 9.0, 10.0) && overlaps(&i, 21.0, 30.0) && overlaps(&i, 0.0, 50.0)
         );
+        assert!(overlaps(&i, 11.0, 12.0) && overlaps(&i, 22.0, 23.0));
         assert!(
             !overlaps(&i, 11.5, 19.9)
                 && !overlaps(&i, 0.0, 9.9)

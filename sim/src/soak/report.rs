@@ -104,7 +104,7 @@ pub struct SoakReport {
     pub steal_max_pct: f64,
     /// See `steal_max_pct`.
     pub steal_max_at_s: f64,
-    /// Cores of the machine the run had.
+    /// Cores of the machine the run had (from its CPU time over the run).
     pub machine_cores: f64,
     /// Seconds of the run in sample intervals where the hypervisor took at least
     /// [`cpu::HEAVY_STEAL_PCT`] of the machine.
@@ -171,8 +171,9 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     r.broker_ms_per_keyframe_first = cpu::broker_ms_per_keyframe(&rec.cpu, &acks, 0.0, window);
     r.broker_ms_per_keyframe_last = cpu::broker_ms_per_keyframe(&rec.cpu, &acks, duration - window, duration);
     (r.steal_max_at_s, r.steal_max_pct) = cpu::worst_steal(&rec.machine);
-    r.machine_cores = std::thread::available_parallelism().map_or(1.0, |n| n.get() as f64);
-    steal_apart(&mut r, rec, &timed, window);
+    r.machine_cores = cpu::cores(&rec.machine)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1.0, |n| n.get() as f64));
+    latency_without_heavy_steal(&mut r, rec, &timed, window);
     if rec.period_ms > 0.0 {
         for (a, j) in &journals {
             let made: Vec<u64> = j.made.values().copied().collect();
@@ -204,7 +205,7 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
 /// The latency windows again without the acknowledgements whose span overlapped heavy
 /// steal, and how much there was ([`cpu::HEAVY_STEAL_PCT`]); `timed` holds (s into the run,
 /// latency ms) of every acknowledgement.
-fn steal_apart(r: &mut SoakReport, rec: &RunRecord, timed: &[(f64, f64)], window: f64) {
+fn latency_without_heavy_steal(r: &mut SoakReport, rec: &RunRecord, timed: &[(f64, f64)], window: f64) {
     let heavy = cpu::steal_intervals(&rec.machine, cpu::HEAVY_STEAL_PCT);
     r.heavy_steal_s = heavy.iter().map(|i| i.1 - i.0).sum();
     let (clear, stolen): (Vec<_>, Vec<_>) =
@@ -403,7 +404,6 @@ mod tests {
         assert!(share[2].is_nan());
     }
 
-    /// The database check of a ready line is read from its `damaged=` field.
     /// Acknowledgements whose span from scan to acknowledgement overlaps a second of heavy
     /// steal are set apart, even one made before it and acknowledged after; the others
     /// give the windows' p99.
@@ -415,13 +415,16 @@ mod tests {
             ..RunRecord::default()
         };
         let mut r = SoakReport { duration_s: 30.0, ..SoakReport::default() };
-        let timed = [(10.5, 100.0), (12.0, 1500.0), (20.0, 50.0), (25.0, 60.0)];
-        steal_apart(&mut r, &rec, &timed, 10.0);
-        assert_eq!((r.heavy_steal_s, r.acks_during_heavy_steal), (1.0, 2));
-        assert!(r.latency_p99_first_no_steal_ms.is_nan());
+        // Inside the second of steal, from inside it, over all of it (made at 9.5 s), before
+        // it; then in the last window.
+        let timed = [(10.5, 100.0), (12.0, 1500.0), (12.0, 2500.0), (5.0, 40.0), (20.0, 50.0), (25.0, 60.0)];
+        latency_without_heavy_steal(&mut r, &rec, &timed, 15.0);
+        assert_eq!((r.heavy_steal_s, r.acks_during_heavy_steal), (1.0, 3));
+        assert_eq!(r.latency_p99_first_no_steal_ms, 40.0);
         assert!((50.0..=60.0).contains(&r.latency_p99_last_no_steal_ms));
     }
 
+    /// The database check of a ready line is read from its `damaged=` field.
     #[test]
     fn ready_line_check() {
         assert!(ready_line_consistent("findernet-broker ready (prefix x) keyframes=10 loops=2 damaged=0"));
