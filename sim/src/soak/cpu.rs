@@ -1,16 +1,13 @@
-//! CPU time over a soak: every process's and the whole machine's, read from `/proc` with
-//! the memory samples and summed per minute of the run. It tells what the broker's cost
+//! CPU time over a soak: every process's (`findernet_link::procstats`) and the whole
+//! machine's, read from `/proc` with the memory samples and summed per minute of the run. It tells what the broker's cost
 //! per keyframe does as the map fills, and whether a slow stretch was the broker's own
 //! work, the agents', or the machine (a busy machine, or time the hypervisor took away:
 //! steal).
 
 use std::collections::BTreeMap;
 
+use findernet_link::procstats::TICKS_PER_S;
 use serde::Serialize;
-
-/// Clock ticks per second of the times in `/proc`: the kernel's USER_HZ, assumed to be 100
-/// (what x86-64 and aarch64 Linux report, whatever the kernel's own tick rate).
-const TICKS_PER_S: f64 = 100.0;
 
 /// The machine's CPU time so far, summed over its cores (seconds), from `/proc/stat`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -34,25 +31,19 @@ impl MachineTimes {
     }
 }
 
+/// The share of the machine the hypervisor took from `a` to `b` (percent; 0 when no time
+/// passed).
+fn steal_pct(a: &MachineTimes, b: &MachineTimes) -> f64 {
+    let total = b.total() - a.total();
+    if total > 0.0 { 100.0 * (b.steal_s - a.steal_s) / total } else { 0.0 }
+}
+
 /// The `cpu` line of a `/proc/stat` text: user nice system idle iowait irq softirq steal.
 fn parse_machine(stat: &str) -> Option<MachineTimes> {
     let line = stat.lines().find(|l| l.starts_with("cpu "))?;
     let ticks: Vec<f64> = line.split_whitespace().skip(1).map(str::parse).collect::<Result<_, _>>().ok()?;
     let sum = |columns: &[usize]| columns.iter().map(|&k| ticks.get(k)).sum::<Option<f64>>().map(|t| t / TICKS_PER_S);
     Some(MachineTimes { busy_s: sum(&[0, 1, 2, 5, 6])?, idle_s: sum(&[3, 4])?, steal_s: sum(&[7]).unwrap_or(0.0) })
-}
-
-/// CPU time (user and system, seconds) process `pid` has used, or `None` once it ended.
-pub fn process_cpu_s(pid: u32) -> Option<f64> {
-    parse_process(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
-}
-
-/// utime and stime (fields 14 and 15) of a `/proc/<pid>/stat` text. The command name in
-/// parentheses may hold spaces and parentheses itself, so fields count from the last ')'.
-fn parse_process(stat: &str) -> Option<f64> {
-    let fields: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
-    let ticks = |k: usize| fields.get(k)?.parse::<f64>().ok();
-    Some((ticks(11)? + ticks(12)?) / TICKS_PER_S)
 }
 
 /// CPU use in one minute of the run.
@@ -159,8 +150,7 @@ pub fn cores(machine: &[(f64, MachineTimes)]) -> Option<f64> {
 /// (seconds into the run at its end, percent); `(0, 0)` with fewer than two samples.
 pub fn worst_steal(machine: &[(f64, MachineTimes)]) -> (f64, f64) {
     machine.windows(2).fold((0.0, 0.0), |worst, w| {
-        let total = w[1].1.total() - w[0].1.total();
-        let pct = if total > 0.0 { 100.0 * (w[1].1.steal_s - w[0].1.steal_s) / total } else { 0.0 };
+        let pct = steal_pct(&w[0].1, &w[1].1);
         if pct > worst.1 { (w[1].0, pct) } else { worst }
     })
 }
@@ -174,14 +164,7 @@ pub const HEAVY_STEAL_PCT: f64 = 10.0;
 /// The sample intervals in which the hypervisor took at least `pct` percent of the
 /// machine: (start, end), seconds into the run.
 pub fn steal_intervals(machine: &[(f64, MachineTimes)], pct: f64) -> Vec<(f64, f64)> {
-    machine
-        .windows(2)
-        .filter(|w| {
-            let total = w[1].1.total() - w[0].1.total();
-            total > 0.0 && 100.0 * (w[1].1.steal_s - w[0].1.steal_s) >= pct * total
-        })
-        .map(|w| (w[0].0, w[1].0))
-        .collect()
+    machine.windows(2).filter(|w| steal_pct(&w[0].1, &w[1].1) >= pct).map(|w| (w[0].0, w[1].0)).collect()
 }
 
 /// Whether the span `[from, to]` (s into the run) overlaps one of `intervals` (disjoint and
@@ -203,15 +186,6 @@ mod tests {
         let m = parse_machine(stat).unwrap();
         assert_eq!(m, MachineTimes { busy_s: 1.63, idle_s: 4.5, steal_s: 0.8 });
         assert_eq!(parse_machine("intr 5\n"), None);
-    }
-
-    /// A process's CPU is utime plus stime, counted after its name, which may hold spaces
-    /// and parentheses.
-    #[test]
-    fn process_times_after_a_name_with_parentheses() {
-        let stat = "42 (agent (7) x) S 1 42 42 0 -1 4194560 500 0 0 0 250 50 0 0 20 0 3 0";
-        assert_eq!(parse_process(stat), Some(3.0));
-        assert_eq!(parse_process("42 (x) S 1"), None);
     }
 
     /// Each minute gets the CPU used in it: a restarted process's counter starts again

@@ -256,7 +256,7 @@ impl Run<'_> {
         if let Some(rss) = p.rss_mib() {
             self.record.memory.entry(name.to_owned()).or_default().push((t, rss));
         }
-        if let Some(cpu) = cpu::process_cpu_s(p.child.id()) {
+        if let Some(cpu) = findernet_link::procstats::process_cpu_s(p.child.id()) {
             self.record.cpu.entry(name.to_owned()).or_default().push((t, cpu));
         }
     }
