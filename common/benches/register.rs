@@ -67,6 +67,9 @@ fn bench(c: &mut Criterion) {
     let dems = decode_dems(&model, &[kfs[0].latent.dequantise().as_slice(), kfs[1].latent.dequantise().as_slice()]);
     c.bench_function("keynet_dense_1", |b| b.iter(|| net.dense(&[black_box(&dems[0])])));
     c.bench_function("keynet_dense_2", |b| b.iter(|| net.dense(&[black_box(&dems[0]), black_box(&dems[1])])));
+    // The same network read from burn once (the broker's case), against the above in this run.
+    let cpu = findernet::infer::KeyNetCpu::of(&net);
+    c.bench_function("keynet_cpu_built_once_1", |b| b.iter(|| cpu.dense(black_box(&dems[0]))));
     // The other stages of a learned registration, one by one.
     let latents: Vec<Vec<f32>> = kfs.iter().map(|k| k.latent.dequantise()).collect();
     let refs: Vec<&[f32]> = latents.iter().map(Vec::as_slice).collect();

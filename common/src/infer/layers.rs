@@ -43,12 +43,15 @@ impl Planes {
     /// 2 x 2 max pooling with stride 2 (an odd last row or column is dropped, as burn does).
     pub fn max_pool2(&self) -> Self {
         let (h, w) = (self.h / 2, self.w / 2);
-        let mut data = Vec::with_capacity(self.c * h * w);
-        for ch in 0..self.c {
+        let mut data = vec![0.0f32; self.c * h * w];
+        for (ch, dst) in data.chunks_exact_mut((h * w).max(1)).enumerate().take(self.c) {
             let p = self.plane(ch);
-            for y in 0..h {
-                let (r0, r1) = (&p[2 * y * self.w..], &p[(2 * y + 1) * self.w..]);
-                data.extend((0..w).map(|x| r0[2 * x].max(r0[2 * x + 1]).max(r1[2 * x]).max(r1[2 * x + 1])));
+            for (y, out) in dst.chunks_exact_mut(w.max(1)).enumerate().take(h) {
+                let r0 = p[2 * y * self.w..][..2 * w].chunks_exact(2);
+                let r1 = p[(2 * y + 1) * self.w..][..2 * w].chunks_exact(2);
+                for ((o, a), b) in out.iter_mut().zip(r0).zip(r1) {
+                    *o = a[0].max(a[1]).max(b[0]).max(b[1]);
+                }
             }
         }
         Self { c: self.c, h, w, data }
@@ -121,17 +124,27 @@ impl Conv {
         let (k, s, p) = (self.k, self.stride, self.pad);
         let oh = (x.h + 2 * p - k) / s + 1;
         let ow = (x.w + 2 * p - k) / s + 1;
+        if s == 1 && 2 * p + 1 == k && k > 1 {
+            return self.forward_shifted(x);
+        }
         let n = oh * ow;
-        let mut out: Vec<f32> = self.bias.iter().flat_map(|&b| std::iter::repeat_n(b, n)).collect();
+        let mut out = self.biases(n);
         if k == 1 && s == 1 && p == 0 {
             gemm_add(&mut out, &self.weight, &x.data, self.out, self.inp, n);
-        } else if s == 1 && 2 * p + 1 == k {
-            return self.forward_shifted(x);
         } else {
             let cols = self.im2col(x, oh, ow);
             gemm_add(&mut out, &self.weight, &cols, self.out, self.inp * k * k, n);
         }
         Planes { c: self.out, h: oh, w: ow, data: out }
+    }
+
+    /// Output maps of `n` values each, every value its channel's bias.
+    fn biases(&self, n: usize) -> Vec<f32> {
+        let mut out = vec![0.0f32; self.out * n];
+        for (map, &b) in out.chunks_exact_mut(n).zip(&self.bias) {
+            map.fill(b);
+        }
+        out
     }
 
     /// A stride-1 "same" convolution without the im2col copy: the input is padded once, and
@@ -161,9 +174,13 @@ impl Conv {
                 matmul(dst, Accum::Add, a, b, 1.0f32, Par::Seq);
             }
         }
-        let mut data = Vec::with_capacity(self.out * x.h * x.w);
-        for (o, map) in wide.chunks_exact(len).enumerate() {
-            data.extend(map.chunks_exact(pw).flat_map(|row| row[..x.w].iter().map(|v| v + self.bias[o])));
+        let mut data = vec![0.0f32; self.out * x.h * x.w];
+        for ((map, dst), &b) in wide.chunks_exact(len).zip(data.chunks_exact_mut(x.h * x.w)).zip(&self.bias) {
+            for (row, out) in map.chunks_exact(pw).zip(dst.chunks_exact_mut(x.w)) {
+                for (o, v) in out.iter_mut().zip(&row[..x.w]) {
+                    *o = v + b;
+                }
+            }
         }
         Planes { c: self.out, h: x.h, w: x.w, data }
     }
@@ -246,15 +263,18 @@ impl Upsample2 {
         gemm_add(&mut blocks, &self.weight, &x.data, self.out * 4, self.inp, n);
         let (h, w) = (2 * x.h, 2 * x.w);
         let mut data = vec![0.0f32; self.out * h * w];
-        for o in 0..self.out {
-            let plane = &mut data[o * h * w..(o + 1) * h * w];
-            for t in 0..4 {
-                let (dy, dx) = (t / 2, t % 2);
-                let src = &blocks[(o * 4 + t) * n..(o * 4 + t + 1) * n];
+        for (o, plane) in data.chunks_exact_mut((h * w).max(1)).enumerate().take(self.out) {
+            let b = self.bias[o];
+            for dy in 0..2 {
+                // Taps (dy, 0) and (dy, 1) fill the even and odd columns of rows 2 y + dy.
+                let left = &blocks[(o * 4 + 2 * dy) * n..][..n];
+                let right = &blocks[(o * 4 + 2 * dy + 1) * n..][..n];
                 for y in 0..x.h {
-                    let row = &mut plane[(2 * y + dy) * w..(2 * y + dy + 1) * w];
-                    for (xx, &v) in src[y * x.w..(y + 1) * x.w].iter().enumerate() {
-                        row[2 * xx + dx] = v + self.bias[o];
+                    let row = &mut plane[(2 * y + dy) * w..][..w];
+                    let (l, r) = (&left[y * x.w..][..x.w], &right[y * x.w..][..x.w]);
+                    for ((pair, &a), &c) in row.chunks_exact_mut(2).zip(l).zip(r) {
+                        pair[0] = a + b;
+                        pair[1] = c + b;
                     }
                 }
             }

@@ -2,7 +2,7 @@
 //! code over [`super::layers`], built from the burn modules they stand for.
 
 use crate::index::ringkey::{bilinear_taps, gather};
-use crate::keynet::net::{BLOCK, CLASSES, DenseKeypoints, KeyNet, depth_to_space};
+use crate::keynet::net::{BLOCK, DenseKeypoints, KeyNet, depth_to_space};
 use crate::model::dyt_fast::{FastYaw, PolarFft, PolarSpectrum, yaw_of};
 use crate::model::encoder::Decoder;
 use crate::model::head::DistanceHead;
@@ -78,23 +78,32 @@ impl KeyNetCpu {
         let logits = self.detector.forward(&x);
         let mut desc = self.descriptor.forward(&x);
         let s = x.h * x.w;
-        // Softmax over the classes of each block.
+        // Softmax over the classes of each block, class by class (each block's sums run
+        // over the classes in order, as they would block by block).
         let mut probs = logits.data;
-        for b in 0..s {
-            let top = (0..CLASSES).map(|k| probs[k * s + b]).fold(f32::NEG_INFINITY, f32::max);
-            let mut total = 0.0;
-            for k in 0..CLASSES {
-                let e = (probs[k * s + b] - top).exp();
-                probs[k * s + b] = e;
-                total += e;
+        let mut top = vec![f32::NEG_INFINITY; s];
+        for class in probs.chunks_exact(s) {
+            top.iter_mut().zip(class).for_each(|(t, &v)| *t = t.max(v));
+        }
+        let mut total = vec![0.0f32; s];
+        for class in probs.chunks_exact_mut(s) {
+            for ((v, t), sum) in class.iter_mut().zip(&top).zip(total.iter_mut()) {
+                *v = (*v - t).exp();
+                *sum += *v;
             }
-            (0..CLASSES).for_each(|k| probs[k * s + b] /= total);
+        }
+        for class in probs.chunks_exact_mut(s) {
+            class.iter_mut().zip(&total).for_each(|(v, sum)| *v /= sum);
         }
         // Unit length per block, with burn's 1e-12 inside the root.
         let dim = desc.c;
-        for b in 0..s {
-            let norm = ((0..dim).map(|c| desc.data[c * s + b].powi(2)).sum::<f32>() + 1e-12).sqrt();
-            (0..dim).for_each(|c| desc.data[c * s + b] /= norm);
+        let mut norm = vec![0.0f32; s];
+        for channel in desc.data.chunks_exact(s) {
+            norm.iter_mut().zip(channel).for_each(|(n, v)| *n += v.powi(2));
+        }
+        norm.iter_mut().for_each(|n| *n = (*n + 1e-12).sqrt());
+        for channel in desc.data.chunks_exact_mut(s) {
+            channel.iter_mut().zip(&norm).for_each(|(v, n)| *v /= n);
         }
         DenseKeypoints { n, heat: depth_to_space(&probs, n / BLOCK), dim, descriptors: desc.data }
     }

@@ -161,3 +161,37 @@ fn the_cpu_rotation_matches_the_rotation_sampler() {
         assert!(d < 1e-5, "yaw {yaw}: differs by {d}");
     }
 }
+
+/// Each convolution path (1 x 1, "same" 3 x 3 and 5 x 5 without the im2col copy, a strided
+/// one through it) and the 2 x 2 max pooling give burn's output, on maps of odd sizes.
+#[test]
+fn the_cpu_layers_match_burn_on_odd_sizes() {
+    use burn::nn::PaddingConfig2d;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::nn::pool::MaxPool2dConfig;
+    let device = Device::flex();
+    let (c, h, w) = (3, 13, 9);
+    let x = noise(c * h * w, 7);
+    let input = Tensor::<4>::from_data(TensorData::new(x.clone(), [1, c, h, w]), &device);
+    let planes = Planes::new(c, h, w, x);
+    let cases = [
+        Conv2dConfig::new([c, 5], [1, 1]),
+        Conv2dConfig::new([c, 4], [3, 3]).with_padding(PaddingConfig2d::Same),
+        Conv2dConfig::new([c, 2], [5, 5]).with_padding(PaddingConfig2d::Same),
+        Conv2dConfig::new([c, 4], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+    ];
+    for (k, cfg) in cases.iter().enumerate() {
+        let layer = cfg.init(&device);
+        let want = layer.forward(input.clone());
+        let [_, oc, oh, ow] = want.dims();
+        let got = layers::Conv::of(&layer).forward(&planes);
+        assert_eq!((got.c, got.h, got.w), (oc, oh, ow), "convolution {k}: output shape");
+        let d = largest_difference(&got.data, &want.into_data().try_into_vec::<f32>().unwrap());
+        assert!(d <= 1e-5, "convolution {k}: outputs differ by {d}");
+    }
+    let want = MaxPool2dConfig::new([2, 2]).init().forward(input);
+    let [_, _, ph, pw] = want.dims();
+    let got = planes.max_pool2();
+    assert_eq!((got.c, got.h, got.w), (c, ph, pw), "pooled shape (odd rows and columns dropped)");
+    assert_eq!(got.data, want.into_data().try_into_vec::<f32>().unwrap(), "pooled values");
+}
