@@ -68,9 +68,10 @@ enum Command {
     SwarmMap(SwarmMapArgs),
     /// Replay recorded sequences in a loop through real agent processes and one broker for a
     /// long time; with --chaos, kill and restart them at random. Reports keyframes
-    /// published / stored / refused / lost, throughput, latency over time, memory and CPU of
-    /// every process over time, the machine's CPU and the hypervisor's steal, kills and
-    /// reconnection times.
+    /// published / stored / refused / lost, throughput, latency over time (and split into
+    /// the agents' part, scan to published, and the broker's, published to acknowledged),
+    /// memory and CPU of every process over time, the machine's CPU and the hypervisor's
+    /// steal, kills and reconnection times.
     Soak(SoakArgs),
     /// Send damaged keyframe messages to a running broker (what `soak --rogue` starts).
     Rogue {
@@ -352,8 +353,9 @@ struct SwarmArgs {
 
 /// Replay recorded sequences in a loop through real agent processes and one broker for a
 /// long time; with --chaos, kill and restart them at random. Reports keyframes
-/// published / stored / refused / lost, throughput, latency over time, memory and CPU of
-/// every process over time, the machine's CPU and the hypervisor's steal, kills and
+/// published / stored / refused / lost, throughput, latency over time (and split into the
+/// agents' part, scan to published, and the broker's, published to acknowledged), memory and
+/// CPU of every process over time, the machine's CPU and the hypervisor's steal, kills and
 /// reconnection times.
 #[derive(clap::Args)]
 struct SoakArgs {

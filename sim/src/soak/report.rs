@@ -116,6 +116,17 @@ pub struct SoakReport {
     pub latency_p99_first_no_steal_ms: f64,
     /// The same over the last window (ms).
     pub latency_p99_last_no_steal_ms: f64,
+    /// The agents' own part of the latency, p99 over the first window (ms): from the scan
+    /// read to the keyframe made and published (canonicalise, DEM, encode), for the first
+    /// acknowledgement of each keyframe made by the incarnation that journalled it.
+    pub agent_part_p99_first_ms: f64,
+    /// The same over the last window (ms).
+    pub agent_part_p99_last_ms: f64,
+    /// The broker's part, p99 over the first window (ms): from the keyframe published to
+    /// its acknowledgement (the link both ways, the store, the search, the loop's commit).
+    pub broker_part_p99_first_ms: f64,
+    /// The same over the last window (ms).
+    pub broker_part_p99_last_ms: f64,
 }
 
 /// Whether a broker ready line reports an undamaged database (`damaged=0`).
@@ -174,6 +185,7 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     r.machine_cores = cpu::cores(&rec.machine)
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1.0, |n| n.get() as f64));
     latency_without_heavy_steal(&mut r, rec, &timed, window);
+    latency_parts(&mut r, &journals, rec.start_ms, window);
     if rec.period_ms > 0.0 {
         for (a, j) in &journals {
             let made: Vec<u64> = j.made.values().copied().collect();
@@ -218,6 +230,32 @@ fn latency_without_heavy_steal(r: &mut SoakReport, rec: &RunRecord, timed: &[(f6
     let duration = r.duration_s;
     r.latency_p99_first_no_steal_ms = p99_in(&|t| t < window);
     r.latency_p99_last_no_steal_ms = p99_in(&|t| t >= duration - window && t <= duration);
+}
+
+/// The latency windows split into the agents' part (scan to published) and the broker's
+/// (published to acknowledged), from the journals' publishing and first acknowledgement
+/// times (whole milliseconds). A keyframe published by an earlier incarnation than the one
+/// that measured its latency is left out: its broker part would not be this span's.
+fn latency_parts(r: &mut SoakReport, journals: &[(u32, JournalState)], start_ms: u64, window: f64) {
+    let parts = |inside: &dyn Fn(f64) -> bool| {
+        let (mut agent, mut broker) = (Vec::new(), Vec::new());
+        for (_, j) in journals {
+            for (seq, ack) in &j.acked {
+                let (Some(latency), Some(&sent)) = (ack.latency_ms, j.published.get(seq)) else { continue };
+                let at = ack.at_ms.saturating_sub(start_ms) as f64 / 1e3;
+                let link = ack.at_ms as f64 - sent as f64;
+                if !inside(at) || link < 0.0 || link > latency + 1.0 {
+                    continue;
+                }
+                broker.push(link);
+                agent.push((latency - link).max(0.0));
+            }
+        }
+        (quantile(&mut agent, 0.99), quantile(&mut broker, 0.99))
+    };
+    let duration = r.duration_s;
+    (r.agent_part_p99_first_ms, r.broker_part_p99_first_ms) = parts(&|t| t < window);
+    (r.agent_part_p99_last_ms, r.broker_part_p99_last_ms) = parts(&|t| t >= duration - window && t <= duration);
 }
 
 /// Per minute of a run of `duration` s from `start_ms`, the share of the keyframes made in
@@ -332,6 +370,11 @@ pub fn text(r: &SoakReport) -> String {
     );
     let _ = writeln!(
         s,
+        "  p99 of the agents' part (scan to published) first {:.1} ms, last {:.1} ms; of the broker's (published to acknowledged) first {:.1} ms, last {:.1} ms",
+        r.agent_part_p99_first_ms, r.agent_part_p99_last_ms, r.broker_part_p99_first_ms, r.broker_part_p99_last_ms
+    );
+    let _ = writeln!(
+        s,
         "  broker memory: {:.1} MiB after warm-up, {:.1} MiB at the end ({:+.1} %)",
         r.broker_rss_warm_mib, r.broker_rss_end_mib, r.rss_growth_pct
     );
@@ -370,6 +413,25 @@ mod tests {
         // Agent 0 restarted at 5000, acknowledged at 5300: 300 ms. Broker ready at 9000:
         // agent 0 at 9900 (900 ms), agent 1 at 9500 (500 ms).
         assert_eq!(max_reconnect_ms(&[(0, j0), (1, j1)], &rec), 900.0);
+    }
+
+    /// Each acknowledged keyframe's latency splits at its publishing time into the agent's
+    /// part and the broker's, per window; a keyframe published before the span its latency
+    /// measures (an earlier incarnation's) is left out.
+    #[test]
+    fn latency_splits_into_the_agents_and_the_brokers_part() {
+        // Start at 1000 ms. Keyframe 0: scan at 1000, published 1030, acknowledged 1100
+        // (latency 100: agent 30, broker 70). Keyframe 1, in the last window: scan 9000,
+        // published 9050, acknowledged 9060 (agent 50, broker 10). Keyframe 2 was published
+        // at 2000 by an earlier incarnation and re-made: its latency (10 ms) is shorter than
+        // the span since that publishing, so it is left out.
+        let j = JournalState::parse(
+            "pub 0 1030\nack 0 stored 1100 100\npub 1 9050\nack 1 stored 9060 60\npub 2 2000\nack 2 stored 9500 10\n",
+        );
+        let mut r = SoakReport { duration_s: 9.0, ..SoakReport::default() };
+        latency_parts(&mut r, &[(0, j)], 1000, 3.0);
+        assert_eq!((r.agent_part_p99_first_ms, r.broker_part_p99_first_ms), (30.0, 70.0));
+        assert_eq!((r.agent_part_p99_last_ms, r.broker_part_p99_last_ms), (50.0, 10.0));
     }
 
     /// Phases are circular: times either side of the period's start average to it, not to
