@@ -367,7 +367,7 @@ struct SoakArgs {
     duration: f64,
     /// Sequence folders (KITTI layout) to replay; agent k replays folder k modulo their
     /// number.
-    #[arg(long, num_args = 1.., required = true)]
+    #[arg(long, num_args = 1.., required_unless_present = "report_only")]
     replay: Vec<PathBuf>,
     /// Keyframes per second per agent.
     #[arg(long, default_value_t = 2.0)]
@@ -416,6 +416,11 @@ struct SoakArgs {
     /// Extra argument for the broker (repeatable).
     #[arg(long = "broker-arg", allow_hyphen_values = true)]
     broker_args: Vec<String>,
+    /// Run nothing: build report.json and report.svg of the finished run in --out again
+    /// from its files (journals, database, loop log, broker stats and record.json), e.g.
+    /// after the report gained a figure. The agents, duration and clocks are the run's.
+    #[arg(long)]
+    report_only: bool,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -506,6 +511,9 @@ fn parse_kill(s: &str) -> Result<(usize, f64), String> {
 
 /// `soak`: run it from its arguments.
 fn cmd_soak(a: SoakArgs) -> Result<()> {
+    if a.report_only {
+        return soak_report_again(&a.out, a.json);
+    }
     let chaos = a.chaos.then_some(Chaos {
         agent_every: a.agent_kill_every,
         broker_every: a.broker_kill_every,
@@ -711,16 +719,44 @@ fn run_soak(cfg: &SoakConfig, json: bool) -> Result<()> {
     let bar = findernet::progress::bar(cfg.duration.ceil() as u64, "soak", "s");
     let (files, record) = soak::run(cfg, &|t| bar.set_position(t as u64))?;
     bar.finish_and_clear();
-    let r = soak::report::SoakReport { stagger: cfg.stagger, ..soak::report::build(&files, &record, cfg.duration)? };
-    let json_text = serde_json::to_string_pretty(&r)?;
-    std::fs::write(cfg.out.join("report.json"), &json_text)?;
     std::fs::write(cfg.out.join("record.json"), serde_json::to_string(&record)?)?;
-    std::fs::write(cfg.out.join("report.svg"), soak::picture::svg(&r, &record))?;
+    write_soak_report(&cfg.out, &files, &record, cfg.duration, cfg.stagger, json)
+}
+
+/// `soak --report-only`: the report of the finished run in `out`, from its record.json
+/// (the agents are those it started, the duration its span, its clocks spread when it
+/// recorded pace origins) and its files.
+fn soak_report_again(out: &std::path::Path, json: bool) -> Result<()> {
+    let path = out.join("record.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("{}: the run's record", path.display()))?;
+    let record: soak::RunRecord = serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    if record.agent_starts.is_empty() || record.end_ms <= record.start_ms {
+        bail!("{}: a record without agents or without a span", path.display());
+    }
+    let files = soak::SoakFiles::new(out, record.agent_starts.len());
+    let duration = (record.end_ms - record.start_ms) as f64 / 1e3;
+    write_soak_report(out, &files, &record, duration, !record.pace_origins.is_empty(), json)
+}
+
+/// Build a soak's report from its files and record; write report.json and report.svg in
+/// `out` and print it (as JSON with `json`).
+fn write_soak_report(
+    out: &std::path::Path,
+    files: &soak::SoakFiles,
+    record: &soak::RunRecord,
+    duration: f64,
+    stagger: bool,
+    json: bool,
+) -> Result<()> {
+    let r = soak::report::SoakReport { stagger, ..soak::report::build(files, record, duration)? };
+    let json_text = serde_json::to_string_pretty(&r)?;
+    std::fs::write(out.join("report.json"), &json_text)?;
+    std::fs::write(out.join("report.svg"), soak::picture::svg(&r, record))?;
     if json {
         println!("{json_text}");
     } else {
         print!("{}", soak::report::text(&r));
-        println!("report: {} and {}", cfg.out.join("report.json").display(), cfg.out.join("report.svg").display());
+        println!("report: {} and {}", out.join("report.json").display(), out.join("report.svg").display());
     }
     Ok(())
 }

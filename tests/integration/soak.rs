@@ -20,6 +20,7 @@ fn replay(dir: &std::path::Path) -> std::path::PathBuf {
 /// Nothing an agent published is lost across the kills (every keyframe is in the database
 /// or refused), every broker restart finds its database intact, agents reconnect, and the
 /// rogue's messages are refused with the expected reasons while the agents are served.
+/// `--report-only` builds the same report again from the run's folder.
 #[test]
 fn short_soak_with_chaos_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
@@ -82,6 +83,15 @@ fn short_soak_with_chaos_loses_nothing() {
     assert_eq!(r["stagger"], true, "{r}");
     assert!(r["phase_min_gap_ms"].as_f64().unwrap() > 100.0, "{r}");
     assert_cpu_sampled(&r);
+    // The latency splits into the agents' part and the broker's, both measured.
+    for key in ["agent_part_p99_first_ms", "broker_part_p99_first_ms"] {
+        assert!(r[key].as_f64().is_some_and(|v| v > 0.0 && v.is_finite()), "{key}: {r}");
+    }
+    // The finished run's report built again from its folder is the same report.
+    let again = run_ok("findernet-sim", &["soak", "--report-only", "--out", out.to_str().unwrap(), "--json"]);
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&again).unwrap(), r);
+    let err = run_err("findernet-sim", &["soak", "--report-only", "--out", dir.path().to_str().unwrap()]);
+    assert!(err.contains("record.json"), "{err}");
 }
 
 /// The report's CPU per minute: the broker (all its processes, every shard) and the agents

@@ -7,10 +7,10 @@
 use std::collections::BTreeMap;
 
 use findernet_link::procstats::TICKS_PER_S;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The machine's CPU time so far, summed over its cores (seconds), from `/proc/stat`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MachineTimes {
     /// Running something: user, nice, system, irq and softirq time.
     pub busy_s: f64,

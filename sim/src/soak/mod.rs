@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use findernet_agent::journal::unix_ms;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::procs::Proc;
 
@@ -68,7 +68,7 @@ pub struct SoakConfig {
 }
 
 /// One process killed and started again.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Kill {
     /// Seconds into the run.
     pub at_s: f64,
@@ -79,7 +79,7 @@ pub struct Kill {
 }
 
 /// One broker process of the run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct BrokerLife {
     /// Started (Unix ms).
     pub started_ms: u64,
@@ -90,7 +90,7 @@ pub struct BrokerLife {
 }
 
 /// What the orchestrator saw during a run.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct RunRecord {
     /// Start (Unix ms).
     pub start_ms: u64,
