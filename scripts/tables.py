@@ -276,6 +276,20 @@ def swarm_latency():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
+def cpu_nets_bench():
+    """The CPU networks' bench (criterion medians) before and after their copies were taken
+    out: each figure's runs, in ms."""
+    reports = load("bench_cpu_nets.json")
+    if not reports:
+        return None
+    rows = ["| bench | before (ms) | after (ms) |", "|---|---|---|"]
+    for r in reports.values():
+        for name, before in r["before"].items():
+            runs = lambda v: ", ".join(f"{x:.2f}" for x in v)
+            rows.append(f"| `{name}` | {runs(before)} | {runs(r['after'][name])} |")
+    return "\n".join(rows) + "\n\n" + provenance(reports)
+
+
 def broker_cost():
     """The same swarm with the broker before and after the CPU networks and the lazy, cached
     search: CPU per keyframe (broker and agents), latency, loops, and the search's time per
@@ -415,17 +429,26 @@ def soak_probe():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
+def parts(k, who):
+    """A soak's p99 of the agents' or the broker's part of the latency in its first and last
+    windows; reports from before the split have neither."""
+    first, last = k.get(f"{who}_part_p99_first_ms"), k.get(f"{who}_part_p99_last_ms")
+    return "-" if first is None else f"{num(first, 0)} / {num(last, 0)}"
+
+
 def soak_cpu():
     """Soaks whose orchestrator sampled CPU (every process's and the machine's, /proc): the
     broker's CPU per keyframe in the first and last windows, its cores and the machine's per
-    minute, the hypervisor's steal, and the latency windows with the acknowledgements that
-    overlapped heavy steal set apart."""
+    minute, the hypervisor's steal, the latency windows with the acknowledgements that
+    overlapped heavy steal set apart, and the windows' p99 of the agents' and the broker's
+    parts of the latency."""
     reports = {n: r for n, r in load("soak_32kfs_*.json").items() if "cpu_by_minute" in r["soak"]}
     if not reports:
         return None
     rows = ["| run | broker CPU per keyframe, first / last window (ms) | broker cores per minute (min-max from minute 5) | machine busy per minute (%) "
-            "| heavy steal (s) / acknowledgements it touched | p99 first / last window (ms) | the same without those acknowledgements (ms) |",
-            "|---|---|---|---|---|---|---|"]
+            "| heavy steal (s) / acknowledgements it touched | p99 first / last window (ms) | the same without those acknowledgements (ms) "
+            "| agents' part p99, first / last (ms) | broker's part p99, first / last (ms) |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports.items():
         k = r["soak"]
         minutes = k["cpu_by_minute"]
@@ -435,7 +458,8 @@ def soak_cpu():
                     f"| {num(min(later), 2)}-{num(max(later), 2)} | {num(min(busy), 0)}-{num(max(busy), 0)} "
                     f"| {num(k['heavy_steal_s'], 0)} / {k['acks_during_heavy_steal']} "
                     f"| {num(k['latency_p99_first_ms'], 0)} / {num(k['latency_p99_last_ms'], 0)} "
-                    f"| {num(k['latency_p99_first_no_steal_ms'], 0)} / {num(k['latency_p99_last_no_steal_ms'], 0)} |")
+                    f"| {num(k['latency_p99_first_no_steal_ms'], 0)} / {num(k['latency_p99_last_no_steal_ms'], 0)} "
+                    f"| {parts(k, 'agent')} | {parts(k, 'broker')} |")
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
@@ -483,7 +507,7 @@ def soak_shards():
     return "\n".join(rows) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "shard_scale": shard_scale, "soak_shards": soak_shards}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "shard_scale": shard_scale, "soak_shards": soak_shards}
 
 
 def main():
