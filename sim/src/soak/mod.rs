@@ -89,8 +89,10 @@ pub struct BrokerLife {
     pub ready_line: String,
 }
 
-/// What the orchestrator saw during a run.
+/// What the orchestrator saw during a run (a field an older orchestrator did not record
+/// reads as empty).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct RunRecord {
     /// Start (Unix ms).
     pub start_ms: u64,
@@ -415,6 +417,18 @@ pub fn default_bin_dir() -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A record of an orchestrator from before the CPU samples (no `cpu`, no `machine`)
+    /// still reads, with those empty.
+    #[test]
+    fn an_older_record_reads_without_its_cpu_samples() {
+        let text = r#"{"start_ms":1000,"end_ms":61000,"kills":[],"brokers":[],"period_ms":500.0,
+            "pace_origins":{},"agent_starts":{"0":[1000]},"memory":{"broker":[[1.0,40.0]]}}"#;
+        let r: RunRecord = serde_json::from_str(text).unwrap();
+        assert_eq!((r.start_ms, r.end_ms, r.agent_starts[&0].as_slice()), (1000, 61000, &[1000][..]));
+        assert!(r.cpu.is_empty() && r.machine.is_empty());
+        assert_eq!(r.memory["broker"], vec![(1.0, 40.0)]);
+    }
 
     /// Spread clocks: 16 agents at 2 keyframes/s are 31-32 ms apart, all within one period.
     #[test]
