@@ -44,9 +44,12 @@ impl Planes {
     pub fn max_pool2(&self) -> Self {
         let (h, w) = (self.h / 2, self.w / 2);
         let mut data = vec![0.0f32; self.c * h * w];
-        for (ch, dst) in data.chunks_exact_mut((h * w).max(1)).enumerate().take(self.c) {
+        if data.is_empty() {
+            return Self { c: self.c, h, w, data };
+        }
+        for (ch, dst) in data.chunks_exact_mut(h * w).enumerate() {
             let p = self.plane(ch);
-            for (y, out) in dst.chunks_exact_mut(w.max(1)).enumerate().take(h) {
+            for (y, out) in dst.chunks_exact_mut(w).enumerate() {
                 let r0 = p[2 * y * self.w..][..2 * w].chunks_exact(2);
                 let r1 = p[(2 * y + 1) * self.w..][..2 * w].chunks_exact(2);
                 for ((o, a), b) in out.iter_mut().zip(r0).zip(r1) {
@@ -263,7 +266,10 @@ impl Upsample2 {
         gemm_add(&mut blocks, &self.weight, &x.data, self.out * 4, self.inp, n);
         let (h, w) = (2 * x.h, 2 * x.w);
         let mut data = vec![0.0f32; self.out * h * w];
-        for (o, plane) in data.chunks_exact_mut((h * w).max(1)).enumerate().take(self.out) {
+        if data.is_empty() {
+            return Planes { c: self.out, h, w, data };
+        }
+        for (o, plane) in data.chunks_exact_mut(h * w).enumerate() {
             let b = self.bias[o];
             for dy in 0..2 {
                 // Taps (dy, 0) and (dy, 1) fill the even and odd columns of rows 2 y + dy.

@@ -121,10 +121,13 @@ pub fn by_minute(
         m.idle_s += w[1].1.idle_s - w[0].1.idle_s;
         m.steal_s += w[1].1.steal_s - w[0].1.steal_s;
     }
+    let mut acked = vec![0usize; minutes];
+    for m in acks.iter().filter_map(|&t| minute_of(t)) {
+        acked[m] += 1;
+    }
     (0..minutes)
         .map(|m| {
-            let start = 60.0 * m as f64;
-            let span = (duration - start).clamp(1e-9, 60.0);
+            let span = (duration - 60.0 * m as f64).clamp(1e-9, 60.0);
             let share = |v: f64| 100.0 * v / times[m].total().max(1e-9);
             MinuteCpu {
                 minute: m,
@@ -132,7 +135,7 @@ pub fn by_minute(
                 agents_cores: agents[m] / span,
                 machine_busy_pct: share(times[m].busy_s),
                 steal_pct: share(times[m].steal_s),
-                broker_ms_per_keyframe: broker_ms_per_keyframe(processes, acks, start, start + 60.0),
+                broker_ms_per_keyframe: if acked[m] == 0 { f64::NAN } else { 1e3 * broker[m] / acked[m] as f64 },
             }
         })
         .collect()

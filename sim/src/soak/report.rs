@@ -129,6 +129,24 @@ pub struct SoakReport {
     pub broker_part_p99_last_ms: f64,
 }
 
+/// The two latency windows of a run `duration` s long: its first and its last `window`
+/// seconds (times in seconds into the run).
+#[derive(Clone, Copy)]
+struct Windows {
+    window: f64,
+    duration: f64,
+}
+
+impl Windows {
+    fn first(self, t: f64) -> bool {
+        t < self.window
+    }
+
+    fn last(self, t: f64) -> bool {
+        t >= self.duration - self.window && t <= self.duration
+    }
+}
+
 /// Whether a broker ready line reports an undamaged database (`damaged=0`).
 pub fn ready_line_consistent(line: &str) -> bool {
     line.split_whitespace().any(|w| w == "damaged=0")
@@ -171,9 +189,9 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     let mut all: Vec<f64> = timed.iter().map(|t| t.1).collect();
     r.latency_p50_ms = quantile(&mut all, 0.5);
     r.latency_p99_ms = quantile(&mut all, 0.99);
-    let mut first: Vec<f64> = timed.iter().filter(|t| t.0 < window).map(|t| t.1).collect();
-    let mut last: Vec<f64> =
-        timed.iter().filter(|t| t.0 >= duration - window && t.0 <= duration).map(|t| t.1).collect();
+    let w = Windows { window, duration };
+    let mut first: Vec<f64> = timed.iter().filter(|t| w.first(t.0)).map(|t| t.1).collect();
+    let mut last: Vec<f64> = timed.iter().filter(|t| w.last(t.0)).map(|t| t.1).collect();
     r.latency_p99_first_ms = quantile(&mut first, 0.99);
     r.latency_p99_last_ms = quantile(&mut last, 0.99);
     r.latency_by_minute = by_minute(&timed, duration);
@@ -184,8 +202,8 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
     (r.steal_max_at_s, r.steal_max_pct) = cpu::worst_steal(&rec.machine);
     r.machine_cores = cpu::cores(&rec.machine)
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1.0, |n| n.get() as f64));
-    latency_without_heavy_steal(&mut r, rec, &timed, window);
-    latency_parts(&mut r, &journals, rec.start_ms, window);
+    latency_without_heavy_steal(&mut r, rec, &timed, w);
+    latency_parts(&mut r, &journals, rec.start_ms, w);
     if rec.period_ms > 0.0 {
         for (a, j) in &journals {
             let made: Vec<u64> = j.made.values().copied().collect();
@@ -217,7 +235,7 @@ pub fn build(files: &SoakFiles, rec: &RunRecord, duration: f64) -> Result<SoakRe
 /// The latency windows again without the acknowledgements whose span overlapped heavy
 /// steal, and how much there was ([`cpu::HEAVY_STEAL_PCT`]); `timed` holds (s into the run,
 /// latency ms) of every acknowledgement.
-fn latency_without_heavy_steal(r: &mut SoakReport, rec: &RunRecord, timed: &[(f64, f64)], window: f64) {
+fn latency_without_heavy_steal(r: &mut SoakReport, rec: &RunRecord, timed: &[(f64, f64)], w: Windows) {
     let heavy = cpu::steal_intervals(&rec.machine, cpu::HEAVY_STEAL_PCT);
     r.heavy_steal_s = heavy.iter().map(|i| i.1 - i.0).sum();
     let (clear, stolen): (Vec<_>, Vec<_>) =
@@ -227,16 +245,15 @@ fn latency_without_heavy_steal(r: &mut SoakReport, rec: &RunRecord, timed: &[(f6
         let mut v: Vec<f64> = clear.iter().filter(|t: &&(f64, f64)| inside(t.0)).map(|t| t.1).collect();
         quantile(&mut v, 0.99)
     };
-    let duration = r.duration_s;
-    r.latency_p99_first_no_steal_ms = p99_in(&|t| t < window);
-    r.latency_p99_last_no_steal_ms = p99_in(&|t| t >= duration - window && t <= duration);
+    r.latency_p99_first_no_steal_ms = p99_in(&|t| w.first(t));
+    r.latency_p99_last_no_steal_ms = p99_in(&|t| w.last(t));
 }
 
 /// The latency windows split into the agents' part (scan to published) and the broker's
 /// (published to acknowledged), from the journals' publishing and first acknowledgement
 /// times (whole milliseconds). A keyframe published by an earlier incarnation than the one
 /// that measured its latency is left out: its broker part would not be this span's.
-fn latency_parts(r: &mut SoakReport, journals: &[(u32, JournalState)], start_ms: u64, window: f64) {
+fn latency_parts(r: &mut SoakReport, journals: &[(u32, JournalState)], start_ms: u64, w: Windows) {
     let parts = |inside: &dyn Fn(f64) -> bool| {
         let (mut agent, mut broker) = (Vec::new(), Vec::new());
         for (_, j) in journals {
@@ -253,9 +270,8 @@ fn latency_parts(r: &mut SoakReport, journals: &[(u32, JournalState)], start_ms:
         }
         (quantile(&mut agent, 0.99), quantile(&mut broker, 0.99))
     };
-    let duration = r.duration_s;
-    (r.agent_part_p99_first_ms, r.broker_part_p99_first_ms) = parts(&|t| t < window);
-    (r.agent_part_p99_last_ms, r.broker_part_p99_last_ms) = parts(&|t| t >= duration - window && t <= duration);
+    (r.agent_part_p99_first_ms, r.broker_part_p99_first_ms) = parts(&|t| w.first(t));
+    (r.agent_part_p99_last_ms, r.broker_part_p99_last_ms) = parts(&|t| w.last(t));
 }
 
 /// Per minute of a run of `duration` s from `start_ms`, the share of the keyframes made in
@@ -428,8 +444,8 @@ mod tests {
         let j = JournalState::parse(
             "pub 0 1030\nack 0 stored 1100 100\npub 1 9050\nack 1 stored 9060 60\npub 2 2000\nack 2 stored 9500 10\n",
         );
-        let mut r = SoakReport { duration_s: 9.0, ..SoakReport::default() };
-        latency_parts(&mut r, &[(0, j)], 1000, 3.0);
+        let mut r = SoakReport::default();
+        latency_parts(&mut r, &[(0, j)], 1000, Windows { window: 3.0, duration: 9.0 });
         assert_eq!((r.agent_part_p99_first_ms, r.broker_part_p99_first_ms), (30.0, 70.0));
         assert_eq!((r.agent_part_p99_last_ms, r.broker_part_p99_last_ms), (50.0, 10.0));
     }
@@ -476,11 +492,11 @@ mod tests {
             machine: vec![at(0.0, 0.0), at(10.0, 0.0), at(11.0, 0.5), at(30.0, 0.5)],
             ..RunRecord::default()
         };
-        let mut r = SoakReport { duration_s: 30.0, ..SoakReport::default() };
+        let mut r = SoakReport::default();
         // Inside the second of steal, from inside it, over all of it (made at 9.5 s), before
         // it; then in the last window.
         let timed = [(10.5, 100.0), (12.0, 1500.0), (12.0, 2500.0), (5.0, 40.0), (20.0, 50.0), (25.0, 60.0)];
-        latency_without_heavy_steal(&mut r, &rec, &timed, 15.0);
+        latency_without_heavy_steal(&mut r, &rec, &timed, Windows { window: 15.0, duration: 30.0 });
         assert_eq!((r.heavy_steal_s, r.acks_during_heavy_steal), (1.0, 3));
         assert_eq!(r.latency_p99_first_no_steal_ms, 40.0);
         assert!((50.0..=60.0).contains(&r.latency_p99_last_no_steal_ms));
