@@ -184,6 +184,9 @@ fn scans(cfg: &AgentConfig, agent: u32, replay: &Path, device: Device) -> Result
 
 fn main() -> Result<()> {
     findernet::logging::init("info");
+    if !findernet_link::memory::keep_freed_memory() {
+        tracing::debug!("the C allocator keeps its own settings: freed memory goes back to the kernel");
+    }
     let args = Args::parse();
     let cfg = AgentConfig::resolve(&args.flags)?;
     if args.flags.print_config {

@@ -31,6 +31,9 @@ struct Args {
 
 fn main() -> Result<()> {
     findernet::logging::init("info");
+    if !findernet_link::memory::keep_freed_memory() {
+        tracing::debug!("the C allocator keeps its own settings: freed memory goes back to the kernel");
+    }
     let flags = Args::parse().flags;
     let cfg = BrokerConfig::resolve(&flags)?;
     if flags.print_config {

@@ -168,6 +168,13 @@ pub struct Broker<L: BrokerLink> {
     shards: Option<Shards>,
 }
 
+/// A loop a search found, waiting for its batch's loops to be filed.
+struct FoundLoop {
+    reply: findernet::codec::reply::LoopReply,
+    /// Whether the query is at its matched place (merged, not indexed).
+    at_place: bool,
+}
+
 /// A keyframe that passed validation, waiting for its batch's commit.
 struct Accepted {
     arrived: Instant,
@@ -327,8 +334,9 @@ impl<L: BrokerLink> Broker<L> {
         Ok(())
     }
 
-    /// Validate, store (one durable commit for the batch), then search, reply and
-    /// acknowledge each keyframe.
+    /// Validate, store (one durable commit for the batch's keyframes), search each, store
+    /// the loops found (one durable commit for the batch's loops), then send the loops to
+    /// their agents and acknowledge each keyframe.
     fn handle_batch(&mut self, batch: Vec<(Instant, Vec<u8>)>) -> Result<(), BrokerError> {
         let mut valid: Vec<Accepted> = Vec::new();
         let mut in_batch: Vec<KeyframeId> = Vec::new();
@@ -377,6 +385,12 @@ impl<L: BrokerLink> Broker<L> {
         if valid.is_empty() {
             return Ok(());
         }
+        self.store_and_search(valid, in_batch)
+    }
+
+    /// Store the batch's valid keyframes in one durable commit, acknowledge the resends among
+    /// them, search each keyframe this broker owns, file the loops found, and acknowledge.
+    fn store_and_search(&mut self, valid: Vec<Accepted>, in_batch: Vec<KeyframeId>) -> Result<(), BrokerError> {
         let rows: Vec<(u32, u64, &[u8])> = valid.iter().map(|a| (a.id.agent, a.id.seq, a.bytes.as_slice())).collect();
         let t = Instant::now();
         self.db.insert_keyframes(&rows)?;
@@ -385,6 +399,8 @@ impl<L: BrokerLink> Broker<L> {
         for id in in_batch {
             self.acknowledge(id, AckStatus::Duplicate);
         }
+        let mut found = Vec::new();
+        let mut searched = Vec::new();
         for a in valid {
             if let Some(map) = &self.map {
                 map.add_keyframe(&a.keyframe);
@@ -392,14 +408,20 @@ impl<L: BrokerLink> Broker<L> {
             if !a.owned {
                 continue;
             }
-            if let Some(prepared) = self.search_and_reply(a.id, &a.keyframe)? {
+            let (prepared, new_loop) = self.search(a.id, &a.keyframe);
+            if let Some(prepared) = prepared {
                 self.places.insert(a.id, &a.keyframe, prepared);
             }
-            self.acknowledge(a.id, AckStatus::Stored);
+            found.extend(new_loop);
+            searched.push((a.id, a.arrived));
+        }
+        self.file_and_reply(found)?;
+        for (id, arrived) in searched {
+            self.acknowledge(id, AckStatus::Stored);
             if self.handle_ms.len() == HANDLE_WINDOW {
                 self.handle_ms.pop_front();
             }
-            self.handle_ms.push_back(a.arrived.elapsed().as_secs_f64() * 1e3);
+            self.handle_ms.push_back(arrived.elapsed().as_secs_f64() * 1e3);
         }
         self.stats.places = self.places.len() as u64;
         Ok(())
@@ -471,11 +493,11 @@ impl<L: BrokerLink> Broker<L> {
         }
     }
 
-    /// Look for the loop of a stored keyframe; store it and send it to both agents. None when
-    /// the keyframe is at its matched place (within the merge radius): it is then recorded
-    /// as merged and must not be indexed. Otherwise it is a new place, with its decoded DEM
-    /// when the search decoded it.
-    fn search_and_reply(&mut self, id: KeyframeId, keyframe: &Keyframe) -> Result<Option<Prepared>, BrokerError> {
+    /// Look for the loop of a stored keyframe. The query's decoded DEM when it is a new
+    /// place (None when its loop puts it at its matched place, within the merge radius: it
+    /// is then recorded as merged and must not be indexed), and the loop found, to be filed
+    /// with the batch's others.
+    fn search(&mut self, id: KeyframeId, keyframe: &Keyframe) -> (Option<Prepared>, Option<FoundLoop>) {
         let db = &self.db;
         let fetch = |k: KeyframeId| match db.keyframe(k.agent, k.seq) {
             Ok(Some(bytes)) => Keyframe::decode(&bytes).ok(),
@@ -490,25 +512,52 @@ impl<L: BrokerLink> Broker<L> {
             Some(s) => self.places.search_with(id, keyframe, &fetch, &|q, key| s.nearest(q, key)),
         };
         self.stats.search.add(&found.cost);
-        let Some(reply) = found.reply else { return Ok(Some(found.prepared)) };
-        self.stats.loops += 1;
-        let bytes = reply.encode();
+        let Some(reply) = found.reply else { return (Some(found.prepared), None) };
         let at_place = reply.transform.translation.vector.norm() <= self.places.config().merge_radius;
-        let m = reply.matched;
-        let merged = at_place.then_some(((id.agent, id.seq), (m.agent, m.seq)));
+        ((!at_place).then_some(found.prepared), Some(FoundLoop { reply, at_place }))
+    }
+
+    /// Store a batch's loops in one durable commit (a loop is on disk before anyone is told
+    /// of it), then give them to the map and shard 0, log them, and send each to both of its
+    /// agents.
+    fn file_and_reply(&mut self, found: Vec<FoundLoop>) -> Result<(), BrokerError> {
+        if found.is_empty() {
+            return Ok(());
+        }
+        let encoded: Vec<Vec<u8>> = found.iter().map(|f| f.reply.encode()).collect();
+        let rows: Vec<_> = found
+            .iter()
+            .zip(&encoded)
+            .enumerate()
+            .map(|(k, (f, bytes))| {
+                let (q, m) = (f.reply.query, f.reply.matched);
+                let merged = f.at_place.then_some(((q.agent, q.seq), (m.agent, m.seq)));
+                (self.next_loop + k as u64, bytes.as_slice(), merged)
+            })
+            .collect();
         let t = Instant::now();
-        self.db.insert_loop(self.next_loop, &bytes, merged)?;
+        self.db.insert_loops(&rows)?;
         self.stats.search.commit_ms += t.elapsed().as_secs_f64() * 1e3;
+        self.next_loop += found.len() as u64;
+        for (f, bytes) in found.iter().zip(&encoded) {
+            self.reply(f, bytes)?;
+        }
+        Ok(())
+    }
+
+    /// Tell the map, shard 0, the loop log and both agents of a filed loop.
+    fn reply(&mut self, found: &FoundLoop, bytes: &[u8]) -> Result<(), BrokerError> {
+        let reply = &found.reply;
+        self.stats.loops += 1;
+        self.stats.merged += u64::from(found.at_place);
         if let Some(map) = &self.map {
-            map.add_loop(&reply);
+            map.add_loop(reply);
         }
         if let Some(s) = self.shards.as_mut().filter(|s| s.me() != 0) {
-            s.share_loop(at_place, &bytes);
+            s.share_loop(found.at_place, bytes);
         }
-        self.stats.merged += u64::from(at_place);
-        self.next_loop += 1;
         if let Some(log) = &mut self.loop_log {
-            writeln!(log, "{}", loop_json(&reply))?;
+            writeln!(log, "{}", loop_json(reply))?;
         }
         tracing::info!(query = ?reply.query, matched = ?reply.matched, distance = reply.distance, inliers = reply.inliers, "loop found");
         let agents = [reply.query.agent, reply.matched.agent];
@@ -516,7 +565,7 @@ impl<L: BrokerLink> Broker<L> {
             if k == 1 && agents[0] == agents[1] {
                 break;
             }
-            match self.send_to(agent, &bytes) {
+            match self.send_to(agent, bytes) {
                 Ok(()) => self.stats.replies_sent += 1,
                 Err(e) => {
                     self.stats.replies_undelivered += 1;
@@ -524,7 +573,7 @@ impl<L: BrokerLink> Broker<L> {
                 }
             }
         }
-        Ok((!at_place).then_some(found.prepared))
+        Ok(())
     }
 
     /// Send each agent the corrected pose the latest map optimisation gave it.

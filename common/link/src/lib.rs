@@ -14,6 +14,7 @@
 pub mod config;
 pub mod dual;
 pub mod ipc;
+pub mod memory;
 pub mod mesh;
 pub mod procstats;
 mod stop;
