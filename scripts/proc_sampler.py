@@ -8,7 +8,7 @@ Each line holds the machine's CPU ticks (/proc/stat), a few /proc/vmstat counter
 IPI and virtio interrupt counts, and for the broker and the agents (summed) their minor and
 major page faults, resident memory and bytes read from disk. The summary gives page faults a
 second of the broker and of the agents, the machine's steal, system, user and busy shares,
-and the disk reads, from the sample `--skip` seconds in to the last but one.
+the disk reads and the TLB shootdowns between cores, from the sample `--skip` seconds in to the last but one.
 """
 import argparse
 import glob
@@ -86,6 +86,7 @@ def summary(path, skip):
         "broker_minor_faults_per_s": rate(a["broker"][0], b["broker"][0]),
         "machine_faults_per_s": rate(a["vm"]["pgfault"], b["vm"]["pgfault"]),
         "disk_read_kib_per_s": rate(a["vm"]["pgpgin"], b["vm"]["pgpgin"]),
+        "tlb_shootdowns_per_s": rate(a["irq"].get("TLB", 0), b["irq"].get("TLB", 0)),
         "user_pct": share(0),
         "system_pct": share(2),
         "steal_pct": share(7),

@@ -510,19 +510,20 @@ def soak_shards():
 def soak_faults():
     """Soaks with the machine sampled beside them (`scripts/proc_sampler.py`): where the
     replayed scans were read from, the broker's and the agents' page faults a second, the
-    machine's user, system and steal shares and its disk reads, and the latency windows."""
+    TLB shootdowns between the cores, the machine's user, system and steal shares and its
+    disk reads, and the latency windows."""
     reports = {n: r for n, r in load("soak_32kfs_*.json").items() if "sampler" in r}
     if not reports:
         return None
-    rows = ["| run | scans read from | allocator | loops filed | agents' / broker's minor faults per s | user / system / steal (%) | disk reads (KiB/s) "
+    rows = ["| run | scans read from | allocator | loops filed | agents' / broker's minor faults per s | TLB shootdowns per s | user / system / steal (%) | disk reads (KiB/s) "
             "| agents' cores (mean) | broker CPU (ms / keyframe) | latency p50 / p99 (ms) | p99 first / last window (ms) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in reports.items():
         k, b, f, how = r["soak"], r["broker"], r["sampler"], r["setup"]
         agents = sum(m["agents_cores"] for m in k["cpu_by_minute"]) / max(len(k["cpu_by_minute"]), 1)
         rows.append(f"| {name} | {how['scans']} | {how['allocator']} | {how['loops_filed']} "
                     f"| {num(f['agents_minor_faults_per_s'], 0)} / {num(f['broker_minor_faults_per_s'], 0)} "
-                    f"| {num(f['user_pct'], 1)} / {num(f['system_pct'], 1)} / {num(f['steal_pct'], 1)} | {num(f['disk_read_kib_per_s'], 0)} "
+                    f"| {num(f['tlb_shootdowns_per_s'], 0)} | {num(f['user_pct'], 1)} / {num(f['system_pct'], 1)} / {num(f['steal_pct'], 1)} | {num(f['disk_read_kib_per_s'], 0)} "
                     f"| {num(agents, 2)} | {num(1e3 * b['usage']['cpu_s'] / max(b['stored'], 1), 1)} "
                     f"| {num(k['latency_p50_ms'], 0)} / {num(k['latency_p99_ms'], 0)} "
                     f"| {num(k['latency_p99_first_ms'], 0)} / {num(k['latency_p99_last_ms'], 0)} ({num(k['latency_window_s'], 0)} s) |")

@@ -14,9 +14,7 @@ fn thread_faults() -> u64 {
 fn faults_of_a_second_buffer() -> u64 {
     let fill = || {
         let mut b = vec![0u8; 8 << 20];
-        for k in (0..b.len()).step_by(4096) {
-            b[k] = 1;
-        }
+        b.iter_mut().step_by(4096).for_each(|x| *x = 1);
         std::hint::black_box(&b);
     };
     fill();
