@@ -87,13 +87,8 @@ impl PlaceDb {
         })
     }
 
-    /// Store a loop reply durably under number `id`, and with `merged = Some((k, place))`
-    /// that keyframe `k` is at the indexed place `place` (both in one transaction).
-    pub fn insert_loop(&self, id: u64, reply: &[u8], merged: Option<((u32, u64), (u32, u64))>) -> Result<(), DbError> {
-        self.insert_loops(&[(id, reply, merged)])
-    }
-
-    /// Store several loop replies as [`Self::insert_loop`] stores one, in one transaction.
+    /// Store loop replies durably in one transaction, each under its number, and for each
+    /// `merged = Some((k, place))` that keyframe `k` is at the indexed place `place`.
     pub fn insert_loops(&self, loops: &[(u64, &[u8], Option<Merged>)]) -> Result<(), DbError> {
         self.write(|tx| {
             let mut t = tx.open_table(LOOPS)?;
@@ -185,7 +180,7 @@ mod tests {
             let db = PlaceDb::open(&path).unwrap();
             db.insert_keyframes(&[(2, 5, b"b5"), (1, 9, b"a9"), (1, 3, b"a3")]).unwrap();
             db.insert_keyframes(&[(1, 3, b"changed")]).unwrap();
-            db.insert_loop(0, b"loop0", Some(((2, 5), (1, 3)))).unwrap();
+            db.insert_loops(&[(0, b"loop0", Some(((2, 5), (1, 3))))]).unwrap();
             db.insert_loops(&[(1, b"loop1", None), (2, b"loop2", Some(((2, 6), (1, 3))))]).unwrap();
         }
         let db = PlaceDb::open(&path).unwrap();
