@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
-use crate::canon::{CanonConfig, canonicalise_with};
+use crate::canon::{CanonConfig, Canonical, canonicalise_with};
 use crate::dataset::Sequence;
 use crate::dem::{Dem, DemConfig};
 use crate::geom::GroundFrame;
@@ -110,6 +110,28 @@ impl DemSet {
             set.heights.extend(h);
         }
         Ok(set)
+    }
+
+    /// The DEMs of the same scans without canonicalisation: each taken in the sensor frame
+    /// shifted to its ground height, not levelled on the ground plane (the ablation without
+    /// canonicalisation). Frames without a ground plane stay empty. Not cached.
+    pub fn unlevelled(&self, seq: &Sequence, progress: &(dyn Fn() + Sync)) -> Result<Self, CacheError> {
+        let dems: Vec<Result<Vec<f32>, CacheError>> = (0..self.len())
+            .into_par_iter()
+            .map(|i| {
+                let dem = match self.ground[i] {
+                    Some(g) => Dem::from_scan(&seq.read_scan(i)?.cloud, &Canonical::unlevelled(g), self.config).data,
+                    None => Dem::empty(self.config).data,
+                };
+                progress();
+                Ok(dem)
+            })
+            .collect();
+        let mut heights = Vec::with_capacity(self.heights.len());
+        for d in dems {
+            heights.extend(d?);
+        }
+        Ok(DemSet { config: self.config, ground: self.ground.clone(), heights })
     }
 
     /// Where the cache of `seq` for `config` lives.
@@ -233,5 +255,31 @@ mod tests {
         assert!(matches!(DemSet::read(&path, config, 3), Err(CacheError::Invalid { .. })));
         std::fs::write(&path, b"garbage").unwrap();
         assert!(DemSet::read(&path, config, 2).is_err());
+    }
+
+    /// The unlevelled DEMs of two real KITTI scans keep each scan's ground frame, are the
+    /// scan taken with roll and pitch left out (not the levelled DEM), and a frame without a
+    /// ground plane stays empty.
+    #[test]
+    fn unlevelled_dems_leave_out_roll_and_pitch() {
+        let dir = tempfile::tempdir().unwrap();
+        let velo = dir.path().join("velodyne");
+        std::fs::create_dir(&velo).unwrap();
+        let real = crate::cloud::real_data_dir().join("kitti_consecutive_patchwork");
+        for f in ["000000.bin", "000001.bin"] {
+            std::fs::copy(real.join(f), velo.join(f)).unwrap();
+        }
+        let seq = Sequence::open(dir.path()).unwrap();
+        let config = DemConfig::default();
+        let mut levelled = DemSet::compute(&seq, config, &CanonConfig::default(), &|| {}).unwrap();
+        let g = levelled.ground[0].expect("KITTI 00 frame 0 has a ground plane");
+        assert!(g.roll != 0.0 || g.pitch != 0.0);
+        levelled.ground[1] = None;
+        let flat = levelled.unlevelled(&seq, &|| {}).unwrap();
+        assert_eq!(flat.ground, levelled.ground);
+        let want = Dem::from_scan(&seq.read_scan(0).unwrap().cloud, &Canonical::unlevelled(g), config).data;
+        assert_eq!(flat.dem(0), want.as_slice());
+        assert_ne!(flat.dem(0), levelled.dem(0));
+        assert!(flat.dem(1).iter().all(|&h| h == 0.0));
     }
 }

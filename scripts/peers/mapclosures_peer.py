@@ -22,6 +22,7 @@ No ground truth is read. The run (odometry and closures) is cached in --work, so
 import argparse
 import datetime
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -141,12 +142,24 @@ def git_commit() -> str:
         return "unknown"
 
 
+def machine() -> str:
+    """CPU model, cores and memory, as the Rust reports name the machine."""
+    field = lambda path, key: next((l.split(":", 1)[1].strip() for l in Path(path).read_text().splitlines()
+                                    if l.startswith(key)), "")
+    try:
+        model = field("/proc/cpuinfo", "model name") or platform.machine()
+        mem_gib = int(field("/proc/meminfo", "MemTotal").split()[0]) / 1024**2
+    except (OSError, IndexError, ValueError):
+        return platform.processor() or platform.machine()
+    return f"{model}, {len(os.sched_getaffinity(0))} cores, {mem_gib:.0f} GiB"
+
+
 def provenance(command: str) -> dict:
     """Commit, date, machine and command line of this run (`command` names the entry point)."""
     return {
         "commit": git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "machine": platform.processor() or platform.machine(),
+        "machine": machine(),
         "command": " ".join([command] + sys.argv[1:]),
     }
 

@@ -30,30 +30,7 @@ fn train_then_eval_on_generated_sequences() {
     let dir = tempfile::tempdir().unwrap();
     let (train_seq, test_seq, model) = (dir.path().join("s1"), dir.path().join("s4"), dir.path().join("m"));
     run_ok("findernet-sim", &["generate", "--seq", "1", "--out", train_seq.to_str().unwrap(), "--frames", "60"]);
-    // The test family with real revisits early on: the ground vehicle along KITTI 00 (every
-    // 10th pose; its 170 frames hold 7 loop queries under LCDNet's protocol).
-    let real = crate::util::real_data();
-    let (poses, calib) = (real.join("kitti_poses/00.txt"), real.join("kitti_calib/Tr_velo_to_cam.txt"));
-    run_ok(
-        "findernet-sim",
-        &[
-            "generate",
-            "--preset",
-            "kitti",
-            "--poses",
-            poses.to_str().unwrap(),
-            "--calib",
-            calib.to_str().unwrap(),
-            "--kitti-seq",
-            "0",
-            "--stride",
-            "10",
-            "--out",
-            test_seq.to_str().unwrap(),
-            "--frames",
-            "170",
-        ],
-    );
+    kitti_test_sequence(&test_seq);
     let log = run_ok(
         "findernet",
         &[
@@ -143,6 +120,55 @@ fn train_then_eval_on_generated_sequences() {
         assert!((oracle[key].as_f64().unwrap() - 1.0).abs() < 1e-9, "oracle {key}: {oracle}");
         assert!(shuffled[key].as_f64().unwrap() < 0.5, "shuffled {key}: {shuffled}");
     }
+}
+
+/// The test family with real revisits early on, into `out`: the ground vehicle along KITTI
+/// 00 (every 10th pose; its 170 frames hold 7 loop queries under LCDNet's protocol).
+fn kitti_test_sequence(out: &std::path::Path) {
+    let real = crate::util::real_data();
+    let (poses, calib) = (real.join("kitti_poses/00.txt"), real.join("kitti_calib/Tr_velo_to_cam.txt"));
+    let (poses, calib, out) = (poses.to_str().unwrap(), calib.to_str().unwrap(), out.to_str().unwrap());
+    let args = ["generate", "--preset", "kitti", "--poses", poses, "--calib", calib, "--kitti-seq", "0"];
+    run_ok("findernet-sim", &[&args[..], &["--stride", "10", "--out", out, "--frames", "170"]].concat());
+}
+
+/// A retrained ablation (`train-place --ablate no-dyt`) is scored by `eval --ablation-model`
+/// beside the whole model under its own key; given as the model itself, it is refused by
+/// name, and so is a whole model given as an ablation.
+#[test]
+fn eval_scores_a_retrained_ablation_beside_the_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let (train_seq, test_seq) = (dir.path().join("s1"), dir.path().join("k00"));
+    let seq = train_seq.to_str().unwrap();
+    run_ok("findernet-sim", &["generate", "--seq", "1", "--out", seq, "--frames", "60"]);
+    kitti_test_sequence(&test_seq);
+    let train = |out: &str, ablate: Option<&str>| {
+        let path = dir.path().join(out).to_str().unwrap().to_owned();
+        let mut args = vec!["train-place", "--seq", seq, "--val", seq, "-o", &path, "--steps", "1", "--batch", "2"];
+        args.extend(["--mine-every", "1"]);
+        if let Some(a) = ablate {
+            args.extend(["--ablate", a]);
+        }
+        run_ok("findernet", &args);
+        path
+    };
+    let (whole, no_dyt) = (train("whole", None), train("no_dyt", Some("no-dyt")));
+    let test = test_seq.to_str().unwrap();
+    let eval = |model: &str, ablation: &str| {
+        let args = ["eval", "--seq", test, "--model", model, "--no-closure", "--json", "--ablation-model", ablation];
+        args.into_iter().map(str::to_owned).collect::<Vec<_>>()
+    };
+    let run = |args: Vec<String>| run_ok("findernet", &args.iter().map(String::as_str).collect::<Vec<_>>());
+    let v: serde_json::Value = serde_json::from_str(&run(eval(&whole, &no_dyt))).unwrap();
+    assert!(v["queries_with_loop"].as_u64().unwrap() > 0, "{v}");
+    let r = &v["baselines"]["retrained_no_dyt"];
+    assert!(r["ap_fn"].as_f64().is_some() && r["recall_at_k"].as_f64().is_some(), "{r}");
+    assert_eq!(r["queries_with_loop"], v["queries_with_loop"], "{r}");
+    assert!(v["baselines"].get("retrained_no_canonicalisation").is_none());
+    let refused =
+        |args: Vec<String>| crate::util::run_err("findernet", &args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(refused(eval(&no_dyt, &no_dyt)).contains("trained as the ablation NoDyt"));
+    assert!(refused(eval(&whole, &whole)).contains("not an ablation"));
 }
 
 /// `register --json` on the consecutive KITTI 00 pair 94/95: the transform maps 95 into 94

@@ -83,14 +83,47 @@ pub struct ScanContext {
     nonempty: [bool; SECTORS],
 }
 
+/// The points of `cloud` with finite coordinates.
+fn finite_points(cloud: &PointCloud) -> PointCloud {
+    PointCloud::from_points(
+        cloud.points.iter().filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite()).copied().collect(),
+    )
+}
+
+/// The three ways the authors' Python port makes cells differently from their C++, each
+/// one on its own switch, so that what each one does to the figures can be measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PortDifferences {
+    /// One point per 0.5 m voxel first (the centroid; [`PYTHON_VOXEL`]).
+    pub voxels: bool,
+    /// A point beyond the radius goes into the last ring instead of being dropped.
+    pub far_in_last_ring: bool,
+    /// Cells start at 0, so a cell whose points all lie below zero height reads as empty.
+    pub heights_from_zero: bool,
+}
+
+impl PortDifferences {
+    /// The reference C++.
+    pub const NONE: Self = Self { voxels: false, far_in_last_ring: false, heights_from_zero: false };
+    /// The Python port.
+    pub const ALL: Self = Self { voxels: true, far_in_last_ring: true, heights_from_zero: true };
+}
+
 impl ScanContext {
     /// The descriptor of points `[x, y, height]` around the sensor (x, y horizontal metres;
     /// the height is what the cell keeps), cut at `max_radius`. Non-finite points are skipped.
     pub fn from_ground_points(points: impl IntoIterator<Item = [f32; 3]>, max_radius: f32) -> Self {
-        let mut cells = vec![f32::NEG_INFINITY; RINGS * SECTORS];
+        Self::from_points_with(points, max_radius, PortDifferences::NONE)
+    }
+
+    /// [`Self::from_ground_points`] with the port's cell rules where `port` says so (its
+    /// voxels are not applied here: see [`Self::from_sensor_with`]).
+    fn from_points_with(points: impl IntoIterator<Item = [f32; 3]>, max_radius: f32, port: PortDifferences) -> Self {
+        let empty = if port.heights_from_zero { 0.0 } else { f32::NEG_INFINITY };
+        let mut cells = vec![empty; RINGS * SECTORS];
         for [x, y, z] in points {
             let r = (x * x + y * y).sqrt();
-            if r.is_nan() || r > max_radius || !z.is_finite() {
+            if r.is_nan() || (r > max_radius && !port.far_in_last_ring) || !z.is_finite() {
                 continue;
             }
             let azimuth = (y as f64).atan2(x as f64).rem_euclid(TAU);
@@ -124,6 +157,20 @@ impl ScanContext {
         Self::from_ground_points(cloud.iter().map(|p| [p.x, p.y, p.z + lidar_height]), max_radius)
     }
 
+    /// The reference's sensor frame with the Python port's differences `port` switched on
+    /// one by one ([`PortDifferences::NONE`] is [`Self::from_sensor`]; `ALL` is
+    /// [`Self::from_sensor_python`] but for its `floor` indexing, which differs from the
+    /// C++'s `ceil - 1` only for a point exactly on a ring or sector boundary).
+    pub fn from_sensor_with(cloud: &PointCloud, lidar_height: f32, max_radius: f32, port: PortDifferences) -> Self {
+        let lifted = |p: [f32; 3]| [p[0], p[1], p[2] + lidar_height];
+        if port.voxels {
+            let voxels = voxel_downsample(&finite_points(cloud), PYTHON_VOXEL);
+            Self::from_points_with(voxels.into_iter().map(lifted), max_radius, port)
+        } else {
+            Self::from_points_with(cloud.iter().map(|p| lifted([p.x, p.y, p.z])), max_radius, port)
+        }
+    }
+
     /// The authors' Python port (`ptcloud2sc` and `genSCs` in `python/make_sc_example.py`),
     /// which differs from their C++ in three ways: the scan is first downsampled to one point
     /// per 0.5 m voxel (the centroid, as Open3D's `voxel_down_sample`; our voxel grid starts
@@ -135,11 +182,9 @@ impl ScanContext {
     /// stops reading a cell after 1,000 points; after the downsampling no cell here holds
     /// that many, so that cap is left out.)
     pub fn from_sensor_python(cloud: &PointCloud, lidar_height: f32, max_radius: f32) -> Self {
-        let finite: Vec<_> =
-            cloud.points.iter().filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite()).copied().collect();
         let ring_width = max_radius / RINGS as f32;
         let mut cells = vec![0.0f32; RINGS * SECTORS];
-        for [x, y, z] in voxel_downsample(&PointCloud::from_points(finite), PYTHON_VOXEL) {
+        for [x, y, z] in voxel_downsample(&finite_points(cloud), PYTHON_VOXEL) {
             let ring = (((x * x + y * y).sqrt() / ring_width).floor() as usize).min(RINGS - 1);
             let azimuth = (y as f64).atan2(x as f64).rem_euclid(TAU);
             let sector = ((azimuth / TAU * SECTORS as f64).floor() as usize).min(SECTORS - 1);
@@ -427,6 +472,41 @@ mod tests {
         assert!((cpp.cell(7, 0) - 3.45).abs() < 1e-5, "{}", cpp.cell(7, 0));
         let filled = (0..RINGS).flat_map(|r| (0..SECTORS).map(move |c| (r, c))).filter(|&(r, c)| py.cell(r, c) != 0.0);
         assert_eq!(filled.count(), 2, "only the far and the voxel cells");
+    }
+
+    /// Each of the port's differences switched on alone does only what it names; none is
+    /// the reference, all of them the port (on a real KITTI scan, cell for cell).
+    #[test]
+    fn port_differences_switch_on_one_by_one() {
+        let pts = [
+            Point::new(100.0, 0.1, 1.0, 0.0), // beyond 80 m
+            Point::new(10.1, 0.1, -3.0, 0.0), // below zero height
+            Point::new(30.1, 0.1, 1.05, 0.0), // one voxel: 3.05 and 3.45 m
+            Point::new(30.1, 0.1, 1.45, 0.0),
+        ];
+        let cloud = PointCloud::from_points(pts.to_vec());
+        let with = |port| ScanContext::from_sensor_with(&cloud, REFERENCE_LIDAR_HEIGHT, MAX_RADIUS, port);
+        let none = PortDifferences::NONE;
+        let far = with(PortDifferences { far_in_last_ring: true, ..none });
+        let zero = with(PortDifferences { heights_from_zero: true, ..none });
+        let voxels = with(PortDifferences { voxels: true, ..none });
+        assert!((far.cell(RINGS - 1, 0) - 3.0).abs() < 1e-5 && (far.cell(2, 0) + 1.0).abs() < 1e-5);
+        assert!(zero.cell(RINGS - 1, 0) == 0.0 && zero.cell(2, 0) == 0.0 && (zero.cell(7, 0) - 3.45).abs() < 1e-5);
+        assert!((voxels.cell(7, 0) - 3.25).abs() < 1e-4 && voxels.cell(RINGS - 1, 0) == 0.0);
+        let real =
+            crate::cloud::read_cloud(&crate::cloud::real_data_dir().join("kitti00_samples/000094.bin")).unwrap().cloud;
+        let h = REFERENCE_LIDAR_HEIGHT;
+        assert_eq!(
+            ScanContext::from_sensor_with(&real, h, MAX_RADIUS, none),
+            ScanContext::from_sensor(&real, h, MAX_RADIUS)
+        );
+        let (all, port) = (
+            ScanContext::from_sensor_with(&real, h, MAX_RADIUS, PortDifferences::ALL),
+            ScanContext::from_sensor_python(&real, h, MAX_RADIUS),
+        );
+        let differ =
+            (0..RINGS * SECTORS).filter(|&k| all.cell(k / SECTORS, k % SECTORS) != port.cell(k / SECTORS, k % SECTORS));
+        assert_eq!(differ.count(), 0);
     }
 
     #[test]

@@ -40,6 +40,18 @@ pub enum RasterKind {
     Density,
 }
 
+/// A part of the method a model was trained without (a retrained ablation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Ablation {
+    /// DEMs taken in the sensor frame shifted to the ground height, not levelled on the
+    /// ground plane (no roll/pitch canonicalisation), in training and at inference.
+    NoCanonicalisation,
+    /// Candidates scored without the DYT: the distance head sees them unturned, and there
+    /// is no yaw term in training.
+    NoDyt,
+}
+
 /// Everything that fixes the model's shapes; stored with the weights.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -73,6 +85,9 @@ pub struct ModelConfig {
     /// The learned retrieval key, if the model has one (older models use the ring key).
     #[serde(default)]
     pub key: Option<KeyConfig>,
+    /// The part of the method this model was trained without (none: the whole method).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ablation: Option<Ablation>,
 }
 
 impl Default for ModelConfig {
@@ -91,6 +106,7 @@ impl Default for ModelConfig {
             head_hidden: 32,
             raster: RasterKind::Height,
             key: None,
+            ablation: None,
         }
     }
 }

@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::train::TrainError;
-use super::{FinderNet, ModelConfig, weights};
+use super::{Ablation, FinderNet, ModelConfig, weights};
 use crate::dem::rotate_cells;
 
 /// The training frames: rasters in the DEM slot, planar positions and headings.
@@ -346,8 +346,33 @@ fn step_loss(
     let mask = Tensor::<2, Bool>::from_data(TensorData::new(mask, [b, m]), device);
     let target = Tensor::<2>::from_data(TensorData::new(target, [b, m]), device);
     let key = (log_softmax(logits.mask_fill(mask, -1e4), 1) * target).sum().neg().div_scalar(b as f32);
-    // DYT yaw against the truth: the positive's scan turned by yaw_p - yaw_a (plus the
-    // sample turns) lands on the anchor's.
+    let (pos_distance, neg_distance, yaw) = pair_terms(model, frames, batch, [za, zp, zn], device);
+    let head = (pos_distance.sub_scalar(cfg.head_positive_margin).clamp_min(0.0)
+        + neg_distance.neg().add_scalar(cfg.head_negative_margin).clamp_min(0.0))
+    .mean();
+    let total = key.clone()
+        + head.clone().mul_scalar(cfg.head_weight)
+        + yaw.clone().mul_scalar(cfg.yaw_weight)
+        + recon.clone().mul_scalar(cfg.recon_weight);
+    StepLoss { total, parts: [key, head, yaw, recon] }
+}
+
+/// The learned distances of the positive and negative pairs, and the DYT's yaw term: one
+/// minus the cosine of its error against the truth (the positive's scan turned by
+/// yaw_p - yaw_a, plus the sample turns, lands on the anchor's). A model trained without
+/// the DYT scores its pairs unturned and has no yaw term (zero).
+fn pair_terms(
+    model: &FinderNet,
+    frames: &PlaceFrames,
+    batch: &[Sample],
+    [za, zp, zn]: [Tensor<4>; 3],
+    device: &Device,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    if model.config.ablation == Some(Ablation::NoDyt) {
+        let (dp, dn) = (model.pair_unaligned(za.clone(), zp), model.pair_unaligned(za, zn));
+        return (dp, dn, Tensor::<1>::zeros([1], device));
+    }
+    let b = batch.len();
     let pos = model.pair(za.clone(), zp);
     let neg = model.pair(za, zn);
     let (gc, gs): (Vec<f32>, Vec<f32>) = batch
@@ -361,14 +386,7 @@ fn step_loss(
     let gc = Tensor::<1>::from_data(TensorData::new(gc, [b]), device);
     let gs = Tensor::<1>::from_data(TensorData::new(gs, [b]), device);
     let yaw = (pos.yaw.cos * gc + pos.yaw.sin * gs).neg().add_scalar(1.0).mean();
-    let head = (pos.distance.sub_scalar(cfg.head_positive_margin).clamp_min(0.0)
-        + neg.distance.neg().add_scalar(cfg.head_negative_margin).clamp_min(0.0))
-    .mean();
-    let total = key.clone()
-        + head.clone().mul_scalar(cfg.head_weight)
-        + yaw.clone().mul_scalar(cfg.yaw_weight)
-        + recon.clone().mul_scalar(cfg.recon_weight);
-    StepLoss { total, parts: [key, head, yaw, recon] }
+    (pos.distance, neg.distance, yaw)
 }
 
 /// Train a model of configuration `model_cfg` (which must have a key) on the `train` frames
@@ -487,6 +505,32 @@ mod tests {
 
     fn small_model() -> ModelConfig {
         ModelConfig { key: Some(KeyConfig::default()), ..ModelConfig::default() }
+    }
+
+    /// The model trained without the DYT scores its pairs unturned and has no yaw term;
+    /// the whole model's pair terms are the DYT-aligned distances.
+    #[test]
+    fn a_model_without_the_dyt_scores_pairs_unturned() {
+        let _guard = crate::model::test_rng_lock();
+        let device = Device::flex();
+        device.seed(3);
+        let frames = line(3);
+        let batch = [Sample { frames: [0, 1, 2], turns: [0.0, 1.0, -0.5] }];
+        for ablation in [None, Some(Ablation::NoDyt)] {
+            let model = FinderNet::new(ModelConfig { ablation, ..small_model() }, &device);
+            let z = model.encode(input(&model, &frames, &[0, 1, 2], &batch[0].turns, &device));
+            let zs = [0, 1, 2].map(|k| z.clone().narrow(0, k, 1));
+            let (dp, dn, yaw) = pair_terms(&model, &frames, &batch, zs.clone(), &device);
+            let [za, zp, zn] = zs;
+            let (wp, wn) = match ablation {
+                None => (model.pair(za.clone(), zp).distance, model.pair(za, zn).distance),
+                Some(_) => (model.pair_unaligned(za.clone(), zp), model.pair_unaligned(za, zn)),
+            };
+            let close = |a: Tensor<1>, b: Tensor<1>| (a - b).abs().into_scalar::<f32>() < 1e-5;
+            assert!(close(dp, wp) && close(dn, wn), "{ablation:?}");
+            let yaw = yaw.into_scalar::<f32>();
+            assert_eq!(yaw == 0.0, ablation.is_some(), "{ablation:?}: yaw term {yaw}");
+        }
     }
 
     /// Frames that all lie within the negative radius of each other give no triplet: the

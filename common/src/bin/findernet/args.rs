@@ -59,7 +59,8 @@ pub struct TrainArgs {
 }
 
 /// Loop detection on a sequence never trained on: AP-FP, AP-FN, AP-Pairs and the
-/// official ground-truth-gated AP, DYT yaw error, against Scan Context and two ablations.
+/// official ground-truth-gated AP, DYT yaw error, against Scan Context, MapClosures, the
+/// inference-time ablations and retrained ones.
 #[derive(clap::Args)]
 pub struct EvalArgs {
     /// Sequence folder (KITTI layout with poses.txt for labelling).
@@ -99,6 +100,11 @@ pub struct EvalArgs {
     /// scored as a peer with the same protocol and labels (`baselines.map_closures`).
     #[arg(long, value_name = "FILE")]
     map_closures: Option<PathBuf>,
+    /// A retrained ablation (`findernet train-place --ablate`), scored beside the model on
+    /// the same frames (`baselines.retrained_no_canonicalisation`, `retrained_no_dyt`);
+    /// repeat for both.
+    #[arg(long, value_name = "DIR", conflicts_with = "only_ours")]
+    ablation_model: Vec<PathBuf>,
     /// Print the report as JSON (the model's ap_fp, ap_fn, recall_at_1, ap_pairs,
     /// yaw_err_median_deg, ms_per_query, te_median_m, re_median_deg, success_rate, ... at the
     /// top level; every peer and ablation under baselines.<name>).
@@ -275,6 +281,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         only_ours,
         keynet,
         map_closures,
+        ablation_model,
         json,
     } = args;
     let device = burn::prelude::Device::flex();
@@ -289,6 +296,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         bits,
         only_ours,
         map_closures,
+        ablation_models: ablation_model,
     };
     let eval = findernet::eval::sequence::run(&seq, &model, &keynet, &config)?;
     if let Some(out) = &out {

@@ -164,7 +164,8 @@ enum Command {
     /// DYT yaw, keypoints, RANSAC, lift to SE(3)), as the broker computes it.
     Register(args::RegisterFlags),
     /// Loop detection on a sequence never trained on: AP-FP, AP-FN, AP-Pairs and the
-    /// official ground-truth-gated AP, DYT yaw error, against Scan Context and two ablations.
+    /// official ground-truth-gated AP, DYT yaw error, against Scan Context, MapClosures, the
+    /// inference-time ablations and retrained ones.
     Eval(args::EvalArgs),
     /// Canonicaliser accuracy on a sequence with ground-truth poses (KITTI layout, poses in a
     /// gravity-aligned world, as findernet-sim writes): median and 95th percentile errors.

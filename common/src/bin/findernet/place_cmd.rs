@@ -5,10 +5,10 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use findernet::eval::sequence::load_dems;
+use findernet::eval::sequence::load_model_dems;
 use findernet::model::place_data::SequenceFrames;
 use findernet::model::train_place::{PlaceTrainConfig, train_place};
-use findernet::model::{ModelConfig, weights};
+use findernet::model::{Ablation, ModelConfig, weights};
 
 use crate::bev_cmd::PlaceTrainingArgs;
 
@@ -43,6 +43,10 @@ pub struct TrainPlaceArgs {
     /// Decoder channels at the DEM's resolution.
     #[arg(long, default_value_t = 8)]
     pub decoder_channels: usize,
+    /// Train an ablation: the model without this part of the method, in training
+    /// and at inference (`findernet eval --ablation-model` scores it beside the whole model).
+    #[arg(long, value_enum)]
+    pub ablate: Option<Ablation>,
 }
 
 /// Run `findernet train-place`.
@@ -55,11 +59,12 @@ pub fn run(args: &TrainPlaceArgs) -> Result<()> {
         latent_channels: args.training.latent_channels,
         decoder_channels: Some(args.decoder_channels),
         key: Some(args.training.key()),
+        ablation: args.ablate,
         ..ModelConfig::default()
     };
     let mut loaded = Vec::new();
     for dir in args.seq.iter().chain([&args.val]) {
-        let (seq, dems) = load_dems(dir, model_cfg.dem)?;
+        let (seq, dems) = load_model_dems(dir, &model_cfg)?;
         let poses = seq.poses.clone().with_context(|| format!("{}: training needs poses.txt", dir.display()))?;
         loaded.push((dems, poses));
     }

@@ -174,6 +174,12 @@ pub struct Baselines {
     /// The model without the yaw alignment.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub no_dyt: Option<PlaceFigures>,
+    /// A model retrained without canonicalisation (unlevelled DEMs in training and here).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub retrained_no_canonicalisation: Option<PlaceFigures>,
+    /// A model retrained without the DYT (its head trained and used on unturned pairs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub retrained_no_dyt: Option<PlaceFigures>,
     /// Learned keypoints without the classical fallback.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub closure_learned_no_fallback: Option<ClosureFigures>,
