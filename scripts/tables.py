@@ -135,6 +135,8 @@ PLACE_ROWS = [
     ("scancontext_canonical", "Scan Context on our canonical frame"),
     ("no_canonicalisation", "findernet without canonicalisation (inference-time ablation)"),
     ("no_dyt", "findernet without DYT (inference-time ablation)"),
+    ("retrained_no_canonicalisation", "findernet retrained without canonicalisation (retrained ablation)"),
+    ("retrained_no_dyt", "findernet retrained without DYT (retrained ablation)"),
 ]
 CLOSURE_ROWS = [
     (None, "findernet{model}, from keyframes (learned keypoints, classical fallback)"),
@@ -623,7 +625,46 @@ def sim2real():
     return "\n\n".join(out) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real}
+def revisit_change():
+    """The dynamics factor's sim-to-real check (`scripts/peers/sim2real_change.py`): the
+    structure F-score of pairs moments apart and of revisits, real KITTI 00 against the
+    simulated car along the same poses with and without dynamics."""
+    reports = load("revisit_change_*.json")
+    if not reports:
+        return None
+    names = {"kitti": "real KITTI 00", "all": "simulated, every factor on", "no_dynamics": "simulated, dynamics off"}
+    head = ("| frames 0-2999 | pairs moments apart | F-score, moments apart | revisits | F-score, revisits "
+            "| frames apart (revisits, median) | lost between visits |\n|---|---|---|---|---|---|---|\n")
+    body = []
+    for r in reports.values():
+        for name, m in r["sets"].items():
+            a, v = m["moments_apart"], m["revisit"]
+            f = lambda k: f"{num(k['f_median'])} ({num(k['f_quartiles'][0])}-{num(k['f_quartiles'][1])})"
+            body.append(f"| {names.get(name, name)} | {a['pairs']} | {f(a)} | {v['pairs']} | {f(v)} "
+                        f"| {v.get('frames_apart_median', 0):.0f} | {pct(m['revisit_loss'])} % |")
+    return head + "\n".join(body) + "\n\n" + provenance(reports)
+
+
+def sc_port():
+    """Scan Context in the sensor frame with the Python port's differences from the C++ one
+    at a time (`cargo run --example scancontext_port`), on the same frames and labels."""
+    reports = load("sc_port_*.json")
+    if not reports:
+        return None
+    names = {"reference": "the reference C++", "voxels": "+ 0.5 m voxels only",
+             "far_in_last_ring": "+ points beyond 80 m in the last ring only",
+             "heights_from_zero": "+ heights below zero read as empty only", "python_port": "all three: the Python port"}
+    head = "| sequence | Scan Context, sensor frame | AP-FP | AP-FN | recall@1 | AP-Pairs |\n|---|---|---|---|---|---|\n"
+    body = []
+    for r in reports.values():
+        for key in sorted(r["variants"], key=lambda k: list(names).index(k) if k in names else len(names)):
+            m = r["variants"][key]
+            body.append(f"| {seq_name(r)} | {names.get(key, key)} | {num(m['ap_fp'])} | {num(m['ap_fn'])} "
+                        f"| {num(m.get('recall_at_1'))} | {num(m.get('ap_pairs'))} |")
+    return head + "\n".join(body) + "\n\n" + provenance(reports)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "sc_port": sc_port}
 
 
 def main():

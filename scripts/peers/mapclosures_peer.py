@@ -39,9 +39,14 @@ def read_kitti_poses(path: Path) -> np.ndarray:
     return np.concatenate([rows, np.tile([[[0, 0, 0, 1.0]]], (len(rows), 1, 1))], axis=1)
 
 
-def run_map_closures(seq: Path, work: Path, odometry_source: str) -> dict:
+PIPELINE_MAP_DISTANCE = 100.0  # map_closures.pipeline: a local map per KISS-ICP max_range
+
+
+def run_map_closures(seq: Path, work: Path, odometry_source: str, map_distance: float) -> dict:
     """The MapClosures pipeline's own loop, keeping every closure with its inliers. The
-    odometry is its own KISS-ICP (`kiss`) or the sequence's drifting odometry.txt (`file`)."""
+    odometry is its own KISS-ICP (`kiss`) or the sequence's drifting odometry.txt (`file`); a
+    local map ends when the odometry is `map_distance` from its start (the pipeline's: 100 m,
+    KISS-ICP's max_range)."""
     from kiss_icp.config import KISSConfig
     from kiss_icp.kiss_icp import KissICP
     from map_closures.config import MapClosuresConfig
@@ -75,7 +80,7 @@ def run_map_closures(seq: Path, work: Path, odometry_source: str) -> dict:
             odom[k] = np.linalg.inv(given[0]) @ given[k]
         frame_to_map = np.linalg.inv(map_pose) @ odom[k]
         local_map.integrate_frame(deskewed, frame_to_map)
-        if np.linalg.norm(frame_to_map[:3, 3]) > kiss.data.max_range or k == len(scans) - 1:
+        if np.linalg.norm(frame_to_map[:3, 3]) > map_distance or k == len(scans) - 1:
             for c in closer.get_closures(map_idx, local_map.point_cloud()):
                 if c.number_of_inliers > config.inliers_threshold:
                     closures.append(
@@ -173,12 +178,15 @@ def main() -> None:
                     help="MapClosures' own KISS-ICP, or the sequence's drifting odometry.txt (no ground truth)")
     ap.add_argument("--max-offset", type=float, default=4.0,
                     help="metres from the reference trajectory beyond which a frame gets no candidate")
+    ap.add_argument("--map-distance", type=float, default=PIPELINE_MAP_DISTANCE,
+                    help="metres of odometry after which a local map ends (the pipeline's: 100)")
     args = ap.parse_args()
-    work = args.work or args.out.parent / f"map_closures_{args.seq.name}_{args.odometry}"
+    split = "" if args.map_distance == PIPELINE_MAP_DISTANCE else f"_{args.map_distance:g}m"
+    work = args.work or args.out.parent / f"map_closures_{args.seq.name}_{args.odometry}{split}"
     if (work / "closures.json").exists():
         raw = json.loads((work / "closures.json").read_text())
     else:
-        raw = run_map_closures(args.seq, work, args.odometry)
+        raw = run_map_closures(args.seq, work, args.odometry, args.map_distance)
     odom = read_kitti_poses(work / "kiss_poses_kitti.txt")
     records = per_frame_candidates(raw, odom, args.max_offset)
     out = {
@@ -188,6 +196,7 @@ def main() -> None:
         "frames": raw["frames"],
         "odometry": args.odometry,
         "max_offset_m": args.max_offset,
+        "map_distance_m": args.map_distance,
         "local_maps": len(raw["local_maps"]),
         "closures": len(raw["closures"]),
         "seconds": raw["seconds"],
