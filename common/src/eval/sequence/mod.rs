@@ -1,9 +1,11 @@
 //! `findernet eval` as a library: loop detection and loop closure on one sequence never
 //! trained on, the model against Scan Context, ICP, inference-time ablations (parts removed
 //! from the model, not retrained) and retrained ablations (models trained without a part,
-//! when given) on the same frames and labels (loops in plan), under every protocol. [`run`] returns a typed [`SequenceReport`];
-//! the command only parses its flags and prints.
+//! when given; [`ablations`]) on the same frames and labels (loops in plan), under every
+//! protocol. [`run`] returns a typed [`SequenceReport`]; the command only parses its flags
+//! and prints.
 
+pub mod ablations;
 pub mod closure;
 pub mod report;
 
@@ -208,7 +210,7 @@ pub fn load_dems(dir: &Path, config: crate::dem::DemConfig) -> Result<(Sequence,
 /// without canonicalisation ([`DemSet::unlevelled`]), else the cached levelled ones.
 pub fn load_model_dems(dir: &Path, model: &crate::model::ModelConfig) -> Result<(Sequence, DemSet), SequenceEvalError> {
     let (seq, dems) = load_dems(dir, model.dem)?;
-    if model.ablation != Some(crate::model::Ablation::NoCanonicalisation) {
+    if model.ablation != Some(Ablation::NoCanonicalisation) {
         return Ok((seq, dems));
     }
     let b = bar(seq.len() as u64, format!("unlevelled DEMs of {}", dir.display()), "scans");
@@ -229,7 +231,7 @@ pub fn run(
     // A peer's file and the ablations are read first, so that a bad one fails before the
     // long part.
     let peer = config.map_closures.as_deref().map(PeerRun::load).transpose()?;
-    let ablations = load_ablations(model, &config.ablation_models, &device)?;
+    let ablations = ablations::load_ablations(model, &config.ablation_models, &device)?;
     let (seq, dems) = load_dems(dir, model.config.dem)?;
     peer.as_ref().map(|p| p.check_frames(seq.len())).transpose()?;
     let poses = seq.poses.clone().ok_or_else(|| SequenceEvalError::NoPoses(dir.display().to_string()))?;
@@ -270,38 +272,6 @@ pub fn run(
         fill_closure(&mut report, &closure, config.closure_step);
     }
     Ok(SequenceEval { report, place, closure, config: config.clone() })
-}
-
-/// Read the retrained ablations. The model itself must be the whole method, and each
-/// ablation must say what it was trained without (one of each kind) and read the model's
-/// DEM grid, whose unlevelled DEMs the ablation without canonicalisation is given.
-fn load_ablations(
-    model: &FinderNet,
-    dirs: &[PathBuf],
-    device: &Device,
-) -> Result<Vec<(Ablation, FinderNet)>, SequenceEvalError> {
-    if let Some(a) = model.config.ablation {
-        return Err(SequenceEvalError::Model {
-            path: "--model".into(),
-            message: format!(
-                "the model was trained as the ablation {a:?}: give it as an ablation model beside the whole model"
-            ),
-        });
-    }
-    let mut out: Vec<(Ablation, FinderNet)> = Vec::new();
-    for dir in dirs {
-        let fail = |message: String| SequenceEvalError::Model { path: dir.display().to_string(), message };
-        let m = crate::model::weights::load(dir, device).map_err(|e| fail(e.to_string()))?;
-        let a = m.config.ablation.ok_or_else(|| fail("not an ablation: its model.json has no `ablation`".into()))?;
-        if m.config.dem != model.config.dem || m.config.raster != model.config.raster {
-            return Err(fail("its DEM grid or raster differs from the model's".into()));
-        }
-        if out.iter().any(|(b, _)| *b == a) {
-            return Err(fail(format!("a second ablation {a:?}")));
-        }
-        out.push((a, m));
-    }
-    Ok(out)
 }
 
 /// The closure figures of ours at the top of the report, the others under `baselines`.
@@ -417,51 +387,8 @@ fn run_place(
         PlaceMethod { file: "no_canon", legend: "no canonicalisation", result: no_canon },
         PlaceMethod { file: "no_dyt", legend: "no DYT", result: no_dyt },
     ]);
-    methods.extend(run_retrained(inputs, &flat, &truth, &present, config, &mut report.baselines));
+    methods.extend(ablations::run_retrained(inputs, &flat, &truth, &present, config, &mut report.baselines));
     Ok(methods)
-}
-
-/// The retrained ablations on the same frames: the model without canonicalisation reads the
-/// unlevelled DEMs `flat`, the one without the DYT scores its candidates unturned.
-fn run_retrained(
-    inputs: &Inputs<'_>,
-    flat: &[Vec<f32>],
-    truth: &Truth<'_>,
-    present: &[bool],
-    config: &SequenceEvalConfig,
-    baselines: &mut Baselines,
-) -> Vec<PlaceMethod> {
-    let device = Device::flex();
-    let mut methods = Vec::new();
-    for (ablation, model) in inputs.ablations {
-        let dems: Vec<&[f32]> = match ablation {
-            Ablation::NoCanonicalisation => flat.iter().map(Vec::as_slice).collect(),
-            Ablation::NoDyt => (0..inputs.dems.len()).map(|i| inputs.dems.dem(i)).collect(),
-        };
-        let b = bar(dems.len() as u64, "encoding for a retrained ablation", "DEMs");
-        let latents = wire(model, &encode_all(model, &dems, &device, &b), config.bits);
-        b.finish_and_clear();
-        let align = *ablation != Ablation::NoDyt;
-        let scorer = LatentScorer { model, latents: &latents, present, align, device: device.clone() };
-        let (name, file, legend, slot) = match ablation {
-            Ablation::NoCanonicalisation => (
-                "findernet retrained without canonicalisation",
-                "retrained_no_canon",
-                "retrained, no canonicalisation",
-                &mut baselines.retrained_no_canonicalisation,
-            ),
-            Ablation::NoDyt => (
-                "findernet retrained without DYT",
-                "retrained_no_dyt",
-                "retrained, no DYT",
-                &mut baselines.retrained_no_dyt,
-            ),
-        };
-        let result = evaluate_learned(name, &scorer, truth, &config.place);
-        *slot = Some((&result).into());
-        methods.push(PlaceMethod { file, legend, result });
-    }
-    methods
 }
 
 impl SequenceEval {
@@ -519,45 +446,5 @@ impl SequenceEval {
             lines.extend(self.closure.iter().map(ClosureResult::summary));
         }
         lines.join("\n")
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::model::{ModelConfig, weights};
-
-    fn saved(config: ModelConfig, dir: &Path) -> FinderNet {
-        let model = FinderNet::new(config, &Device::flex());
-        weights::save(&model, dir).unwrap();
-        model
-    }
-
-    /// Retrained ablations are read with what they were trained without; a whole model
-    /// given as an ablation, an ablation given as the model, two of one kind and another
-    /// DEM grid are refused, each naming what is wrong.
-    #[test]
-    fn ablation_models_must_say_what_they_lack_and_fit_the_model() {
-        let _guard = crate::model::test_rng_lock();
-        let root = tempfile::tempdir().unwrap();
-        let dir = |name: &str| root.path().join(name);
-        let whole = saved(ModelConfig::default(), &dir("whole"));
-        let no_dyt = ModelConfig { ablation: Some(Ablation::NoDyt), ..ModelConfig::default() };
-        let ablated = saved(no_dyt.clone(), &dir("no_dyt"));
-        let mut grid = ModelConfig { ablation: Some(Ablation::NoCanonicalisation), ..ModelConfig::default() };
-        grid.dem.cells = 64;
-        saved(grid, &dir("grid"));
-        let device = Device::flex();
-        let got = load_ablations(&whole, &[dir("no_dyt")], &device).unwrap();
-        assert_eq!(got.len(), 1);
-        assert_eq!(got[0].0, Ablation::NoDyt);
-        let message = |dirs: &[PathBuf], model: &FinderNet| match load_ablations(model, dirs, &device) {
-            Err(e) => e.to_string(),
-            Ok(_) => panic!("{dirs:?} accepted"),
-        };
-        assert!(message(&[dir("whole")], &whole).contains("not an ablation"));
-        assert!(message(&[], &ablated).contains("trained as the ablation NoDyt"));
-        assert!(message(&[dir("no_dyt"), dir("no_dyt")], &whole).contains("a second ablation"));
-        assert!(message(&[dir("grid")], &whole).contains("DEM grid"));
     }
 }
