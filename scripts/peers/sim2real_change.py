@@ -59,11 +59,14 @@ def counts_from_scan(points: np.ndarray) -> np.ndarray:
 
 
 def counts_from_png(path: Path) -> np.ndarray:
-    """The counts of a real BEVPlace image (grey level = count x 25.5)."""
+    """The counts of a real BEVPlace image. Its grey levels are the counts scaled by 255 over
+    the image's largest count (25.5 per voxel when that is 10), so the smallest non-zero level
+    is one voxel."""
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         sys.exit(f"{path}: not an image")
-    return np.rint(img / 25.5).astype(np.int32)
+    step = img[img > 0].min() if (img > 0).any() else 1
+    return np.rint(img / step).astype(np.int32)
 
 
 def read_poses(path: Path, frames: int) -> np.ndarray:
@@ -103,17 +106,16 @@ def f_score(counts_i, counts_j, pose_i, pose_j) -> float:
     a, b = counts_i >= STRUCTURE, counts_j >= STRUCTURE
     xa, xb = cell_centres(a), cell_centres(b) @ rot.T + t
     seen = lambda xy: (np.linalg.norm(xy, axis=1) < CROP) & (np.linalg.norm(xy - t, axis=1) < CROP)
-    xa, xb = xa[seen(xa)], xb[seen(xb)]
-    precision, recall = matched_share(xb, a), matched_share(xa, _turned(b, rot, t))
+    precision, recall = matched_share(xb[seen(xb)], a), matched_share(xa[seen(xa)], drawn(xb))
     if not precision + recall > 0:
         return float("nan")
     return 2 * precision * recall / (precision + recall)
 
 
-def _turned(mask: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """`mask` of frame j drawn in frame i's grid (its cells' centres turned and moved)."""
-    r, c = to_cells(cell_centres(mask) @ rot.T + t)
-    out = np.zeros_like(mask)
+def drawn(xy: np.ndarray) -> np.ndarray:
+    """A mask of the cells that the points `xy` fall in."""
+    r, c = to_cells(xy)
+    out = np.zeros((2 * HALF + 1, 2 * HALF + 1), bool)
     ok = (r >= 0) & (r <= 2 * HALF) & (c >= 0) & (c <= 2 * HALF)
     out[r[ok], c[ok]] = True
     return out

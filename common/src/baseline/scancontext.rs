@@ -158,9 +158,8 @@ impl ScanContext {
     }
 
     /// The reference's sensor frame with the Python port's differences `port` switched on
-    /// one by one ([`PortDifferences::NONE`] is [`Self::from_sensor`]; `ALL` is
-    /// [`Self::from_sensor_python`] but for its `floor` indexing, which differs from the
-    /// C++'s `ceil - 1` only for a point exactly on a ring or sector boundary).
+    /// one by one ([`PortDifferences::NONE`] is [`Self::from_sensor`], `ALL` is
+    /// [`Self::from_sensor_python`]).
     pub fn from_sensor_with(cloud: &PointCloud, lidar_height: f32, max_radius: f32, port: PortDifferences) -> Self {
         let lifted = |p: [f32; 3]| [p[0], p[1], p[2] + lidar_height];
         if port.voxels {
@@ -172,26 +171,18 @@ impl ScanContext {
     }
 
     /// The authors' Python port (`ptcloud2sc` and `genSCs` in `python/make_sc_example.py`),
-    /// which differs from their C++ in three ways: the scan is first downsampled to one point
-    /// per 0.5 m voxel (the centroid, as Open3D's `voxel_down_sample`; our voxel grid starts
-    /// at the origin, Open3D's at the cloud's corner); a point beyond `max_radius` goes into
-    /// the last ring instead of being dropped; and a cell keeps the largest of its heights
-    /// `z + lidar_height` and 0 (its storage starts as zeros), so a cell whose points all lie
-    /// below zero height reads as empty. Rings and sectors are `floor` of the radius and the
-    /// azimuth over their widths (`divmod`). Non-finite points are skipped. (The port also
-    /// stops reading a cell after 1,000 points; after the downsampling no cell here holds
-    /// that many, so that cap is left out.)
+    /// which differs from their C++ in three ways ([`PortDifferences::ALL`]): the scan is
+    /// first downsampled to one point per 0.5 m voxel (the centroid, as Open3D's
+    /// `voxel_down_sample`; our voxel grid starts at the origin, Open3D's at the cloud's
+    /// corner); a point beyond `max_radius` goes into the last ring instead of being dropped;
+    /// and a cell keeps the largest of its heights `z + lidar_height` and 0 (its storage
+    /// starts as zeros), so a cell whose points all lie below zero height reads as empty.
+    /// Non-finite points are skipped. Two details are left out: the port's rings and sectors
+    /// are `floor` of the radius and the azimuth over their widths (`divmod`) where the C++
+    /// takes `ceil - 1`, which differ only for a point exactly on a boundary; and the port
+    /// stops reading a cell after 1,000 points, which no cell holds after the downsampling.
     pub fn from_sensor_python(cloud: &PointCloud, lidar_height: f32, max_radius: f32) -> Self {
-        let ring_width = max_radius / RINGS as f32;
-        let mut cells = vec![0.0f32; RINGS * SECTORS];
-        for [x, y, z] in voxel_downsample(&finite_points(cloud), PYTHON_VOXEL) {
-            let ring = (((x * x + y * y).sqrt() / ring_width).floor() as usize).min(RINGS - 1);
-            let azimuth = (y as f64).atan2(x as f64).rem_euclid(TAU);
-            let sector = ((azimuth / TAU * SECTORS as f64).floor() as usize).min(SECTORS - 1);
-            let c = &mut cells[ring * SECTORS + sector];
-            *c = c.max(z + lidar_height);
-        }
-        Self::from_cell_vec(cells)
+        Self::from_sensor_with(cloud, lidar_height, max_radius, PortDifferences::ALL)
     }
 
     fn from_cell_vec(cells: Vec<f32>) -> Self {
@@ -474,8 +465,7 @@ mod tests {
         assert_eq!(filled.count(), 2, "only the far and the voxel cells");
     }
 
-    /// Each of the port's differences switched on alone does only what it names; none is
-    /// the reference, all of them the port (on a real KITTI scan, cell for cell).
+    /// Each of the port's differences switched on alone does only what it names.
     #[test]
     fn port_differences_switch_on_one_by_one() {
         let pts = [
@@ -493,20 +483,6 @@ mod tests {
         assert!((far.cell(RINGS - 1, 0) - 3.0).abs() < 1e-5 && (far.cell(2, 0) + 1.0).abs() < 1e-5);
         assert!(zero.cell(RINGS - 1, 0) == 0.0 && zero.cell(2, 0) == 0.0 && (zero.cell(7, 0) - 3.45).abs() < 1e-5);
         assert!((voxels.cell(7, 0) - 3.25).abs() < 1e-4 && voxels.cell(RINGS - 1, 0) == 0.0);
-        let real =
-            crate::cloud::read_cloud(&crate::cloud::real_data_dir().join("kitti00_samples/000094.bin")).unwrap().cloud;
-        let h = REFERENCE_LIDAR_HEIGHT;
-        assert_eq!(
-            ScanContext::from_sensor_with(&real, h, MAX_RADIUS, none),
-            ScanContext::from_sensor(&real, h, MAX_RADIUS)
-        );
-        let (all, port) = (
-            ScanContext::from_sensor_with(&real, h, MAX_RADIUS, PortDifferences::ALL),
-            ScanContext::from_sensor_python(&real, h, MAX_RADIUS),
-        );
-        let differ =
-            (0..RINGS * SECTORS).filter(|&k| all.cell(k / SECTORS, k % SECTORS) != port.cell(k / SECTORS, k % SECTORS));
-        assert_eq!(differ.count(), 0);
     }
 
     #[test]

@@ -56,29 +56,27 @@ pub(super) fn run_retrained(
     let device = Device::flex();
     let mut methods = Vec::new();
     for (ablation, model) in inputs.ablations {
-        let dems: Vec<&[f32]> = match ablation {
-            Ablation::NoCanonicalisation => flat.iter().map(Vec::as_slice).collect(),
-            Ablation::NoDyt => (0..inputs.dems.len()).map(|i| inputs.dems.dem(i)).collect(),
-        };
-        let b = bar(dems.len() as u64, "encoding for a retrained ablation", "DEMs");
-        let latents = wire(model, &encode_all(model, &dems, &device, &b), config.bits);
-        b.finish_and_clear();
-        let align = *ablation != Ablation::NoDyt;
-        let scorer = LatentScorer { model, latents: &latents, present, align, device: device.clone() };
-        let (name, file, legend, slot) = match ablation {
+        let (dems, name, file, legend, slot): (Vec<&[f32]>, _, _, _, _) = match ablation {
             Ablation::NoCanonicalisation => (
+                flat.iter().map(Vec::as_slice).collect(),
                 "findernet retrained without canonicalisation",
                 "retrained_no_canon",
                 "retrained, no canonicalisation",
                 &mut baselines.retrained_no_canonicalisation,
             ),
             Ablation::NoDyt => (
+                (0..inputs.dems.len()).map(|i| inputs.dems.dem(i)).collect(),
                 "findernet retrained without DYT",
                 "retrained_no_dyt",
                 "retrained, no DYT",
                 &mut baselines.retrained_no_dyt,
             ),
         };
+        let b = bar(dems.len() as u64, "encoding for a retrained ablation", "DEMs");
+        let latents = wire(model, &encode_all(model, &dems, &device, &b), config.bits);
+        b.finish_and_clear();
+        let align = *ablation != Ablation::NoDyt;
+        let scorer = LatentScorer { model, latents: &latents, present, align, device: device.clone() };
         let result = evaluate_learned(name, &scorer, truth, &config.place);
         *slot = Some((&result).into());
         methods.push(PlaceMethod { file, legend, result });
