@@ -645,6 +645,27 @@ def revisit_change():
     return head + "\n".join(body) + "\n\n" + provenance(reports)
 
 
+def aliasing():
+    """The aliasing factor's sim-to-real check (`scripts/peers/sim2real_aliasing.py`): how
+    far each place's best look-alike lies, against the place itself a step on, real KITTI 00
+    against the simulated car along the same poses with and without aliasing."""
+    reports = load("aliasing_*.json")
+    if not reports:
+        return None
+    names = {"kitti": "real KITTI 00", "all": "simulated, every factor on", "no_aliasing": "simulated, aliasing off"}
+    head = ("| frames 0-2999 | queries | d_self (median) | d_look-alike (median) | look-alike / self, quartiles "
+            "| look-alike within 2x | within 3x | revisits beaten by a look-alike |\n|---|---|---|---|---|---|---|---|\n")
+    body = []
+    for r in reports.values():
+        for name, m in r["sets"].items():
+            q = m["ratio_quartiles"]
+            w = m["lookalike_within"]
+            body.append(f"| {names.get(name, name)} | {m['queries']} | {num(m['d_self_median'])} "
+                        f"| {num(m['d_impostor_median'])} | {q[1]:.2f} ({q[0]:.2f}-{q[2]:.2f}) | {pct(w['2'])} % "
+                        f"| {pct(w['3'])} % | {pct(m['revisits_beaten_by_impostor'])} % of {m['revisits']} |")
+    return head + "\n".join(body) + "\n\n" + provenance(reports)
+
+
 def sc_port():
     """Scan Context in the sensor frame with the Python port's differences from the C++ one
     at a time (`cargo run --example scancontext_port`), on the same frames and labels."""
@@ -664,7 +685,7 @@ def sc_port():
     return head + "\n".join(body) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "sc_port": sc_port}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port}
 
 
 def main():

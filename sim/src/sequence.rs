@@ -114,6 +114,10 @@ pub enum Motion {
     },
 }
 
+/// The aliasing factor's levels: the share of road sides (a block edge, or a run of a
+/// recorded path) built from repeated facades, and the share of blocks (or runs) left open.
+const ALIASING: (f32, f32) = (0.3, 0.15);
+
 /// The LUF-like sequence `seq` with every realism factor on: 1-3 train, 5 is the
 /// development world (every default and threshold is chosen there), 4 the test world.
 /// Returns `None` for other numbers.
@@ -136,7 +140,7 @@ pub fn luf_with(seq: u32, realism: Realism) -> Option<SequenceSpec> {
         town = town.cluttered();
     }
     if realism.aliasing {
-        (town.template_fraction, town.open_block_fraction) = (0.3, 0.15);
+        (town.template_fraction, town.open_block_fraction) = ALIASING;
     }
     let lidar = LidarConfig::os0_64();
     let lidar = LidarConfig { spin_hz: if realism.motion { 10.0 } else { 0.0 }, ..sensor(lidar, realism.sensor) };
@@ -196,11 +200,7 @@ pub fn ground_vehicle(
         world: WorldConfig {
             seed,
             roads: RoadPlan::Path(path),
-            town: if realism == Realism::none() {
-                TownConfig { infill_per_hectare: 0.0, ..TownConfig::default() }
-            } else {
-                TownConfig { infill_per_hectare: 0.0, ..TownConfig::default() }.cluttered()
-            },
+            town: path_town(realism),
             terrain: TerrainConfig { slope: (0.3, 400.0, 800.0), ..TerrainConfig::default() },
             margin: 60.0,
             terrain_step: 2.0,
@@ -218,6 +218,20 @@ pub fn ground_vehicle(
             ..OdometryConfig::default()
         },
     }
+}
+
+/// The town along a recorded path: no infill, cluttered with any realism factor on, and
+/// with the aliasing factor the luf worlds' levels (30 % of the road-side runs from 3
+/// repeated facades, 15 % of them without buildings: the path's open places).
+fn path_town(realism: Realism) -> TownConfig {
+    let mut town = TownConfig { infill_per_hectare: 0.0, ..TownConfig::default() };
+    if realism != Realism::none() {
+        town = town.cluttered();
+    }
+    if realism.aliasing {
+        (town.template_fraction, town.open_block_fraction) = ALIASING;
+    }
+    town
 }
 
 /// Build the world of a spec.

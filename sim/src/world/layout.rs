@@ -46,7 +46,8 @@ pub struct TownConfig {
     #[serde(default)]
     pub curb_height: f32,
     /// Share of grid blocks left open: parks (trees only), parking lots (rows of cars) and
-    /// squares (nothing), the feature-poor places.
+    /// squares (nothing), the feature-poor places. On a recorded path, which has no blocks,
+    /// the share of road-side runs left without buildings.
     #[serde(default)]
     pub open_block_fraction: f32,
 }
@@ -229,10 +230,19 @@ impl<'a> Placer<'a> {
     }
 
     /// Line both sides of every road segment with buildings, trees, poles, walls and cars.
-    pub fn line_roads(&mut self, roads: &[Vec<[f32; 2]>], world_rng: &mut impl Rng) {
+    ///
+    /// Consecutive segments are joined into runs of at least [`RUN_M`] (a grid's block
+    /// edges are each a run; a recorded path's 5 m segments are joined). A run side takes
+    /// one facade, a repeated template or fresh buildings, and on `open_runs` roads (a
+    /// recorded path, which has no blocks to leave open) it is left without buildings with
+    /// probability `open_block_fraction`.
+    pub fn line_roads(&mut self, roads: &[Vec<[f32; 2]>], open_runs: bool, world_rng: &mut impl Rng) {
         // This world's repeated facades (each a seed of the building draws).
         let facades: u64 = if self.cfg.template_fraction > 0.0 { world_rng.random() } else { 0 };
+        let open_fraction = if open_runs { self.cfg.open_block_fraction } else { 0.0 };
         for road in roads {
+            let mut run: [Option<RunSide>; 2] = [None, None];
+            let mut run_len = 0.0;
             for seg in road.windows(2) {
                 let (a, b) = (seg[0], seg[1]);
                 let len = (b[0] - a[0]).hypot(b[1] - a[1]);
@@ -240,24 +250,40 @@ impl<'a> Placer<'a> {
                     continue;
                 }
                 let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
-                for side in [-1.0f32, 1.0] {
+                for (k, side) in [-1.0f32, 1.0].into_iter().enumerate() {
                     let kerb = Kerb { a, dir, normal: [-dir[1] * side, dir[0] * side], side, len };
-                    self.line_buildings(&kerb, facades, world_rng);
+                    // Drawn on every segment, so that a town without templates draws as before.
+                    let template = self.draw_template(world_rng);
+                    let state =
+                        run[k].get_or_insert_with(|| RunSide::start(template, facades, open_fraction, world_rng));
+                    self.line_buildings(&kerb, state, world_rng);
                     self.line_furniture(&kerb, world_rng);
+                }
+                run_len += len;
+                if run_len >= RUN_M {
+                    (run, run_len) = ([None, None], 0.0);
                 }
             }
         }
     }
 
-    /// The building line of one side of a segment: from a repeated facade, or new buildings.
-    fn line_buildings(&mut self, k: &Kerb, facades: u64, world_rng: &mut impl Rng) {
+    /// Whether a road side repeats a facade, and which.
+    fn draw_template(&self, world_rng: &mut impl Rng) -> Option<u64> {
         let c = self.cfg;
-        let template = (world_rng.random::<f32>() < c.template_fraction)
-            .then(|| world_rng.random_range(0..c.templates.max(1)) as u64);
-        let mut facade =
-            rand_chacha::ChaCha8Rng::seed_from_u64(facades ^ template.unwrap_or(0).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let rng: &mut dyn rand::RngCore = if template.is_some() { &mut facade } else { world_rng };
-        let mut s = rng.random_range(0.0..6.0);
+        (world_rng.random::<f32>() < c.template_fraction).then(|| world_rng.random_range(0..c.templates.max(1)) as u64)
+    }
+
+    /// The building line of one side of a segment, continuing its run's facade.
+    fn line_buildings(&mut self, k: &Kerb, run: &mut RunSide, world_rng: &mut impl Rng) {
+        if run.open {
+            return;
+        }
+        let c = self.cfg;
+        let rng: &mut dyn rand::RngCore = match &mut run.facade {
+            Some(facade) => facade,
+            None => world_rng,
+        };
+        let mut s = run.next.take().unwrap_or_else(|| rng.random_range(0.0..6.0));
         while s < k.len {
             let w = rng.random_range(3.0..8.0f32);
             let d = rng.random_range(3.0..7.5f32);
@@ -274,6 +300,10 @@ impl<'a> Placer<'a> {
                 self.try_place(obj, c.road_half_width + c.sidewalk);
             }
             s += 2.0 * w + rng.random_range(1.0..4.0);
+        }
+        // A repeated facade goes on along the run; fresh buildings start anew each segment.
+        if run.facade.is_some() {
+            run.next = Some(s - k.len);
         }
     }
 
@@ -444,6 +474,30 @@ fn footprint_samples(o: &Object) -> Vec<[f32; 2]> {
         rect(off, h);
     }
     out
+}
+
+/// Road sides are joined into runs of at least this length (metres), each with one facade.
+pub const RUN_M: f32 = 40.0;
+
+/// The facade of one side of a run of segments.
+struct RunSide {
+    /// The repeated facade's draws, when the run repeats a template.
+    facade: Option<rand_chacha::ChaCha8Rng>,
+    /// Where the next building starts on the next segment (a repeated facade only).
+    next: Option<f32>,
+    /// Left without buildings.
+    open: bool,
+}
+
+impl RunSide {
+    /// A run side with the facade `template` (of the world's `facades`), open with
+    /// probability `open_fraction`.
+    fn start(template: Option<u64>, facades: u64, open_fraction: f32, world_rng: &mut impl Rng) -> Self {
+        let facade =
+            template.map(|t| rand_chacha::ChaCha8Rng::seed_from_u64(facades ^ t.wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+        let open = open_fraction > 0.0 && world_rng.random::<f32>() < open_fraction;
+        Self { facade, next: None, open }
+    }
 }
 
 /// One side of a road segment: its start, direction, outward normal and length.

@@ -191,7 +191,7 @@ impl World {
         let terrain = Terrain::generate(&config.terrain, &mut rng);
         let field = layout::RoadField::new(&roads, bounds);
         let mut placer = layout::Placer::new(&field, &terrain, config.town, bounds);
-        placer.line_roads(&roads, &mut rng);
+        placer.line_roads(&roads, matches!(config.roads, RoadPlan::Path(_)), &mut rng);
         placer.infill(&mut rng);
         if let RoadPlan::Grid { blocks, block_size } = config.roads
             && config.town.open_block_fraction > 0.0
@@ -333,5 +333,52 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A straight recorded path in 5 m steps (as `sequence::ground_vehicle` resamples one),
+    /// with the town `town`.
+    fn path_world(town: layout::TownConfig) -> World {
+        let mut cfg = luf(1).unwrap().world;
+        cfg.roads = RoadPlan::Path((0..=80).map(|i| [i as f32 * 5.0, 0.0]).collect());
+        cfg.town = layout::TownConfig { infill_per_hectare: 0.0, ..town };
+        World::generate(cfg).unwrap()
+    }
+
+    /// The distinct heights of a world's buildings (to the millimetre).
+    fn building_heights(w: &World) -> (usize, std::collections::BTreeSet<i64>) {
+        let heights: Vec<i64> =
+            w.objects.iter().filter(|o| o.kind == ObjectKind::Building).map(|o| (o.height * 1e3) as i64).collect();
+        (heights.len(), heights.into_iter().collect())
+    }
+
+    /// On a recorded path, a repeated facade runs over a whole run of 5 m segments: with one
+    /// template on every road side, the same few buildings come back run after run (more
+    /// than one per run, so the template does not restart on every segment), where fresh
+    /// buildings all differ.
+    #[test]
+    fn a_path_repeats_whole_facades_run_by_run() {
+        let town = layout::TownConfig { template_fraction: 1.0, templates: 1, ..Default::default() };
+        let (buildings, heights) = building_heights(&path_world(town));
+        assert!(buildings >= 20, "{buildings} buildings");
+        assert!((2..=6).contains(&heights.len()), "{} distinct heights of {buildings} buildings", heights.len());
+        let (fresh, fresh_heights) = building_heights(&path_world(layout::TownConfig::default()));
+        assert_eq!(fresh_heights.len(), fresh, "fresh buildings repeat a height");
+    }
+
+    /// On a recorded path, `open_block_fraction` leaves road-side runs without buildings
+    /// (the street furniture stays): all of them at 1, about half at 0.5.
+    #[test]
+    fn a_path_leaves_runs_open() {
+        let open = |fraction| {
+            let w = path_world(layout::TownConfig { open_block_fraction: fraction, ..Default::default() });
+            (w.count(ObjectKind::Building), w.count(ObjectKind::Tree))
+        };
+        let (built, _) = open(0.0);
+        let (half, _) = open(0.5);
+        let (none, trees) = open(1.0);
+        assert!(built >= 40, "{built} buildings with no open runs");
+        assert_eq!(none, 0, "buildings on open runs");
+        assert!(trees >= 20, "{trees} trees: the furniture went with the buildings");
+        assert!(half > built / 5 && half < built * 4 / 5, "{half} of {built} buildings with half the runs open");
     }
 }

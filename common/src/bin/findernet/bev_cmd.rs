@@ -99,6 +99,12 @@ pub struct PlaceTrainingArgs {
     /// Key CNN channels.
     #[arg(long, default_value_t = KeyConfig::default().channels)]
     pub key_channels: usize,
+    /// Weight of the DYT's yaw term in the loss (the key's contrastive term weighs 1).
+    #[arg(long, default_value_t = PlaceTrainConfig::default().yaw_weight)]
+    pub yaw_weight: f32,
+    /// Weight of the learned distance's fixed-margin term in the loss.
+    #[arg(long, default_value_t = PlaceTrainConfig::default().head_weight)]
+    pub head_weight: f32,
 }
 
 impl PlaceTrainingArgs {
@@ -106,6 +112,11 @@ impl PlaceTrainingArgs {
     pub fn check(&self) -> Result<()> {
         if self.steps == 0 || self.batch < 2 {
             anyhow::bail!("--steps must be positive and --batch at least 2");
+        }
+        for (flag, weight) in [("--yaw-weight", self.yaw_weight), ("--head-weight", self.head_weight)] {
+            if !(weight.is_finite() && weight >= 0.0) {
+                anyhow::bail!("{flag} must be a finite weight of at least 0, not {weight}");
+            }
         }
         Ok(())
     }
@@ -115,7 +126,8 @@ impl PlaceTrainingArgs {
         KeyConfig { dim: self.key_dim, channels: self.key_channels, ..KeyConfig::default() }
     }
 
-    /// `base` with these flags' steps, batch, learning rate, mining period and seed.
+    /// `base` with these flags' steps, batch, learning rate, mining period, seed and loss
+    /// weights.
     pub fn apply(&self, base: PlaceTrainConfig) -> PlaceTrainConfig {
         PlaceTrainConfig {
             steps: self.steps,
@@ -123,6 +135,8 @@ impl PlaceTrainingArgs {
             lr: self.lr,
             mine_every: self.mine_every,
             seed: self.seed,
+            yaw_weight: self.yaw_weight,
+            head_weight: self.head_weight,
             ..base
         }
     }
