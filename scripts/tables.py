@@ -652,7 +652,8 @@ def aliasing():
     reports = load("aliasing_*.json")
     if not reports:
         return None
-    names = {"kitti": "real KITTI 00", "all": "simulated, every factor on", "no_aliasing": "simulated, aliasing off"}
+    names = {"kitti": "real KITTI 00", "all": "simulated, every factor on", "no_aliasing": "simulated, aliasing off",
+             "aliasing_x2": "simulated, aliasing at twice its shares"}
     head = ("| frames 0-2999 | queries | d_self (median) | d_look-alike (median) | look-alike / self, quartiles "
             "| look-alike within 2x | within 3x | revisits beaten by a look-alike |\n|---|---|---|---|---|---|---|---|\n")
     body = []

@@ -141,8 +141,9 @@ def per_frame_candidates(raw: dict, odom: np.ndarray, max_offset: float) -> list
 
 
 def git_commit() -> str:
+    """`git describe --always --dirty --abbrev=12`, as the Rust reports give it."""
     try:
-        return subprocess.check_output(["git", "rev-parse", "--short=12", "HEAD"], text=True).strip()
+        return subprocess.check_output(["git", "describe", "--always", "--dirty", "--abbrev=12"], text=True).strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 

@@ -179,6 +179,10 @@ struct GenerateArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// Scale the aliasing factor's shares of repeated facades and open places (1: the
+    /// benchmark's 30 % and 15 %; each share capped at 1). For sim-to-real checks.
+    #[arg(long, default_value_t = 1.0)]
+    aliasing_scale: f32,
 }
 
 /// Run `findernet-sim generate`.
@@ -198,8 +202,15 @@ fn generate_cmd(args: GenerateArgs) -> Result<()> {
         seed,
         format,
         json,
+        aliasing_scale,
     } = args;
     let realism = realism_without(&without)?;
+    if !(aliasing_scale.is_finite() && aliasing_scale >= 0.0) {
+        bail!("--aliasing-scale {aliasing_scale}: a scale is finite and at least 0");
+    }
+    if aliasing_scale != 1.0 && !realism.aliasing {
+        bail!("--aliasing-scale needs the aliasing factor on (it is turned off by --without)");
+    }
     let (mut spec, recorded) = match preset {
         Preset::Luf => {
             if agent >= MAX_AGENTS {
@@ -221,6 +232,9 @@ fn generate_cmd(args: GenerateArgs) -> Result<()> {
         spec = with_sensor(spec, &name)
             .with_context(|| format!("--sensor {name}: presets are {:?}", findernet_sim::lidar::PRESETS))?;
     }
+    let town = &mut spec.world.town;
+    town.template_fraction = (town.template_fraction * aliasing_scale).min(1.0);
+    town.open_block_fraction = (town.open_block_fraction * aliasing_scale).min(1.0);
     generate(&spec, agent, (&out, format), frames, recorded, json)
 }
 

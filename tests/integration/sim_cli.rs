@@ -39,6 +39,8 @@ fn generate_is_byte_identical() {
     for factor in ["geometry", "dynamics", "aliasing", "sensor", "motion"] {
         assert_eq!(meta["spec"]["realism"][factor], true, "{factor} is on in the preset");
     }
+    let town = &meta["spec"]["world"]["town"];
+    assert_eq!((town["template_fraction"].as_f64(), town["open_block_fraction"].as_f64()), (Some(0.3), Some(0.15)));
     // `--without all` gives the first round's world 4; an unknown factor is refused.
     let old = dir.path().join("old");
     run_ok(
@@ -72,7 +74,8 @@ fn canon_eval_on_generated_sequence() {
     assert!(v["pitch_err_deg"]["p95"].as_f64().unwrap() < 1.5, "{v}");
 }
 
-/// A ground vehicle follows the real KITTI 00 trajectory with the HDL-64E geometry.
+/// A ground vehicle follows the real KITTI 00 trajectory with the HDL-64E geometry, through a
+/// town with the aliasing factor (`--aliasing-scale` scales its shares, and needs it on).
 #[test]
 fn generate_kitti_ground_vehicle() {
     let real = crate::util::real_data();
@@ -94,8 +97,21 @@ fn generate_kitti_ground_vehicle() {
             out.to_str().unwrap(),
             "--frames",
             "2",
+            "--aliasing-scale",
+            "2",
         ],
     );
+    // The aliasing factor is on along a recorded path too, here at twice its shares.
+    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("meta.json")).unwrap()).unwrap();
+    let town = &meta["spec"]["world"]["town"];
+    let shares = [town["template_fraction"].as_f64().unwrap(), town["open_block_fraction"].as_f64().unwrap()];
+    assert!((shares[0] - 0.6).abs() < 1e-6 && (shares[1] - 0.3).abs() < 1e-6, "{shares:?}");
+    let x = dir.path().join("x");
+    let err = run_err(
+        "findernet-sim",
+        &["generate", "--without", "aliasing", "--aliasing-scale", "2", "--out", x.to_str().unwrap()],
+    );
+    assert!(err.contains("--aliasing-scale needs the aliasing factor"), "{err}");
     let scan = out.join("velodyne/000001.bin");
     let n = std::fs::metadata(&scan).unwrap().len() / 16;
     assert!((100_000..=130_000).contains(&n), "{n} points");
