@@ -31,14 +31,11 @@ factor. Writes a report JSON with provenance.
 The pinned venv of scripts/peers/map_closures.sh (numpy and OpenCV). Not CI.
 """
 
-import argparse
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 from mapclosures_peer import provenance
-from sim2real_change import CELL, CROP, HALF, counts_from_png, counts_from_scan, pairs, read_poses
+from sim2real_change import CELL, CROP, HALF, pairs, run_sets
 
 RINGS, SECTORS = 20, 60
 FAR = 50.0  # metres in plan: a frame this far away is another place
@@ -112,23 +109,7 @@ def aliasing(counts, poses: np.ndarray) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--bev", type=Path, default=Path("../shared/data/real/kitti_bev/00"),
-                    help="the real images (imgs/, pose.txt) of KITTI 00")
-    ap.add_argument("--frames", type=int, default=3000, help="frames 0..N-1 (BEVPlace trains on 00 below 3000)")
-    ap.add_argument("--sim", action="append", default=[], metavar="NAME=DIR",
-                    help="a simulated KITTI-layout sequence along the same poses (repeatable)")
-    ap.add_argument("--out", type=Path, required=True, help="report JSON")
-    args = ap.parse_args()
-    poses = read_poses(args.bev / "pose.txt", args.frames)
-    sets = {"kitti": aliasing(lambda i: counts_from_png(args.bev / "imgs" / f"{i:06d}.png"), poses)}
-    print("kitti", json.dumps(sets["kitti"]), file=sys.stderr)
-    for spec in args.sim:
-        name, _, folder = spec.partition("=")
-        folder = Path(folder)
-        scan = lambda i, f=folder: np.fromfile(f / "velodyne" / f"{i:06d}.bin", np.float32).reshape(-1, 4)
-        sets[name] = aliasing(lambda i: counts_from_scan(scan(i)), read_poses(folder / "poses.txt", args.frames))
-        print(name, json.dumps(sets[name]), file=sys.stderr)
+    args, sets = run_sets(__doc__.split("\n\n")[0], aliasing)
     report = {"provenance": provenance("scripts/peers/sim2real_aliasing.py"), "frames": args.frames,
               "rings": RINGS, "sectors": SECTORS, "far_m": FAR, "sets": sets}
     args.out.write_text(json.dumps(report, indent=1) + "\n")

@@ -169,8 +169,12 @@ def cached_counts(make) -> callable:
     return get
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def run_sets(description: str, measure) -> tuple:
+    """Parse the flags both sim-to-real checks share (--bev, --frames, --sim, --out) and
+    run `measure(counts, poses)` on the real KITTI 00 images and on every simulated set
+    (`counts(i)`: frame i's density image, remembered). Returns the flags and the results
+    by set name, the real one first."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--bev", type=Path, default=Path("../shared/data/real/kitti_bev/00"),
                     help="the real images (imgs/, pose.txt) of KITTI 00")
     ap.add_argument("--frames", type=int, default=3000, help="frames 0..N-1 (BEVPlace trains on 00 below 3000)")
@@ -178,18 +182,21 @@ def main() -> None:
                     help="a simulated KITTI-layout sequence along the same poses (repeatable)")
     ap.add_argument("--out", type=Path, required=True, help="report JSON")
     args = ap.parse_args()
-    poses = read_poses(args.bev / "pose.txt", args.frames)
-    sets = {"kitti": scores(cached_counts(lambda i: counts_from_png(args.bev / "imgs" / f"{i:06d}.png")),
-                            poses, pairs(poses))}
+    real = cached_counts(lambda i: counts_from_png(args.bev / "imgs" / f"{i:06d}.png"))
+    sets = {"kitti": measure(real, read_poses(args.bev / "pose.txt", args.frames))}
+    print("kitti", json.dumps(sets["kitti"]), file=sys.stderr)
     for spec in args.sim:
         name, _, folder = spec.partition("=")
         folder = Path(folder)
-        sim_poses = read_poses(folder / "poses.txt", args.frames)
         scan = lambda i, f=folder: np.fromfile(f / "velodyne" / f"{i:06d}.bin", np.float32).reshape(-1, 4)
-        sets[name] = scores(cached_counts(lambda i: counts_from_scan(scan(i))), sim_poses,
-                            pairs(sim_poses))
+        sim = cached_counts(lambda i, scan=scan: counts_from_scan(scan(i)))
+        sets[name] = measure(sim, read_poses(folder / "poses.txt", args.frames))
         print(name, json.dumps(sets[name]), file=sys.stderr)
-    print("kitti", json.dumps(sets["kitti"]), file=sys.stderr)
+    return args, sets
+
+
+def main() -> None:
+    args, sets = run_sets(__doc__.split("\n\n")[0], lambda counts, poses: scores(counts, poses, pairs(poses)))
     report = {"provenance": provenance("scripts/peers/sim2real_change.py"), "frames": args.frames,
               "structure_voxels": STRUCTURE, "near_m": NEAR, "sets": sets}
     args.out.write_text(json.dumps(report, indent=1) + "\n")

@@ -135,13 +135,7 @@ pub fn luf_with(seq: u32, realism: Realism) -> Option<SequenceSpec> {
         5 => ([6, 5], 54.0, (4.0, 27.0), 52),
         _ => return None,
     };
-    let mut town = TownConfig { building_height: heights, ..TownConfig::default() };
-    if realism != Realism::none() {
-        town = town.cluttered();
-    }
-    if realism.aliasing {
-        (town.template_fraction, town.open_block_fraction) = ALIASING;
-    }
+    let town = realistic_town(TownConfig { building_height: heights, ..TownConfig::default() }, realism);
     let lidar = LidarConfig::os0_64();
     let lidar = LidarConfig { spin_hz: if realism.motion { 10.0 } else { 0.0 }, ..sensor(lidar, realism.sensor) };
     let flight = if realism.geometry { FlightConfig::realistic() } else { FlightConfig::default() };
@@ -200,7 +194,7 @@ pub fn ground_vehicle(
         world: WorldConfig {
             seed,
             roads: RoadPlan::Path(path),
-            town: path_town(realism),
+            town: realistic_town(TownConfig { infill_per_hectare: 0.0, ..TownConfig::default() }, realism),
             terrain: TerrainConfig { slope: (0.3, 400.0, 800.0), ..TerrainConfig::default() },
             margin: 60.0,
             terrain_step: 2.0,
@@ -220,11 +214,10 @@ pub fn ground_vehicle(
     }
 }
 
-/// The town along a recorded path: no infill, cluttered with any realism factor on, and
-/// with the aliasing factor the luf worlds' levels (30 % of the road-side runs from 3
-/// repeated facades, 15 % of them without buildings: the path's open places).
-fn path_town(realism: Realism) -> TownConfig {
-    let mut town = TownConfig { infill_per_hectare: 0.0, ..TownConfig::default() };
+/// `town` with the realism factors' share of it: cluttered with any factor on, and with the
+/// aliasing factor's levels (on a grid, 30 % of the block edges from 3 repeated facades and
+/// 15 % of the blocks open; on a recorded path the same shares of its road-side runs).
+fn realistic_town(mut town: TownConfig, realism: Realism) -> TownConfig {
     if realism != Realism::none() {
         town = town.cluttered();
     }
