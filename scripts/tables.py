@@ -18,7 +18,7 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
-DOCS = [ROOT / "docs" / "EVALUATION.md", ROOT / "docs" / "SIMULATOR.md"]
+DOCS = [ROOT / "docs" / "EVALUATION.md", ROOT / "docs" / "SIMULATOR.md", ROOT / "docs" / "MODEL.md"]
 
 # Published Recall@1 (%) on the same images (BEVPlace, ICCV 2023, Table 2).
 PUBLISHED = {
@@ -178,23 +178,37 @@ def method_table(needs, head, rows, cells):
             m = r if key is None else r["baselines"].get(key)
             if m is not None:
                 label = model_label(r, label) if key is None else label
-                body.append(f"| {seq_name(r)} | {label} | " + " | ".join(cells(m)) + " |")
+                body.append(f"| {seq_name(r)} | {label} | " + " | ".join(cells(m, r)) + " |")
     return head + "\n".join(body) + "\n\n" + provenance(reps)
+
+
+def retrieval_recalls(m, r):
+    """The pre-filter's recall@10 (its first ten, and the first ten after the learned
+    distance re-ranked all K), and the recall of all K candidates with K. A report from
+    before the re-ranked figure had K = 10, where the three are one."""
+    k = r["protocol"]["k"]
+    if m.get("recall_at_k") is None:
+        return ["-", "-"]
+    first = (m.get("key_recall_at_10"), m.get("reranked_recall_at_10"))
+    if first[0] is None and k == 10:
+        first = (m["recall_at_k"], m["recall_at_k"])
+    return [" / ".join(num(x) for x in first), f"{num(m['recall_at_k'])} ({k})"]
 
 
 def eval_place():
     head = ("| sequence | method | AP-FP | AP-FN | recall@1 | AP-Pairs | gated AP (GT) | yaw err median (deg) "
-            "| recall@10 | ms / query |\n|---|---|---|---|---|---|---|---|---|---|\n")
-    return method_table("ap_fn", head, PLACE_ROWS, lambda m: [
+            "| recall@10: key / re-ranked | recall of the K candidates (K) | ms / query |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+    return method_table("ap_fn", head, PLACE_ROWS, lambda m, r: [
         num(m["ap_fp"]), num(m["ap_fn"]), num(m.get("recall_at_1")), num(m.get("ap_pairs")),
-        num(m.get("gated_ap_uses_ground_truth")), num(m.get("yaw_err_median_deg"), 2), num(m.get("recall_at_k")),
+        num(m.get("gated_ap_uses_ground_truth")), num(m.get("yaw_err_median_deg"), 2), *retrieval_recalls(m, r),
         num(m.get("ms_per_query"), 2)])
 
 
 def eval_closure():
     head = ("| sequence | method | TE median (m) | RE 3-D median (deg) | RE yaw median (deg) | success | registered "
             "| ms / pair |\n|---|---|---|---|---|---|---|---|\n")
-    return method_table("success_rate", head, CLOSURE_ROWS, lambda m: [
+    return method_table("success_rate", head, CLOSURE_ROWS, lambda m, r: [
         num(m["te_median_m"]), num(m["re_median_deg"]), num(m["re_yaw_median_deg"]), f"{pct(m['success_rate'])} %",
         f"{m['registered']} / {m['pairs']}", num(m["ms_per_pair"], 1)])
 
@@ -686,7 +700,67 @@ def sc_port():
     return head + "\n".join(body) + "\n\n" + provenance(reports)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port}
+def rerank_depth():
+    """The pre-filter's depth K (candidates the learned distance re-ranks) and the
+    calibration of the distances across queries, swept on the development world 5."""
+    reps = load("dev_luf5_rerank_*.json")
+    if not reps:
+        return None
+    order = lambda r: (r["protocol"].get("calibration", "none") != "none", r["protocol"]["k"])
+    head = ("| K | calibration | AP-FP | AP-FN | recall@1 | AP-Pairs | recall@10: key / re-ranked | recall of the K "
+            "| ms / query |\n|---|---|---|---|---|---|---|---|---|\n")
+    body = "".join(
+        f"| {r['protocol']['k']} | {r['protocol'].get('calibration', 'none')} | {num(r['ap_fp'])} | {num(r['ap_fn'])} "
+        f"| {num(r['recall_at_1'])} | {num(r['ap_pairs'])} | {num(r['key_recall_at_10'])} / "
+        f"{num(r['reranked_recall_at_10'])} | {num(r['recall_at_k'])} | {num(r['ms_per_query'], 1)} |\n"
+        for r in sorted(reps.values(), key=order))
+    return head + body + "\n" + provenance(reps)
+
+
+def dev_car():
+    """The car family's development run (simulated KITTI 02): a model trained on the other
+    non-test KITTI trajectories against the shipped model and Scan Context, at each K."""
+    reps = load("dev_k02_*.json")
+    if not reps:
+        return None
+    head = ("| run | method | K | calibration | AP-FP | AP-FN | recall@1 | AP-Pairs | recall@10: key / re-ranked "
+            "| recall of the K |\n|---|---|---|---|---|---|---|---|---|---|\n")
+    body = []
+    peers = [("scancontext_canonical", "Scan Context on our canonical frame"),
+             ("scancontext_python", "Scan Context, the authors' Python port")]
+    for name, r in reps.items():
+        k, cal = r["protocol"]["k"], r["protocol"].get("calibration", "none")
+        for key, label in [(None, model_label(r, "findernet{model}"))] + peers:
+            m = r if key is None else r.get("baselines", {}).get(key)
+            if m is None:
+                continue
+            body.append(f"| {name} | {label} | {k} | {cal if key is None else '-'} | {num(m['ap_fp'])} "
+                        f"| {num(m['ap_fn'])} | {num(m['recall_at_1'])} | {num(m.get('ap_pairs'))} | "
+                        + " | ".join(retrieval_recalls(m, r)) + " |")
+    return head + "\n".join(body) + "\n\n" + provenance(reps)
+
+
+def closure_yaw():
+    """The loop closure's yaw search swept on the development world 5 (every 2nd true loop,
+    from keyframes): DYT hypotheses and the fan of extra yaws around its estimate."""
+    reps = load("dev_luf5_closure_*.json")
+    if not reps:
+        return None
+    def order(r):
+        y = r["closure_protocol"]["yaw_search"]
+        return (y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"])
+    head = ("| yaw hypotheses | fan | tries per pair | success | TE median (m) | RE median (deg) | registered "
+            "| ms / pair |\n|---|---|---|---|---|---|---|---|\n")
+    rows = []
+    for r in sorted(reps.values(), key=order):
+        h, f, d = order(r)
+        fan = f"{f} x {d:g} deg" if f else "none"
+        rows.append(f"| {h} | {fan} | {h + 2 * f} | {pct(r['success_rate'])} % | {num(r.get('te_median_m'))} "
+                    f"| {num(r.get('re_median_deg'))} | {r['registered']} / {r['pairs']} | {num(r['ms_per_pair'], 1)} |")
+    return head + "\n".join(rows) + "\n\n" + provenance(reps)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw}
 
 
 def main():

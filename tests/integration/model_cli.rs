@@ -112,6 +112,13 @@ fn train_then_eval_on_generated_sequences() {
         );
     }
     assert_eq!(v["frames"], 170);
+    // The retrieval's recalls: all K candidates hold at least what their first ten hold, in
+    // the key's order and after re-ranking; the closure says which yaws it searched.
+    let recall = |key: &str| v[key].as_f64().unwrap_or_else(|| panic!("missing {key} in {v}"));
+    assert!(recall("recall_at_k") >= recall("key_recall_at_10").max(recall("reranked_recall_at_10")), "{v}");
+    assert_eq!(v["protocol"]["k"], findernet::eval::place::PlaceEvalConfig::default().k as u64);
+    let searched = &v["closure_protocol"]["yaw_search"];
+    assert_eq!(searched["yaw_fan_steps"], findernet::eval::sequence::closure_register_config().yaw_fan_steps as u64);
     // The evaluation's own check on the same frames and labels: ranking by the true distance
     // scores 1 under every protocol, a random ranking far less.
     let (oracle, shuffled) = (&v["sanity"]["oracle"], &v["sanity"]["shuffled"]);

@@ -129,6 +129,8 @@ impl PeerRun {
             report: LoopReport::new(&self.method, &cfg.protocol, truth.positions, &top1, None, None),
             yaw_err_deg: None,
             recall_at_k: None,
+            key_recall_at_10: None,
+            reranked_recall_at_10: None,
             ms_per_query: self.seconds.map(|s| s * 1e3 / n.max(1) as f64),
         })
     }

@@ -19,6 +19,9 @@ use crate::infer::PairScorer;
 use crate::model::{FinderNet, latent_tensor};
 use rayon::prelude::*;
 
+/// The depth of the recall@10 figures.
+pub const RECALL_DEPTH: usize = 10;
+
 /// Settings shared by every method.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct PlaceEvalConfig {
@@ -26,15 +29,59 @@ pub struct PlaceEvalConfig {
     pub protocol: LoopProtocol,
     /// The official gated variant.
     pub gated: GatedProtocol,
-    /// Candidates from the pre-filter.
+    /// Candidates from the pre-filter, re-ranked by the learned distance. 100 by default:
+    /// the deepest of 10, 50, 100 and 200 whose query stays within 20 ms on the development
+    /// world 5 (`docs/results/dev_luf5_rerank_*.json`).
     pub k: usize,
     /// AP-Pairs scores every pair of every `pairs_query_step`-th query.
     pub pairs_query_step: usize,
+    /// How the learned distances of different queries are made comparable (absent in
+    /// older reports: none). The candidates' median by default: at K = 100 it raised both
+    /// AP-FN and AP-Pairs on the development world 5.
+    #[serde(default)]
+    pub calibration: Calibration,
 }
 
 impl Default for PlaceEvalConfig {
     fn default() -> Self {
-        Self { protocol: LoopProtocol::default(), gated: GatedProtocol::default(), k: 10, pairs_query_step: 50 }
+        Self {
+            protocol: LoopProtocol::default(),
+            gated: GatedProtocol::default(),
+            k: 100,
+            pairs_query_step: 50,
+            calibration: Calibration::CandidateMedian,
+        }
+    }
+}
+
+/// How a query's learned distances are put on a scale shared by every query.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Calibration {
+    /// The head's distance as it is.
+    #[default]
+    None,
+    /// Each distance of a query divided by the median distance of its pre-filter
+    /// candidates: how far the pair stands out from the places the query resembles. Uses
+    /// the query's own candidates only, no ground truth.
+    CandidateMedian,
+}
+
+impl Calibration {
+    /// The divisor of each query's distances from the distances of its candidates.
+    fn scales(self, candidates: &[(usize, Vec<usize>)], score: &HashMap<(usize, usize), f32>) -> HashMap<usize, f32> {
+        match self {
+            Self::None => HashMap::new(),
+            Self::CandidateMedian => candidates
+                .iter()
+                .filter_map(|(i, c)| {
+                    let mut d: Vec<f32> = c.iter().map(|j| score[&(*i, *j)]).filter(|d| d.is_finite()).collect();
+                    d.sort_by(f32::total_cmp);
+                    let median = *d.get(d.len() / 2)?;
+                    (median > 0.0).then_some((*i, median))
+                })
+                .collect(),
+        }
     }
 }
 
@@ -48,6 +95,12 @@ pub struct MethodResult {
     pub yaw_err_deg: Option<Summary>,
     /// Share of queries with a real loop whose pre-filter candidates hold a true match.
     pub recall_at_k: Option<f64>,
+    /// The same share for the pre-filter's first [`RECALL_DEPTH`] candidates alone (nearest
+    /// keys first).
+    pub key_recall_at_10: Option<f64>,
+    /// The same share for the first [`RECALL_DEPTH`] candidates after the learned distance
+    /// has re-ranked all `k` of them: the two-stage retrieval's recall@10.
+    pub reranked_recall_at_10: Option<f64>,
     /// Mean time of one query's search (pre-filter and scoring of its candidates), in ms;
     /// none for the reference rankings.
     pub ms_per_query: Option<f64>,
@@ -203,27 +256,23 @@ pub fn evaluate_learned(
     let pairs: Vec<(usize, usize)> = candidates.iter().flat_map(|(i, c)| c.iter().map(move |&j| (*i, j))).collect();
     let (dist, _) = scorer.score(&pairs);
     let score: HashMap<(usize, usize), f32> = pairs.iter().copied().zip(dist).collect();
+    let scales = cfg.calibration.scales(&candidates, &score);
+    let calibrated = |i: usize, d: f32| (d / scales.get(&i).copied().unwrap_or(1.0)) as f64;
     let mut top1: Vec<TopOne> = vec![None; n];
     for (i, c) in &candidates {
-        top1[*i] = c.iter().map(|&j| (j, score[&(*i, j)] as f64)).min_by(|a, b| a.1.total_cmp(&b.1));
+        top1[*i] = c.iter().map(|&j| (j, calibrated(*i, score[&(*i, j)]))).min_by(|a, b| a.1.total_cmp(&b.1));
     }
     let ms_per_query = per_query_ms(started, candidates.len());
     let matches = truth.true_matches(p);
-    let found = matches
-        .iter()
-        .filter(|(i, _)| {
-            candidates.iter().find(|(q, _)| q == i).is_some_and(|(_, c)| {
-                c.iter().any(|&j| (truth.positions[j] - truth.positions[*i]).norm() <= p.positive_radius)
-            })
-        })
-        .count();
+    let recall = RetrievalRecall::of(&candidates, &score, &matches, truth, p.positive_radius);
     let all_pairs: Vec<(usize, usize)> = p.pairs(n, cfg.pairs_query_step);
     let (pd, _) = scorer.score(&all_pairs);
-    let scored: Vec<(usize, usize, f64)> = all_pairs.iter().zip(&pd).map(|(&(i, j), &d)| (i, j, d as f64)).collect();
+    let scored: Vec<(usize, usize, f64)> =
+        all_pairs.iter().zip(&pd).map(|(&(i, j), &d)| (i, j, calibrated(i, d))).collect();
     let gp = gated_pairs(truth.positions, &cfg.gated);
     let (gd, _) = scorer.score(&gp);
     let gmap: HashMap<(usize, usize), f32> = gp.into_iter().zip(gd).collect();
-    let gated = gated_ap(truth.positions, &cfg.gated, |i, j| gmap.get(&(i, j)).map_or(f64::NAN, |d| *d as f64));
+    let gated = gated_ap(truth.positions, &cfg.gated, |i, j| gmap.get(&(i, j)).map_or(f64::NAN, |d| calibrated(i, *d)));
     let yaw_err = scorer.align.then(|| {
         let (_, yaws) = scorer.score(&matches);
         let errs: Vec<f64> =
@@ -233,8 +282,46 @@ pub fn evaluate_learned(
     MethodResult {
         report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
         yaw_err_deg: yaw_err,
-        recall_at_k: Some(found as f64 / matches.len().max(1) as f64),
+        recall_at_k: Some(recall.all),
+        key_recall_at_10: Some(recall.key_first),
+        reranked_recall_at_10: Some(recall.reranked_first),
         ms_per_query,
+    }
+}
+
+/// How often the candidates of the queries with a real loop hold a true match.
+struct RetrievalRecall {
+    /// Among all candidates.
+    all: f64,
+    /// Among the pre-filter's first [`RECALL_DEPTH`].
+    key_first: f64,
+    /// Among the first [`RECALL_DEPTH`] by the learned distance.
+    reranked_first: f64,
+}
+
+impl RetrievalRecall {
+    /// `candidates` in the pre-filter's order, `score` the learned distance of each pair,
+    /// `matches` one (query, true match) per query with a real loop.
+    fn of(
+        candidates: &[(usize, Vec<usize>)],
+        score: &HashMap<(usize, usize), f32>,
+        matches: &[(usize, usize)],
+        truth: &Truth<'_>,
+        radius: f64,
+    ) -> Self {
+        let by_query: HashMap<usize, &Vec<usize>> = candidates.iter().map(|(i, c)| (*i, c)).collect();
+        let (mut all, mut key_first, mut reranked_first) = (0, 0, 0);
+        for &(i, _) in matches {
+            let Some(c) = by_query.get(&i) else { continue };
+            let hit = |j: &usize| (truth.positions[*j] - truth.positions[i]).norm() <= radius;
+            let mut by_distance: Vec<usize> = c.to_vec();
+            by_distance.sort_by(|a, b| score[&(i, *a)].total_cmp(&score[&(i, *b)]));
+            all += usize::from(c.iter().any(hit));
+            key_first += usize::from(c.iter().take(RECALL_DEPTH).any(hit));
+            reranked_first += usize::from(by_distance.iter().take(RECALL_DEPTH).any(hit));
+        }
+        let share = |found: usize| found as f64 / matches.len().max(1) as f64;
+        Self { all: share(all), key_first: share(key_first), reranked_first: share(reranked_first) }
     }
 }
 
@@ -268,6 +355,8 @@ pub fn evaluate_scancontext(
         report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
         yaw_err_deg: Some(summarise(&errs)),
         recall_at_k: None,
+        key_recall_at_10: None,
+        reranked_recall_at_10: None,
         ms_per_query,
     }
 }
@@ -317,6 +406,8 @@ pub fn evaluate_reference(name: &str, reference: Reference, truth: &Truth<'_>, c
         report: LoopReport::new(name, p, truth.positions, &top1, Some(&scored), Some(&gated)),
         yaw_err_deg: None,
         recall_at_k: None,
+        key_recall_at_10: None,
+        reranked_recall_at_10: None,
         ms_per_query: None,
     }
 }
@@ -371,6 +462,30 @@ mod tests {
             let (dist, _) = scorer.score(&[(0, 2), (0, 1), (1, 0)]);
             assert!(dist[0].is_finite() && dist[1] == f32::INFINITY && dist[2] == f32::INFINITY, "{dist:?}");
         }
+    }
+
+    /// The three recalls count different lists: a true match twelfth by key is outside
+    /// the key's first ten but inside all candidates, and first once the learned distance
+    /// ranks it best; a query whose candidates miss every match counts in none.
+    #[test]
+    fn recalls_count_the_key_order_the_reranked_order_and_all() {
+        // Frames 10 m apart; query 30 lies on frame 5, query 31 on frame 6.
+        let mut positions: Vec<Vector3<f64>> = (0..40).map(|i| Vector3::new(i as f64 * 10.0, 0.0, 0.0)).collect();
+        positions[30] = positions[5];
+        positions[31] = positions[6];
+        let yaws = vec![0.0; positions.len()];
+        let truth = Truth { positions: &positions, yaws: &yaws };
+        let found: Vec<usize> = (10..21).chain([5]).collect();
+        let missed: Vec<usize> = (10..22).collect();
+        let candidates = vec![(30, found.clone()), (31, missed.clone())];
+        let mut score = HashMap::new();
+        for (q, c) in &candidates {
+            for (rank, &j) in c.iter().enumerate() {
+                score.insert((*q, j), if j == 5 { 0.0 } else { 1.0 + rank as f32 });
+            }
+        }
+        let r = RetrievalRecall::of(&candidates, &score, &[(30, 5), (31, 6)], &truth, 4.0);
+        assert_eq!((r.all, r.key_first, r.reranked_first), (0.5, 0.0, 0.5));
     }
 
     /// Frames on a line out and back: every frame of the way back lies 1 m beside one of

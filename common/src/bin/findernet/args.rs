@@ -3,11 +3,14 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use findernet::eval::place::{Calibration, PlaceEvalConfig};
+use findernet::eval::sequence::closure_register_config;
 use findernet::keynet::net::KeyNetConfig;
 use findernet::keynet::train::KeyTrainConfig;
 use findernet::model::ModelConfig;
 use findernet::model::train::TrainConfig;
 use findernet::model::train_decoder::DecoderTrainConfig;
+use findernet::register::RegisterConfig;
 
 use crate::{KeypointArgs, bev_cmd, keynet_cmd, model_cmds, register_cmd};
 
@@ -72,12 +75,17 @@ pub struct EvalArgs {
     /// Write PR curves (SVG) and report.json here.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Candidates from the retrieval pre-filter.
-    #[arg(long, default_value_t = 10)]
+    /// Candidates from the retrieval pre-filter, re-ranked by the learned distance (Scan
+    /// Context's ring-key candidates too).
+    #[arg(long, default_value_t = PlaceEvalConfig::default().k)]
     k: usize,
     /// AP-Pairs scores all pairs of every N-th query.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = PlaceEvalConfig::default().pairs_query_step)]
     pairs_query_step: usize,
+    /// How the model's distances of different queries are made comparable: none, or each
+    /// divided by the median distance of the query's pre-filter candidates.
+    #[arg(long, value_enum, default_value_t = PlaceEvalConfig::default().calibration)]
+    calibration: Calibration,
     /// Skip loop detection (AP, Scan Context, ablations).
     #[arg(long)]
     no_place: bool,
@@ -87,6 +95,16 @@ pub struct EvalArgs {
     /// Register every n-th true loop only.
     #[arg(long, default_value_t = 1)]
     closure_step: usize,
+    /// Yaw hypotheses from the DYT each closure registration tries (its estimate, then the
+    /// other peaks of its shift probabilities).
+    #[arg(long, default_value_t = closure_register_config().yaw_hypotheses)]
+    yaw_hypotheses: usize,
+    /// Also try the DYT yaw turned by +-k times `--yaw-fan-deg`, k = 1..=this.
+    #[arg(long, default_value_t = closure_register_config().yaw_fan_steps)]
+    yaw_fan_steps: usize,
+    /// Spacing of those extra yaws (degrees).
+    #[arg(long, default_value_t = closure_register_config().yaw_fan_deg)]
+    yaw_fan_deg: f32,
     /// Bits per latent code on the wire (1-8; fewer bits, smaller keyframes).
     #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
     bits: u8,
@@ -274,9 +292,13 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         out,
         k,
         pairs_query_step,
+        calibration,
         no_place,
         no_closure,
         closure_step,
+        yaw_hypotheses,
+        yaw_fan_steps,
+        yaw_fan_deg,
         bits,
         only_ours,
         keynet,
@@ -284,15 +306,25 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         ablation_model,
         json,
     } = args;
+    if k == 0 {
+        anyhow::bail!("--k must be at least 1 (the pre-filter's candidates)");
+    }
+    if yaw_hypotheses == 0 {
+        anyhow::bail!("--yaw-hypotheses must be at least 1 (the DYT's estimate)");
+    }
+    if !(yaw_fan_deg.is_finite() && yaw_fan_deg >= 0.0) || (yaw_fan_steps > 0 && yaw_fan_deg == 0.0) {
+        anyhow::bail!("--yaw-fan-deg must be a positive number of degrees with --yaw-fan-steps (got {yaw_fan_deg})");
+    }
     let device = burn::prelude::Device::flex();
     let model = findernet::model::weights::load_or_embedded(model.as_deref(), &device)?;
     let keynet = findernet::keynet::load_or_embedded(keynet.as_deref(), &device)?;
-    let place = findernet::eval::place::PlaceEvalConfig { k, pairs_query_step, ..Default::default() };
+    let place = PlaceEvalConfig { k, pairs_query_step, calibration, ..Default::default() };
     let config = findernet::eval::sequence::SequenceEvalConfig {
         place,
         run_place: !no_place,
         run_closure: !no_closure,
         closure_step,
+        register: RegisterConfig { yaw_hypotheses, yaw_fan_steps, yaw_fan_deg, ..closure_register_config() },
         bits,
         only_ours,
         map_closures,

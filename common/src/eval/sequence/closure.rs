@@ -11,17 +11,16 @@ use indicatif::ProgressBar;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 
-use super::Inputs;
+use super::{Inputs, SequenceEvalConfig};
 use crate::baseline::icp::{IcpConfig, icp};
 use crate::baseline::scancontext::{MAX_RADIUS, ScanContext, pair_distance, shift_to_yaw};
 use crate::canon::Canonical;
 use crate::eval::closure::{ClosureResult, PairError, summarise_closure, true_loop_pairs};
-use crate::eval::loops::LoopProtocol;
 use crate::model::latent_tensor;
 use crate::register::grid::Grid;
 use crate::register::se2::Se2Config;
 use crate::register::se3::lift;
-use crate::register::{Keypoints, PreparedDem, RegisterConfig, register_keyframes, register_prepared_dems};
+use crate::register::{Keypoints, PreparedDem, RegisterConfig, register_hypotheses, register_keyframes};
 
 fn run<F>(name: &str, pairs: &[(usize, usize)], truth: &[Isometry3<f64>], bar: &ProgressBar, f: F) -> ClosureResult
 where
@@ -42,15 +41,10 @@ where
     summarise_closure(name, &errs, started.elapsed().as_secs_f64())
 }
 
-/// Register every `step`-th true loop of the sequence with each method (only ours when
-/// `only_ours`); ours comes first.
-pub fn evaluate(
-    inputs: &Inputs<'_>,
-    protocol: &LoopProtocol,
-    step: usize,
-    only_ours: bool,
-    bar: &ProgressBar,
-) -> Vec<ClosureResult> {
+/// Register every `closure_step`-th true loop of the sequence with each method (only ours
+/// when `only_ours`) and the registration settings of `config`; ours comes first.
+pub fn evaluate(inputs: &Inputs<'_>, config: &SequenceEvalConfig, bar: &ProgressBar) -> Vec<ClosureResult> {
+    let (protocol, step, only_ours) = (&config.place.protocol, config.closure_step, config.only_ours);
     let Inputs { model, keynet, seq, dems, float_latents, .. } = *inputs;
     let poses = &inputs.poses;
     let positions = super::plan_positions(poses);
@@ -62,7 +56,7 @@ pub fn evaluate(
     let truth: Vec<Isometry3<f64>> = pairs.iter().map(|&(i, j)| poses[i].inverse() * poses[j]).collect();
     bar.set_length(pairs.len() as u64);
     let device = Device::flex();
-    let cfg = RegisterConfig::default();
+    let cfg = config.register;
     let learned = Keypoints::Learned(keynet);
     // Keyframes are quantised from the float latents, as an agent does.
     let reg = |c: &RegisterConfig, k: Keypoints, i: usize, j: usize| {
@@ -84,13 +78,15 @@ pub fn evaluate(
     let n = model.config.dem.cells;
     let uncompressed = run("keypoints on uncompressed DEMs", &pairs, &truth, bar, |i, j| {
         let (li, lj) = (&float_latents[i], &float_latents[j]);
-        let yaw = model
-            .yaw(latent_tensor(&model.config, &[li], &device), latent_tensor(&model.config, &[lj], &device))
-            .radians()[0];
+        // The same yaw search as from keyframes: the DYT's hypotheses with the fan.
+        let estimate =
+            model.yaw(latent_tensor(&model.config, &[li], &device), latent_tensor(&model.config, &[lj], &device));
+        let yaws = cfg.yaw_hypotheses_of(&estimate).swap_remove(0);
         let a = Grid::new(n, dems.dem(i).to_vec())?;
         let b = Grid::new(n, dems.dem(j).to_vec())?;
         let p = PreparedDem::prepare_first(vec![a, b], &cfg, learned, 0);
-        let m = register_prepared_dems(&p[0], &p[1], yaw, model.config.dem.resolution, &cfg, learned).ok()?.motion;
+        let (_, m) = register_hypotheses(&p[0], &p[1], &yaws, model.config.dem.resolution, &cfg, learned).ok()?;
+        let m = m.motion;
         let (ga, gb) = (dems.ground[i]?, dems.ground[j]?);
         Some(lift(&ga, &gb, m.yaw as f64, [m.t[0] as f64, m.t[1] as f64]))
     });

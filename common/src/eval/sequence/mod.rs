@@ -37,6 +37,7 @@ use crate::eval::pr::{PrCurve, write_pr_svg};
 use crate::keynet::net::KeyNet;
 use crate::model::{Ablation, FinderNet, latents_to_vecs};
 use crate::progress::bar;
+use crate::register::RegisterConfig;
 
 /// What to evaluate and how.
 #[derive(Clone, Debug)]
@@ -49,6 +50,8 @@ pub struct SequenceEvalConfig {
     pub run_closure: bool,
     /// Register every n-th true loop.
     pub closure_step: usize,
+    /// The registration settings of loop closure (ours and its keypoint variants).
+    pub register: RegisterConfig,
     /// Bits per latent code on the wire.
     pub bits: u8,
     /// Only the method itself: no baselines or ablations (for rate-distortion sweeps).
@@ -60,6 +63,14 @@ pub struct SequenceEvalConfig {
     pub ablation_models: Vec<PathBuf>,
 }
 
+/// The registration settings of the evaluation's loop closure: the library's, with a fan of
+/// 3 extra yaws each way 2 degrees apart around the DYT's estimate, the most successful of
+/// the yaw searches tried on the development world 5 (`docs/results/dev_luf5_closure_*.json`:
+/// 53.6 % of its true loops against 40.2 % with the estimate alone).
+pub fn closure_register_config() -> RegisterConfig {
+    RegisterConfig { yaw_fan_steps: 3, yaw_fan_deg: 2.0, ..RegisterConfig::default() }
+}
+
 impl Default for SequenceEvalConfig {
     fn default() -> Self {
         Self {
@@ -67,6 +78,7 @@ impl Default for SequenceEvalConfig {
             run_place: true,
             run_closure: true,
             closure_step: 1,
+            register: closure_register_config(),
             bits: crate::pipeline::DEFAULT_BITS,
             only_ours: false,
             map_closures: None,
@@ -267,17 +279,18 @@ pub fn run(
     let mut closure = Vec::new();
     if config.run_closure {
         let b = bar(0, "loop closure", "pairs");
-        closure = closure::evaluate(&inputs, &config.place.protocol, config.closure_step, config.only_ours, &b);
+        closure = closure::evaluate(&inputs, config, &b);
         b.finish_and_clear();
-        fill_closure(&mut report, &closure, config.closure_step);
+        fill_closure(&mut report, &closure, config);
     }
     Ok(SequenceEval { report, place, closure, config: config.clone() })
 }
 
 /// The closure figures of ours at the top of the report, the others under `baselines`.
-fn fill_closure(report: &mut SequenceReport, results: &[ClosureResult], step: usize) {
+fn fill_closure(report: &mut SequenceReport, results: &[ClosureResult], config: &SequenceEvalConfig) {
     let fig = |k: usize| results.get(k).map(ClosureFigures::from);
-    report.closure = fig(0).map(|ours| ClosureSection { ours, closure_protocol: ClosureProtocol::every(step) });
+    let closure_protocol = ClosureProtocol::every(config.closure_step, &config.register);
+    report.closure = fig(0).map(|ours| ClosureSection { ours, closure_protocol });
     let b = &mut report.baselines;
     (b.closure_learned_no_fallback, b.closure_classical_keypoints, b.closure_no_refinement) = (fig(1), fig(2), fig(3));
     (b.closure_uncompressed_dems, b.icp, b.icp_from_scancontext_yaw) = (fig(4), fig(5), fig(6));
@@ -435,6 +448,9 @@ impl SequenceEval {
             }
             if let Some(k) = m.result.recall_at_k {
                 lines.push(format!("    pre-filter recall@{}: {k:.3}", cfg.k));
+                if let (Some(a), Some(b)) = (m.result.key_recall_at_10, m.result.reranked_recall_at_10) {
+                    lines.push(format!("    recall@10: key {a:.3}, re-ranked by the learned distance {b:.3}"));
+                }
             }
         }
         if let Some(c) = &r.closure {

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::eval::closure::{ClosureResult, SUCCESS_RE_DEG, SUCCESS_TE_M};
 use crate::eval::place::{MethodResult, PlaceEvalConfig};
 use crate::eval::provenance::Provenance;
+use crate::register::RegisterConfig;
 
 /// Loop-detection figures of one method.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -24,6 +25,13 @@ pub struct PlaceFigures {
     pub yaw_err_p95_deg: Option<f64>,
     /// Share of queries with a loop whose pre-filter candidates hold a true match.
     pub recall_at_k: Option<f64>,
+    /// The share for the pre-filter's first 10 candidates alone (absent in older reports).
+    #[serde(default)]
+    pub key_recall_at_10: Option<f64>,
+    /// The share for the first 10 candidates after the learned distance re-ranked all of
+    /// them (absent in older reports).
+    #[serde(default)]
+    pub reranked_recall_at_10: Option<f64>,
     /// FinderNet's gated AP, which reads the ground truth (optimistic).
     pub gated_ap_uses_ground_truth: Option<f64>,
     /// Its top-1 variant.
@@ -46,6 +54,8 @@ impl From<&MethodResult> for PlaceFigures {
             yaw_err_median_deg: r.yaw_err_deg.map(|s| s.median),
             yaw_err_p95_deg: r.yaw_err_deg.map(|s| s.p95),
             recall_at_k: r.recall_at_k,
+            key_recall_at_10: r.key_recall_at_10,
+            reranked_recall_at_10: r.reranked_recall_at_10,
             gated_ap_uses_ground_truth: r.report.gated_ap,
             gated_top1_ap_uses_ground_truth: r.report.gated_top1_ap,
             queries: r.report.queries,
@@ -132,12 +142,51 @@ pub struct ClosureProtocol {
     pub success_re_deg: f64,
     /// Every n-th true loop is registered.
     pub every_nth_true_loop: usize,
+    /// The registration's yaw search: the DYT's hypotheses tried, and the fan of extra
+    /// yaws around its estimate (steps of `yaw_fan_deg` each way). Older reports: the
+    /// estimate alone.
+    #[serde(default)]
+    pub yaw_search: YawSearch,
 }
 
 impl ClosureProtocol {
-    /// The thresholds of [`crate::eval::closure`], every `step`-th loop.
-    pub fn every(step: usize) -> Self {
-        Self { success_te_m: SUCCESS_TE_M, success_re_deg: SUCCESS_RE_DEG, every_nth_true_loop: step }
+    /// The thresholds of [`crate::eval::closure`], every `step`-th loop, with the yaw search of
+    /// `register`.
+    pub fn every(step: usize, register: &RegisterConfig) -> Self {
+        Self {
+            success_te_m: SUCCESS_TE_M,
+            success_re_deg: SUCCESS_RE_DEG,
+            every_nth_true_loop: step,
+            yaw_search: YawSearch::of(register),
+        }
+    }
+}
+
+/// Which yaws a registration tries.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct YawSearch {
+    /// Peaks of the DYT's shift probabilities tried, the estimate first.
+    pub yaw_hypotheses: usize,
+    /// Extra yaws each way around the estimate.
+    pub yaw_fan_steps: usize,
+    /// Their spacing (degrees).
+    pub yaw_fan_deg: f32,
+}
+
+impl YawSearch {
+    /// The search of `register`.
+    pub fn of(register: &RegisterConfig) -> Self {
+        Self {
+            yaw_hypotheses: register.yaw_hypotheses,
+            yaw_fan_steps: register.yaw_fan_steps,
+            yaw_fan_deg: register.yaw_fan_deg,
+        }
+    }
+}
+
+impl Default for YawSearch {
+    fn default() -> Self {
+        Self::of(&RegisterConfig::default())
     }
 }
 
@@ -236,6 +285,8 @@ mod tests {
             yaw_err_median_deg: Some(1.5),
             yaw_err_p95_deg: Some(4.0),
             recall_at_k: Some(0.9),
+            key_recall_at_10: Some(0.8),
+            reranked_recall_at_10: Some(0.85),
             gated_ap_uses_ground_truth: None,
             gated_top1_ap_uses_ground_truth: None,
             queries: 10,
