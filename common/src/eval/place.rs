@@ -488,6 +488,24 @@ mod tests {
         assert_eq!((r.all, r.key_first, r.reranked_first), (0.5, 0.0, 0.5));
     }
 
+    /// The candidates' median divides each query's distances: a query whose candidates lie
+    /// at 1-5 gets 3, one with only infinite distances (no keyframe) none; without
+    /// calibration there is no divisor at all.
+    #[test]
+    fn candidate_median_divides_by_the_median_of_each_querys_candidates() {
+        let candidates = vec![(7, vec![0, 1, 2, 3, 4]), (8, vec![0, 1])];
+        let mut score = HashMap::new();
+        for (j, d) in [5.0, 1.0, 4.0, 2.0, 3.0].into_iter().enumerate() {
+            score.insert((7, j), d);
+        }
+        score.insert((8, 0), f32::INFINITY);
+        score.insert((8, 1), f32::INFINITY);
+        let scales = Calibration::CandidateMedian.scales(&candidates, &score);
+        assert_eq!(scales.get(&7), Some(&3.0));
+        assert!(!scales.contains_key(&8), "{scales:?}");
+        assert!(Calibration::None.scales(&candidates, &score).is_empty());
+    }
+
     /// Frames on a line out and back: every frame of the way back lies 1 m beside one of
     /// the way out. The oracle scores 1 under every protocol; the shuffled ranking scores
     /// far less, near the share of positives among the scored pairs.
