@@ -77,7 +77,30 @@ impl Default for RegisterConfig {
     }
 }
 
+/// A yaw search that cannot be run.
+#[derive(Debug, thiserror::Error)]
+pub enum YawSearchError {
+    /// Not even the DYT's estimate is tried.
+    #[error("the yaw search needs at least 1 hypothesis (the DYT's estimate)")]
+    NoHypothesis,
+    /// The fan's spacing is negative, not a number, or zero with fan steps.
+    #[error("the yaw fan's spacing must be a positive number of degrees with fan steps (got {0})")]
+    Fan(f32),
+}
+
 impl RegisterConfig {
+    /// Whether the yaw search (hypotheses and fan) can be run as configured.
+    pub fn check_yaw_search(&self) -> Result<(), YawSearchError> {
+        if self.yaw_hypotheses == 0 {
+            return Err(YawSearchError::NoHypothesis);
+        }
+        let deg = self.yaw_fan_deg;
+        if !(deg.is_finite() && deg >= 0.0) || (self.yaw_fan_steps > 0 && deg == 0.0) {
+            return Err(YawSearchError::Fan(deg));
+        }
+        Ok(())
+    }
+
     /// The yaw hypotheses of every pair of a DYT estimate, in the order they are tried: the
     /// estimate, its fan, then the other peaks.
     pub fn yaw_hypotheses_of(&self, estimate: &YawEstimate) -> Vec<Vec<f32>> {

@@ -4,7 +4,7 @@ use burn::prelude::*;
 use nalgebra::Isometry3;
 
 use super::se3::errors;
-use super::{KeypointMethod, Keypoints, RegisterConfig, register_keyframes};
+use super::{KeypointMethod, Keypoints, RegisterConfig, YawSearchError, register_keyframes};
 use crate::cloud::poses::{read_kitti_calib_tr, read_kitti_poses, read_transform, relative_velo};
 use crate::cloud::read_cloud;
 use crate::codec::Keyframe;
@@ -178,4 +178,20 @@ fn classical_keypoints_are_kept_and_register_alike() {
         assert!(kept[0].dem.corners.get().is_some() && kept[1].dem.corners.get().is_some(), "kept after use");
         assert_same_registration(once, again, &format!("yaw {yaw}"));
     }
+}
+
+/// A yaw search without the DYT's estimate, with a negative or non-finite fan, or with fan
+/// steps but no spacing is refused; the library's and a fanned search pass.
+#[test]
+fn yaw_searches_that_cannot_run_are_refused() {
+    let with = |yaw_hypotheses, yaw_fan_steps, yaw_fan_deg| {
+        RegisterConfig { yaw_hypotheses, yaw_fan_steps, yaw_fan_deg, ..RegisterConfig::default() }.check_yaw_search()
+    };
+    assert!(RegisterConfig::default().check_yaw_search().is_ok());
+    assert!(with(1, 3, 2.0).is_ok());
+    assert!(matches!(with(0, 0, 0.0), Err(YawSearchError::NoHypothesis)));
+    for deg in [-1.0, f32::NAN, f32::INFINITY] {
+        assert!(matches!(with(1, 0, deg), Err(YawSearchError::Fan(_))), "{deg}");
+    }
+    assert!(matches!(with(1, 2, 0.0), Err(YawSearchError::Fan(_))));
 }

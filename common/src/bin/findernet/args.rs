@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use findernet::eval::place::{Calibration, PlaceEvalConfig};
 use findernet::eval::sequence::closure_register_config;
 use findernet::keynet::net::KeyNetConfig;
@@ -309,12 +309,8 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     if k == 0 {
         anyhow::bail!("--k must be at least 1 (the pre-filter's candidates)");
     }
-    if yaw_hypotheses == 0 {
-        anyhow::bail!("--yaw-hypotheses must be at least 1 (the DYT's estimate)");
-    }
-    if !(yaw_fan_deg.is_finite() && yaw_fan_deg >= 0.0) || (yaw_fan_steps > 0 && yaw_fan_deg == 0.0) {
-        anyhow::bail!("--yaw-fan-deg must be a positive number of degrees with --yaw-fan-steps (got {yaw_fan_deg})");
-    }
+    let register = RegisterConfig { yaw_hypotheses, yaw_fan_steps, yaw_fan_deg, ..closure_register_config() };
+    register.check_yaw_search().context("--yaw-hypotheses, --yaw-fan-steps, --yaw-fan-deg")?;
     let device = burn::prelude::Device::flex();
     let model = findernet::model::weights::load_or_embedded(model.as_deref(), &device)?;
     let keynet = findernet::keynet::load_or_embedded(keynet.as_deref(), &device)?;
@@ -324,7 +320,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         run_place: !no_place,
         run_closure: !no_closure,
         closure_step,
-        register: RegisterConfig { yaw_hypotheses, yaw_fan_steps, yaw_fan_deg, ..closure_register_config() },
+        register,
         bits,
         only_ours,
         map_closures,

@@ -321,13 +321,14 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
         baselines: !args.no_baselines,
         rotated: !args.no_rotated,
         register: findernet::register::RegisterConfig {
-            yaw_hypotheses: args.yaw_hypotheses.max(1),
+            yaw_hypotheses: args.yaw_hypotheses,
             yaw_fan_steps: args.yaw_fan_steps,
             yaw_fan_deg: args.yaw_fan_deg,
             ..findernet::register::RegisterConfig::default()
         },
         ..BevEvalConfig::default()
     };
+    cfg.register.check_yaw_search().context("--yaw-hypotheses, --yaw-fan-steps, --yaw-fan-deg")?;
     let name = args.name.clone().unwrap_or_else(|| {
         args.input
             .images
