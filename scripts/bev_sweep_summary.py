@@ -4,7 +4,8 @@
     python3 scripts/bev_sweep_summary.py RUN_DIR OUT.json
 
 RUN_DIR holds NAME.a/report.json and NAME.b/report.json per setting (the two validation
-parts); OUT.json gets, per setting, the yaw hypotheses, the fan, the tries per registration,
+parts); OUT.json gets, per setting, the yaw hypotheses, the fan, the spectral peaks (each adds
+up to two tries), the tries per registration,
 Recall@1 and the registration success over both parts, plain and rotated, and each part's
 provenance.
 """
@@ -36,17 +37,19 @@ def main(run_dir, out):
         cmd = parts[0]["provenance"]["command"].split()
         flag = lambda f, d: cmd[cmd.index(f) + 1] if f in cmd else d
         h, steps, deg = int(flag("--yaw-hypotheses", 3)), int(flag("--yaw-fan-steps", 2)), float(flag("--yaw-fan-deg", 12))
+        spectral = int(flag("--yaw-spectral-peaks", 0))
         rows.append({
             "setting": name,
             "yaw_hypotheses": h,
             "yaw_fan_steps": steps,
             "yaw_fan_deg": deg,
+            "spectral_peaks": spectral,
             "tries_per_registration": h * (2 * steps + 1),
             "plain": combine(parts, parts),
             "rotated": combine(parts, [p["rotated"] for p in parts]),
             "provenance": [p["provenance"] for p in parts],
         })
-    rows.sort(key=lambda r: (r["tries_per_registration"], r["setting"]))
+    rows.sort(key=lambda r: (r["tries_per_registration"], r["spectral_peaks"], r["setting"]))
     pathlib.Path(out).write_text(json.dumps({"validation_sweep": rows}, indent=1) + "\n")
 
 

@@ -107,23 +107,31 @@ def bev_ap():
     return head + "\n".join(rows)
 
 
-def bev_val_sweep():
-    path = RESULTS / "bev_val_sweep.json"
+def bev_val_sweep(name="bev_val_sweep", command="scripts/bev_registration_sweep.sh"):
+    path = RESULTS / f"{name}.json"
     if not path.is_file():
         return None
     rows = json.loads(path.read_text())["validation_sweep"]
-    head = ("| yaw hypotheses | fan | tries per registration | success, plain | success, rotated | Recall@1 plain / rotated |\n"
-            "|---|---|---|---|---|---|\n")
+    head = ("| yaw hypotheses | fan | spectral peaks | tries per registration | success, plain | success, rotated "
+            "| Recall@1 plain / rotated |\n|---|---|---|---|---|---|---|\n")
     body = []
     for r in rows:
         fan = "none" if r["yaw_fan_steps"] == 0 else f"{r['yaw_fan_steps']} x {r['yaw_fan_deg']:g} deg"
-        body.append(f"| {r['yaw_hypotheses']} | {fan} | {r['tries_per_registration']} | {pct(r['plain']['success_rate'])} % | "
+        p = r.get("spectral_peaks", 0)
+        tries = f"{r['tries_per_registration']}" + (f" + up to {2 * p}" if p else "")
+        body.append(f"| {r['yaw_hypotheses']} | {fan} | {p} | {tries} | {pct(r['plain']['success_rate'])} % | "
                     f"{pct(r['rotated']['success_rate'])} % | {pct(r['plain']['recall_at_1'])} / {pct(r['rotated']['recall_at_1'])} |")
     p = rows[0]["provenance"][0] if rows else {}
     n = rows[0]["plain"] if rows else {}
-    note = (f"\n\n{n.get('queries', '?')} validation queries, {n.get('pairs', '?')} positive pairs. `bev_val_sweep.json`: "
-            f"{p.get('commit', '?')}, {p.get('machine', '?')}: `scripts/bev_registration_sweep.sh`")
+    note = (f"\n\n{n.get('queries', '?')} validation queries, {n.get('pairs', '?')} positive pairs. `{name}.json`: "
+            f"{p.get('commit', '?')}, {p.get('machine', '?')}: `{command}`")
     return head + "\n".join(body) + note
+
+
+def bev_val_spectral():
+    """The spectral yaw hypotheses against the BEV default, on the same validation split."""
+    return bev_val_sweep("bev_val_spectral", "FINDERNET_SWEEP_SETTINGS='h3f2d6:3:2:6 h3f2d6s1:3:2:6:1' "
+                         "scripts/bev_registration_sweep.sh runs/bev_val_spectral docs/results/bev_val_spectral.json")
 
 # `findernet eval` reports (docs/results/eval_*.json): the model's figures at the top level,
 # every peer and ablation under `baselines`.
@@ -205,12 +213,24 @@ def eval_place():
         num(m.get("ms_per_query"), 2)])
 
 
+def direction(m, which):
+    """Success, TE and RE medians of the pairs revisited in one direction ("same" or
+    "reverse"); "-" for a report from before the split."""
+    d = (m.get("by_direction") or {}).get(which)
+    if d is None:
+        return "-"
+    if d["pairs"] == 0:
+        return "no pair"
+    return f"{pct(d['success_rate'])} % of {d['pairs']} ({num(d['te_median_m'])} m, {num(d['re_median_deg'], 2)} deg)"
+
+
 def eval_closure():
     head = ("| sequence | method | TE median (m) | RE 3-D median (deg) | RE yaw median (deg) | success | registered "
-            "| ms / pair |\n|---|---|---|---|---|---|---|---|\n")
+            "| same direction: success (TE, RE medians) | reverse: success (TE, RE medians) | ms / pair |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n")
     return method_table("success_rate", head, CLOSURE_ROWS, lambda m, r: [
         num(m["te_median_m"]), num(m["re_median_deg"]), num(m["re_yaw_median_deg"]), f"{pct(m['success_rate'])} %",
-        f"{m['registered']} / {m['pairs']}", num(m["ms_per_pair"], 1)])
+        f"{m['registered']} / {m['pairs']}", direction(m, "same"), direction(m, "reverse"), num(m["ms_per_pair"], 1)])
 
 
 def held(m):
@@ -748,19 +768,48 @@ def closure_yaw():
         return None
     def order(r):
         y = r["closure_protocol"]["yaw_search"]
-        return (y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"])
-    head = ("| yaw hypotheses | fan | tries per pair | success | TE median (m) | RE median (deg) | registered "
-            "| ms / pair |\n|---|---|---|---|---|---|---|---|\n")
+        return (y.get("spectral_peaks", 0), y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"])
+    head = ("| yaw hypotheses | fan | spectral peaks | tries per pair | success | TE median (m) | RE median (deg) "
+            "| registered | ms / pair |\n|---|---|---|---|---|---|---|---|---|\n")
     rows = []
     for r in sorted(reps.values(), key=order):
-        h, f, d = order(r)
+        p, h, f, d = order(r)
         fan = f"{f} x {d:g} deg" if f else "none"
-        rows.append(f"| {h} | {fan} | {h + 2 * f} | {pct(r['success_rate'])} % | {num(r.get('te_median_m'))} "
+        tries = f"{h + 2 * f}" + (f" + up to {2 * p}" if p else "")
+        rows.append(f"| {h} | {fan} | {p} | {tries} | {pct(r['success_rate'])} % | {num(r.get('te_median_m'))} "
                     f"| {num(r.get('re_median_deg'))} | {r['registered']} / {r['pairs']} | {num(r['ms_per_pair'], 1)} |")
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw}
+def real_scans():
+    """The real revisits of `kitti_loop_pairs` registered from keyframes against their
+    ICP-refined transforms, each revisit's learned distance against those of its scans to
+    every unrelated real scan, and the keyframe sizes of the real KITTI scans
+    (`scripts/real_scans.py`)."""
+    reps = load("real_scans_*.json")
+    if not reps:
+        return None
+    head = ("| run | model | yaw search | revisit | registered | TE (m) | RE (deg) | within the line | "
+            "DYT yaw (deg) | distance | closest unrelated | below every unrelated | keyframes (bytes, largest) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    rows = []
+    for name, r in reps.items():
+        for v in r["revisits"]:
+            g = v["registration"]
+            y = g["yaw_search"]
+            search = f"fan {y['fan_steps']} x {y['fan_deg']:g} deg" + (
+                f", {y['spectral_peaks']} spectral" if y.get("spectral_peaks") else "")
+            lim = v["limits"]
+            reg = "yes" if g["registered"] else f"no ({g.get('reason', '?').split(':')[0]})"
+            rows.append(f"| {name} | {r['model']} | {search} | {v['name']} | {reg} | {num(g.get('te_m'))} "
+                        f"| {num(g.get('re_deg'))} | {'yes' if v['within_limits'] else 'no'} "
+                        f"({lim['te_m']:g} m / {lim['re_deg']:g} deg) | {num(g['dyt_yaw_deg'], 1)} "
+                        f"| {num(g['distance'])} | {num(v['closest_unrelated_distance'])} "
+                        f"| {'yes' if v['below_every_unrelated'] else 'no'} | {r['kitti_keyframe_bytes_max']} |")
+    return head + "\n".join(rows) + "\n\n" + provenance(reps)
+
+
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral}
 
 
 def main():

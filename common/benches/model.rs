@@ -2,7 +2,9 @@
 //! and on the CPU without burn, decode one latent both ways, and answer
 //! one query against a database of 10,000 keyframes (ring-key pre-filter + re-rank of K).
 //!
-//! Run: `cargo bench -p findernet --bench model`. Uses the shipped model and real KITTI DEMs
+//! Run: `cargo bench -p findernet --bench model` (`FINDERNET_BENCH_MODEL=DIR` benches the
+//! model folder DIR instead, for example `common/weights/luf_place`). Uses the shipped model
+//! and real KITTI DEMs
 //! (the database is made of the latents of a real scan under 10,000 different yaws and
 //! shifts would be costly to build, so it holds latents encoded from the four KITTI samples
 //! and their rotations by the DYT's rotation sampler: the index and re-ranking costs do not
@@ -24,7 +26,8 @@ use findernet::model::{latent_tensor, latents_to_vecs, weights};
 
 fn bench(c: &mut Criterion) {
     let device = Device::flex();
-    let model = weights::embedded(&device).expect("shipped model loads");
+    let dir = std::env::var_os("FINDERNET_BENCH_MODEL").map(std::path::PathBuf::from);
+    let model = weights::load_or_embedded(dir.as_deref(), &device).expect("the model loads");
     let cfg = model.config.clone();
     let dems: Vec<Vec<f32>> = ["000094.bin", "000095.bin", "000198.bin", "000199.bin"]
         .iter()

@@ -20,17 +20,16 @@ No ground truth is read. The run (odometry and closures) is cached in --work, so
 """
 
 import argparse
-import datetime
 import json
-import os
-import platform
-import subprocess
 import sys
 import time
 from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from provenance import provenance  # noqa: E402  (scripts/provenance.py; re-exported to the other peers)
 
 
 def read_kitti_poses(path: Path) -> np.ndarray:
@@ -138,36 +137,6 @@ def per_frame_candidates(raw: dict, odom: np.ndarray, max_offset: float) -> list
         if r["query"] not in by_query or r["score"] > by_query[r["query"]]["score"]:
             by_query[r["query"]] = r
     return [by_query[i] for i in sorted(by_query)]
-
-
-def git_commit() -> str:
-    """`git describe --always --dirty --abbrev=12`, as the Rust reports give it."""
-    try:
-        return subprocess.check_output(["git", "describe", "--always", "--dirty", "--abbrev=12"], text=True).strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def machine() -> str:
-    """CPU model, cores and memory, as the Rust reports name the machine."""
-    field = lambda path, key: next((l.split(":", 1)[1].strip() for l in Path(path).read_text().splitlines()
-                                    if l.startswith(key)), "")
-    try:
-        model = field("/proc/cpuinfo", "model name") or platform.machine()
-        mem_gib = int(field("/proc/meminfo", "MemTotal").split()[0]) / 1024**2
-    except (OSError, IndexError, ValueError):
-        return platform.processor() or platform.machine()
-    return f"{model}, {len(os.sched_getaffinity(0))} cores, {mem_gib:.0f} GiB"
-
-
-def provenance(command: str) -> dict:
-    """Commit, date, machine and command line of this run (`command` names the entry point)."""
-    return {
-        "commit": git_commit(),
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "machine": machine(),
-        "command": " ".join([command] + sys.argv[1:]),
-    }
 
 
 def main() -> None:

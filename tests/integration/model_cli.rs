@@ -211,9 +211,13 @@ fn register_real_kitti_pair() {
     ))
     .unwrap();
     assert_eq!(v["transform"].as_array().unwrap().len(), 16);
-    for key in ["yaw_deg", "inliers", "distance", "timings_ms"] {
+    for key in ["yaw_deg", "dyt_yaw_deg", "seed_yaw_deg", "inliers", "distance", "timings_ms"] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
+    // The yaw search chosen for the closure on the development world is the default here too.
+    let chosen = findernet::eval::sequence::closure_register_config();
+    assert_eq!(v["yaw_search"]["fan_steps"], chosen.yaw_fan_steps as u64, "{v}");
+    assert_eq!(v["yaw_search"]["hypotheses"], chosen.yaw_hypotheses as u64, "{v}");
     let (te, re) = (v["te_m"].as_f64().unwrap(), v["re_deg"].as_f64().unwrap());
     assert!(te <= 0.3 && re <= 1.0, "TE {te} m, RE {re} deg: {v}");
     // ICP on the raw clouds, started there, is reported apart and lands closer still.
@@ -242,7 +246,8 @@ fn register_rejects_a_scan_without_ground() {
 
 /// `register` on two scans that cannot be registered (flat ground, nothing on it: no
 /// keypoints) still reports the learned distance and the DYT yaw, with `registered: false`
-/// and the reason, writes its pictures, and exits non-zero.
+/// and the reason, writes its pictures, and exits non-zero; a yaw search that cannot run
+/// is refused by name.
 #[test]
 fn register_reports_a_failed_registration() {
     let dir = tempfile::tempdir().unwrap();
@@ -266,6 +271,9 @@ fn register_reports_a_failed_registration() {
     assert!(v["reason"].as_str().unwrap().contains("no consensus"), "{v}");
     assert!(v["distance"].as_f64().is_some() && v["dyt_yaw_deg"].as_f64().is_some(), "{v}");
     assert!(std::fs::read_dir(&dump).unwrap().count() >= 2, "the pictures are written");
+    // A yaw search that cannot run is refused by name before anything is encoded.
+    let err = crate::util::run_err("findernet", &["register", f, f, "--yaw-hypotheses", "0"]);
+    assert!(err.contains("--yaw-hypotheses"), "{err}");
 }
 
 /// A peer run whose candidate for each query (frame >= 100, database j < i - 50) is its

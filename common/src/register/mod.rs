@@ -17,6 +17,7 @@ pub mod keypoints;
 pub mod matching;
 pub mod se2;
 pub mod se3;
+pub mod spectral;
 
 use std::sync::OnceLock;
 use std::time::Instant;
@@ -35,6 +36,7 @@ use grid::Grid;
 use keypoints::{Features, KeypointConfig, describe_points, detect, match_features};
 use se2::{Se2, Se2Config, ransac_given_yaw, refine_dense};
 use se3::{GroundFrame, lift};
+use spectral::PolarSpectrum;
 
 /// All registration settings.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
@@ -58,6 +60,10 @@ pub struct RegisterConfig {
     pub yaw_fan_steps: usize,
     /// Spacing of those extra hypotheses (degrees).
     pub yaw_fan_deg: f32,
+    /// Also try the yaws of this many peaks of the decoded DEMs' spectral correlation, each
+    /// with its half-turn twin ([`spectral`]: it does not depend on the scans' offset, which
+    /// the DYT's does); 0 tries none.
+    pub spectral_peaks: usize,
 }
 
 impl Default for RegisterConfig {
@@ -73,9 +79,13 @@ impl Default for RegisterConfig {
             yaw_hypotheses: 1,
             yaw_fan_steps: 0,
             yaw_fan_deg: 0.0,
+            spectral_peaks: 0,
         }
     }
 }
+
+/// A spectral yaw hypothesis this close to one already tried (degrees) is not tried again.
+pub const SAME_YAW_DEG: f32 = 1.0;
 
 /// A yaw search that cannot be run.
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +115,21 @@ impl RegisterConfig {
     /// estimate, its fan, then the other peaks.
     pub fn yaw_hypotheses_of(&self, estimate: &YawEstimate) -> Vec<Vec<f32>> {
         estimate.hypotheses(self.yaw_hypotheses).into_iter().map(|h| self.with_fan(h)).collect()
+    }
+
+    /// `yaws` followed by the spectral hypotheses of the pair ([`RegisterConfig::spectral_peaks`])
+    /// that are not within [`SAME_YAW_DEG`] of a yaw already listed.
+    pub fn with_spectral(&self, yaws: &[f32], a: &PreparedDem, b: &PreparedDem) -> Vec<f32> {
+        let mut out = yaws.to_vec();
+        if self.spectral_peaks == 0 {
+            return out;
+        }
+        for yaw in spectral::spectral_yaws(a.spectrum(), b.spectrum(), self.spectral_peaks) {
+            if out.iter().all(|&y| spectral::angle_between(yaw, y).to_degrees() > SAME_YAW_DEG) {
+                out.push(yaw);
+            }
+        }
+        out
     }
 
     /// One pair's DYT hypotheses (estimate first) with the fan around the estimate.
@@ -232,6 +257,8 @@ pub struct PreparedDem {
     corners: OnceLock<Vec<[f32; 2]>>,
     /// Learned keypoints and descriptors, upright (with [`Keypoints::Learned`]).
     pub learned: Option<LearnedFeatures>,
+    /// The decoded DEM's polar spectrum (computed when a spectral yaw is first asked).
+    spectrum: OnceLock<PolarSpectrum>,
 }
 
 impl PreparedDem {
@@ -263,7 +290,14 @@ impl PreparedDem {
             .zip(learned)
             .map(|(raw, learned)| {
                 let smooth = raw.blurred(cfg.keypoints.smooth_sigma);
-                let dem = Self { raw, smooth, upright: OnceLock::new(), corners: OnceLock::new(), learned };
+                let dem = Self {
+                    raw,
+                    smooth,
+                    upright: OnceLock::new(),
+                    corners: OnceLock::new(),
+                    learned,
+                    spectrum: OnceLock::new(),
+                };
                 if classical {
                     dem.upright(&cfg.keypoints);
                 }
@@ -275,6 +309,11 @@ impl PreparedDem {
     /// The classical keypoints of the smoothed DEM (detected on first use, then kept).
     pub fn corners(&self, cfg: &KeypointConfig) -> &[[f32; 2]] {
         self.corners.get_or_init(|| detect(&self.smooth, cfg))
+    }
+
+    /// The polar spectrum of the decoded DEM (computed on first use, then kept).
+    pub fn spectrum(&self) -> &PolarSpectrum {
+        self.spectrum.get_or_init(|| PolarSpectrum::of(&self.raw))
     }
 
     /// The classical keypoints with their upright descriptors (computed on first use, then
@@ -379,7 +418,8 @@ fn planar_motion(
     })
 }
 
-/// [`register_prepared_dems`] from each yaw hypothesis in turn (most likely first); the
+/// [`register_prepared_dems`] from each yaw hypothesis in turn (most likely first), then
+/// from the spectral ones the configuration asks ([`RegisterConfig::with_spectral`]); the
 /// motion with the most inliers wins, with the yaw that seeded it. The error of the first
 /// hypothesis is returned when none registers.
 pub fn register_hypotheses(
@@ -390,7 +430,8 @@ pub fn register_hypotheses(
     cfg: &RegisterConfig,
     keypoints: Keypoints,
 ) -> Result<(f32, PlanarMatch), RegisterError> {
-    best_hypothesis(yaws, cfg, |_, yaw| register_prepared_dems(a, b, yaw, resolution, cfg, keypoints))
+    let yaws = cfg.with_spectral(yaws, a, b);
+    best_hypothesis(&yaws, cfg, |_, yaw| register_prepared_dems(a, b, yaw, resolution, cfg, keypoints))
 }
 
 /// The motion with the most inliers over the yaw hypotheses (tried in turn by `one`), with
@@ -430,7 +471,8 @@ pub fn turned_features(
 
 /// [`register_given_yaws`] with learned keypoints whose candidate side is already computed
 /// ([`turned_features`], one entry per yaw hypothesis, most likely first); a's upright
-/// learned features are computed here unless they were prepared. The same registration as
+/// learned features are computed here unless they were prepared, and so is the candidate
+/// side of the spectral hypotheses the configuration asks. The same registration as
 /// [`register_given_yaws`] with [`Keypoints::Learned`] gives for those hypotheses.
 pub fn register_turned(
     resolution: f32,
@@ -449,9 +491,13 @@ pub fn register_turned(
             &computed
         }
     };
-    let yaws: Vec<f32> = turned.iter().map(|(yaw, _)| *yaw).collect();
+    let given: Vec<f32> = turned.iter().map(|(yaw, _)| *yaw).collect();
+    // The spectral hypotheses need both DEMs, so their candidate side is computed here.
+    let yaws = cfg.with_spectral(&given, &a.dem, &b.dem);
+    let spectral = turned_features(net, &b.dem, &yaws[given.len()..], cfg);
+    let features = |k: usize| if k < given.len() { &turned[k].1 } else { &spectral[k - given.len()].1 };
     let (yaw, planar) =
-        best_hypothesis(&yaws, cfg, |k, yaw| planar_learned(&a.dem, &b.dem, fa, &turned[k].1, yaw, resolution, cfg))?;
+        best_hypothesis(&yaws, cfg, |k, yaw| planar_learned(&a.dem, &b.dem, fa, features(k), yaw, resolution, cfg))?;
     Ok(registration(a, b, yaw, planar, ms(start)))
 }
 

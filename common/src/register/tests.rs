@@ -19,6 +19,12 @@ fn wire_keyframe(model: &FinderNet, path: &std::path::Path, device: &Device) -> 
     Keyframe::decode(&kf.encode()).unwrap()
 }
 
+/// The wire keyframes of the consecutive KITTI 00 samples 94 and 95.
+fn consecutive_keyframes(model: &FinderNet, device: &Device) -> (Keyframe, Keyframe) {
+    let dir = crate::cloud::real_data_dir().join("kitti00_samples");
+    (wire_keyframe(model, &dir.join("000094.bin"), device), wire_keyframe(model, &dir.join("000095.bin"), device))
+}
+
 fn kitti00_truth(i: usize, j: usize) -> Isometry3<f64> {
     let root = crate::cloud::real_data_dir();
     let poses = read_kitti_poses(&root.join("kitti_poses/00.txt")).unwrap().poses;
@@ -112,15 +118,17 @@ fn wrong_latent_shape_is_an_error() {
 }
 
 /// The candidate's side computed ahead ([`super::turned_features`]) gives the registration
-/// [`super::register_given_yaws`] computes itself, over a fan of yaw hypotheses (so a feature
-/// set paired with the wrong yaw would show), for a true pair and for two different places.
+/// [`super::register_given_yaws`] computes itself, over a fan of yaw hypotheses and the
+/// spectral ones (so a feature set paired with the wrong yaw would show), for a true pair and
+/// for two different places.
 #[test]
 fn candidate_side_computed_ahead_registers_alike() {
     use super::{prepare_candidates, register_given_yaws, register_turned, turned_features};
     let (device, model, net) = shipped();
     let dir = crate::cloud::real_data_dir().join("kitti00_samples");
     let kf = |i: usize| wire_keyframe(&model, &dir.join(format!("{i:06}.bin")), &device);
-    let cfg = RegisterConfig { yaw_fan_steps: 2, yaw_fan_deg: 4.0, ..RegisterConfig::default() };
+    // With spectral hypotheses too, whose candidate side register_turned computes itself.
+    let cfg = RegisterConfig { yaw_fan_steps: 2, yaw_fan_deg: 4.0, spectral_peaks: 1, ..RegisterConfig::default() };
     let resolution = model.config.dem.resolution;
     for (i, j) in [(94, 95), (94, 198)] {
         let (a, b) = (kf(i), kf(j));
@@ -162,11 +170,7 @@ fn assert_same_registration(
 fn classical_keypoints_are_kept_and_register_alike() {
     use super::{prepare_candidates, register_given_yaws};
     let (device, model, net) = shipped();
-    let dir = crate::cloud::real_data_dir().join("kitti00_samples");
-    let (a, b) = (
-        wire_keyframe(&model, &dir.join("000094.bin"), &device),
-        wire_keyframe(&model, &dir.join("000095.bin"), &device),
-    );
+    let (a, b) = consecutive_keyframes(&model, &device);
     let cfg = RegisterConfig::default();
     let resolution = model.config.dem.resolution;
     let kept = prepare_candidates(&model, &net, &[&a, &b], &cfg).unwrap();
@@ -194,4 +198,32 @@ fn yaw_searches_that_cannot_run_are_refused() {
         assert!(matches!(with(1, 0, deg), Err(YawSearchError::Fan(_))), "{deg}");
     }
     assert!(matches!(with(1, 2, 0.0), Err(YawSearchError::Fan(_))));
+}
+
+/// Seeded with a yaw 40 degrees wrong (more than the RANSAC gate and any fan we use), a true
+/// pair does not register within 0.3 m / 1 degree from that yaw alone; with one spectral
+/// peak of its decoded DEMs (two hypotheses) it does, and the spectral yaw is not tried
+/// again when the seed already lies within a degree of it.
+#[test]
+fn spectral_hypotheses_recover_a_wrong_seed_yaw() {
+    use super::{prepare_candidates, register_given_yaws};
+    let (device, model, net) = shipped();
+    let (a, b) = consecutive_keyframes(&model, &device);
+    let truth = kitti00_truth(94, 95);
+    let resolution = model.config.dem.resolution;
+    let wrong = [40.0f32.to_radians()];
+    let lands = |cfg: &RegisterConfig| {
+        let p = prepare_candidates(&model, &net, &[&a, &b], cfg).unwrap();
+        register_given_yaws(resolution, &p[0], &p[1], &wrong, cfg, Keypoints::Learned(&net)).is_ok_and(|r| {
+            let (te, _, re) = errors(&r.transform, &truth);
+            te <= 0.3 && re <= 1.0
+        })
+    };
+    assert!(!lands(&RegisterConfig::default()), "a 40 degree seed alone should not land");
+    let spectral = RegisterConfig { spectral_peaks: 1, ..RegisterConfig::default() };
+    assert!(lands(&spectral), "the spectral hypotheses should recover the yaw");
+    let p = prepare_candidates(&model, &net, &[&a, &b], &spectral).unwrap();
+    let found = spectral.with_spectral(&wrong, &p[0].dem, &p[1].dem);
+    assert_eq!(found.len(), 3, "the seed and the peak's two yaws: {found:?}");
+    assert_eq!(spectral.with_spectral(&found[1..2], &p[0].dem, &p[1].dem).len(), 2, "no yaw tried twice");
 }

@@ -61,6 +61,42 @@ pub struct TrainArgs {
     resume: bool,
 }
 
+/// The yaw search of a registration from keyframes, defaulting to the one chosen for the
+/// closure on the development world 5 (`closure_register_config`).
+#[derive(clap::Args)]
+pub struct YawSearchArgs {
+    /// Yaw hypotheses from the DYT each registration tries (its estimate, then the other
+    /// peaks of its shift probabilities).
+    #[arg(long, default_value_t = closure_register_config().yaw_hypotheses)]
+    yaw_hypotheses: usize,
+    /// Also try the DYT yaw turned by +-k times `--yaw-fan-deg`, k = 1..=this.
+    #[arg(long, default_value_t = closure_register_config().yaw_fan_steps)]
+    yaw_fan_steps: usize,
+    /// Spacing of those extra yaws (degrees).
+    #[arg(long, default_value_t = closure_register_config().yaw_fan_deg)]
+    yaw_fan_deg: f32,
+    /// Also try the yaws of this many peaks of the decoded DEMs' spectral correlation, each
+    /// with its half-turn twin (independent of the scans' offset; 0: none).
+    #[arg(long, default_value_t = closure_register_config().spectral_peaks)]
+    yaw_spectral_peaks: usize,
+}
+
+impl YawSearchArgs {
+    /// The closure's registration settings with this yaw search, refused by name when it
+    /// cannot run.
+    fn register_config(&self) -> Result<RegisterConfig> {
+        let register = RegisterConfig {
+            yaw_hypotheses: self.yaw_hypotheses,
+            yaw_fan_steps: self.yaw_fan_steps,
+            yaw_fan_deg: self.yaw_fan_deg,
+            spectral_peaks: self.yaw_spectral_peaks,
+            ..closure_register_config()
+        };
+        register.check_yaw_search().context("--yaw-hypotheses, --yaw-fan-steps, --yaw-fan-deg")?;
+        Ok(register)
+    }
+}
+
 /// Loop detection on a sequence never trained on: AP-FP, AP-FN, AP-Pairs and the
 /// official ground-truth-gated AP, DYT yaw error, against Scan Context, MapClosures, the
 /// inference-time ablations and retrained ones.
@@ -95,16 +131,8 @@ pub struct EvalArgs {
     /// Register every n-th true loop only.
     #[arg(long, default_value_t = 1)]
     closure_step: usize,
-    /// Yaw hypotheses from the DYT each closure registration tries (its estimate, then the
-    /// other peaks of its shift probabilities).
-    #[arg(long, default_value_t = closure_register_config().yaw_hypotheses)]
-    yaw_hypotheses: usize,
-    /// Also try the DYT yaw turned by +-k times `--yaw-fan-deg`, k = 1..=this.
-    #[arg(long, default_value_t = closure_register_config().yaw_fan_steps)]
-    yaw_fan_steps: usize,
-    /// Spacing of those extra yaws (degrees).
-    #[arg(long, default_value_t = closure_register_config().yaw_fan_deg)]
-    yaw_fan_deg: f32,
+    #[command(flatten)]
+    yaw_search: YawSearchArgs,
     /// Bits per latent code on the wire (1-8; fewer bits, smaller keyframes).
     #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
     bits: u8,
@@ -252,6 +280,8 @@ pub struct RegisterFlags {
     bits: u8,
     #[command(flatten)]
     keypoints: KeypointArgs,
+    #[command(flatten)]
+    yaw_search: YawSearchArgs,
     /// Print JSON (keys transform, yaw_deg, inliers, distance, timings_ms, ...).
     #[arg(long)]
     json: bool,
@@ -296,9 +326,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         no_place,
         no_closure,
         closure_step,
-        yaw_hypotheses,
-        yaw_fan_steps,
-        yaw_fan_deg,
+        yaw_search,
         bits,
         only_ours,
         keynet,
@@ -309,8 +337,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     if k == 0 {
         anyhow::bail!("--k must be at least 1 (the pre-filter's candidates)");
     }
-    let register = RegisterConfig { yaw_hypotheses, yaw_fan_steps, yaw_fan_deg, ..closure_register_config() };
-    register.check_yaw_search().context("--yaw-hypotheses, --yaw-fan-steps, --yaw-fan-deg")?;
+    let register = yaw_search.register_config()?;
     let device = burn::prelude::Device::flex();
     let model = findernet::model::weights::load_or_embedded(model.as_deref(), &device)?;
     let keynet = findernet::keynet::load_or_embedded(keynet.as_deref(), &device)?;
@@ -390,9 +417,11 @@ pub fn train_keypoints(args: TrainKeypointsArgs) -> Result<()> {
 
 /// `findernet register`.
 pub fn register(args: RegisterFlags) -> Result<()> {
-    let RegisterFlags { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, keypoints, json } = args;
+    let RegisterFlags { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, keypoints, yaw_search, json } =
+        args;
+    let register = yaw_search.register_config()?;
     let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
     let keynet = keypoints.load()?;
     let args = register_cmd::RegisterArgs { a: scan_a, b: scan_b, format, truth, dump, refine, repeat, bits, json };
-    register_cmd::run_register(&model, keynet.as_ref(), &args, &findernet::register::RegisterConfig::default())
+    register_cmd::run_register(&model, keynet.as_ref(), &args, &register)
 }

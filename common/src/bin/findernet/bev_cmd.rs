@@ -274,6 +274,10 @@ pub struct EvalBevArgs {
     /// Spacing of those hypotheses (degrees).
     #[arg(long, default_value_t = BevEvalConfig::default().register.yaw_fan_deg)]
     pub yaw_fan_deg: f32,
+    /// Also try the yaws of this many peaks of the two rasters' spectral correlation, each
+    /// with its half-turn twin (independent of the offset between the scans; 0: none).
+    #[arg(long, default_value_t = BevEvalConfig::default().register.spectral_peaks)]
+    pub yaw_spectral_peaks: usize,
     /// Register every n-th positive pair (0: skip the registration).
     #[arg(long, default_value_t = 1)]
     pub pair_step: usize,
@@ -324,6 +328,7 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
             yaw_hypotheses: args.yaw_hypotheses,
             yaw_fan_steps: args.yaw_fan_steps,
             yaw_fan_deg: args.yaw_fan_deg,
+            spectral_peaks: args.yaw_spectral_peaks,
             ..findernet::register::RegisterConfig::default()
         },
         ..BevEvalConfig::default()

@@ -18,6 +18,7 @@ use findernet::keynet::net::KeyNet;
 use findernet::model::{FinderNet, latent_tensor};
 use findernet::pipeline::keyframe_of;
 use findernet::register::se3::errors;
+use findernet::register::spectral::{PolarSpectrum, spectral_yaws};
 use findernet::register::{Keypoints, RegisterConfig, Registration, Timings, decode_dems, register_keyframes};
 
 use crate::scan_cmds::load;
@@ -117,6 +118,8 @@ struct Outcome<'a> {
     reg: Registration,
     runs: usize,
     distance: f32,
+    /// The DYT's estimate (degrees); the registration's seed may be another yaw of the search.
+    dyt_yaw_deg: f32,
     enc: &'a Encoded,
     err: Option<Errors>,
     refined: Option<(IcpResult, f64)>,
@@ -139,6 +142,16 @@ pub fn run_register(
     let (qa, qb) = (latent_tensor(c, &[&la], &device), latent_tensor(c, &[&lb], &device));
     let dyt_yaw_deg = model.yaw(qa.clone(), qb.clone()).radians()[0].to_degrees();
     let distance = model.pair(qa, qb).distance.into_data().try_into_vec::<f32>().expect("f32 distance")[0];
+    // The spectral yaws the search adds (of the decoded DEMs, as the registration computes them).
+    let spectral_yaws_deg: Vec<f32> = if cfg.spectral_peaks > 0 {
+        let grids = decode_dems(model, &[&la, &lb]);
+        let (sa, sb) = (PolarSpectrum::of(&grids[0]), PolarSpectrum::of(&grids[1]));
+        spectral_yaws(&sa, &sb, cfg.spectral_peaks).iter().map(|y| y.to_degrees()).collect()
+    } else {
+        Vec::new()
+    };
+    let search = json!({"hypotheses": cfg.yaw_hypotheses, "fan_steps": cfg.yaw_fan_steps, "fan_deg": cfg.yaw_fan_deg,
+        "spectral_peaks": cfg.spectral_peaks, "spectral_yaws_deg": spectral_yaws_deg});
     // The pictures are written whether or not the registration succeeds.
     if let Some(dir) = &args.dump {
         dump(dir, model, &enc.dems, &[&la, &lb])?;
@@ -151,7 +164,8 @@ pub fn run_register(
                 let bytes = [enc.keyframes[0].1, enc.keyframes[1].1];
                 println!(
                     "{}",
-                    json!({"registered": false, "reason": reason, "distance": distance, "dyt_yaw_deg": dyt_yaw_deg, "keyframe_bytes": bytes})
+                    json!({"registered": false, "reason": reason, "distance": distance, "dyt_yaw_deg": dyt_yaw_deg,
+                        "keyframe_bytes": bytes, "yaw_search": search})
                 );
             } else {
                 println!("not registered: {reason}; DYT yaw {dyt_yaw_deg:.2} deg, loop distance {distance:.3}");
@@ -168,11 +182,12 @@ pub fn run_register(
         reg,
         runs,
         distance,
+        dyt_yaw_deg,
         enc: &enc,
         refined,
     };
     if args.json {
-        println!("{}", json_report(&out));
+        println!("{}", json_report(&out, search));
     } else {
         print_text(&out, args);
     }
@@ -187,19 +202,22 @@ fn with_errors(v: &mut serde_json::Value, err: Option<Errors>) {
     }
 }
 
-fn json_report(o: &Outcome) -> serde_json::Value {
+/// The report of a registration; `yaw_search` is the search it ran with.
+fn json_report(o: &Outcome, yaw_search: serde_json::Value) -> serde_json::Value {
     let (reg, p) = (&o.reg, &o.reg.planar);
     let mut out = json!({
         "registered": true,
         "transform": row_major(&reg.transform),
         "yaw_deg": p.motion.yaw.to_degrees(),
-        "dyt_yaw_deg": reg.dyt_yaw.to_degrees(),
+        "dyt_yaw_deg": o.dyt_yaw_deg,
+        "seed_yaw_deg": reg.dyt_yaw.to_degrees(),
         "translation_2d_m": p.motion.t,
         "inliers": p.inliers,
         "keypoint_method": p.method,
         "matches": p.matches,
         "keypoints": p.keypoints,
         "distance": o.distance,
+        "yaw_search": yaw_search,
         "keyframe_bytes": [o.enc.keyframes[0].1, o.enc.keyframes[1].1],
         "timings_ms": {
             "encode_both_scans": o.enc.encode_ms,
@@ -234,8 +252,9 @@ fn print_text(o: &Outcome, args: &RegisterArgs) {
     println!("T_ab (maps points of {} into {}):", args.b.display(), args.a.display());
     print_matrix(&reg.transform);
     println!(
-        "planar yaw {:.2} deg (DYT {:.2} deg), {} inliers of {} matches ({} / {} keypoints), loop distance {:.3}",
+        "planar yaw {:.2} deg (DYT {:.2} deg, seeded from {:.2} deg), {} inliers of {} matches ({} / {} keypoints), loop distance {:.3}",
         p.motion.yaw.to_degrees(),
+        o.dyt_yaw_deg,
         reg.dyt_yaw.to_degrees(),
         p.inliers,
         p.matches,

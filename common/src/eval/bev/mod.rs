@@ -67,11 +67,13 @@ impl Default for BevEvalConfig {
             baselines: true,
             rotated: true,
             // Chosen on the validation split (docs/results/bev_val_sweep.json): the DYT's 3
-            // most likely yaws, each also turned by +-6 and +-12 degrees.
+            // most likely yaws, each also turned by +-6 and +-12 degrees; and one peak of the
+            // rasters' spectral correlation with its twin (bev_val_spectral.json).
             register: RegisterConfig {
                 yaw_hypotheses: 3,
                 yaw_fan_steps: 2,
                 yaw_fan_deg: 6.0,
+                spectral_peaks: 1,
                 ..RegisterConfig::default()
             },
         }

@@ -15,7 +15,7 @@ use super::{Inputs, SequenceEvalConfig};
 use crate::baseline::icp::{IcpConfig, icp};
 use crate::baseline::scancontext::{MAX_RADIUS, ScanContext, pair_distance, shift_to_yaw};
 use crate::canon::Canonical;
-use crate::eval::closure::{ClosureResult, PairError, summarise_closure, true_loop_pairs};
+use crate::eval::closure::{ClosureResult, PairError, is_reverse, summarise_closure, true_loop_pairs};
 use crate::model::latent_tensor;
 use crate::register::grid::Grid;
 use crate::register::se2::Se2Config;
@@ -38,7 +38,8 @@ where
             r
         })
         .collect();
-    summarise_closure(name, &errs, started.elapsed().as_secs_f64())
+    let reverse: Vec<bool> = truth.iter().map(is_reverse).collect();
+    summarise_closure(name, &errs, &reverse, started.elapsed().as_secs_f64())
 }
 
 /// Register every `closure_step`-th true loop of the sequence with each method (only ours

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::eval::closure::{ClosureResult, SUCCESS_RE_DEG, SUCCESS_TE_M};
+use crate::eval::closure::{ByDirection, ClosureResult, SUCCESS_RE_DEG, SUCCESS_TE_M};
 use crate::eval::place::{MethodResult, PlaceEvalConfig};
 use crate::eval::provenance::Provenance;
 use crate::register::RegisterConfig;
@@ -109,6 +109,9 @@ pub struct ClosureFigures {
     pub registered: usize,
     /// Mean wall time per pair (ms).
     pub ms_per_pair: f64,
+    /// The pairs revisited in the same direction and in reverse, apart (older reports: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub by_direction: Option<ByDirection>,
 }
 
 impl From<&ClosureResult> for ClosureFigures {
@@ -123,6 +126,7 @@ impl From<&ClosureResult> for ClosureFigures {
             pairs: r.pairs,
             registered: r.registered,
             ms_per_pair: r.ms_per_pair,
+            by_direction: Some(r.by_direction),
         }
     }
 }
@@ -171,6 +175,10 @@ pub struct YawSearch {
     pub yaw_fan_steps: usize,
     /// Their spacing (degrees).
     pub yaw_fan_deg: f32,
+    /// Peaks of the decoded DEMs' spectral correlation tried, each with its half-turn twin
+    /// (older reports: none).
+    #[serde(default)]
+    pub spectral_peaks: usize,
 }
 
 impl YawSearch {
@@ -180,6 +188,7 @@ impl YawSearch {
             yaw_hypotheses: register.yaw_hypotheses,
             yaw_fan_steps: register.yaw_fan_steps,
             yaw_fan_deg: register.yaw_fan_deg,
+            spectral_peaks: register.spectral_peaks,
         }
     }
 }

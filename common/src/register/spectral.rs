@@ -1,0 +1,154 @@
+//! A yaw between two DEMs that does not depend on how far apart they were taken: the
+//! magnitude of a grid's 2-D Fourier transform is unchanged when its content moves and turns
+//! when it turns (the Fourier-Mellin idea: Reddy and Chatterji, IEEE TIP 1996).
+//!
+//! Each DEM, less its mean and under a radial Hann window (round, so that the window itself
+//! prefers no direction), is transformed; its log-magnitude spectrum is sampled on a polar
+//! grid over half a turn (the spectrum of a real grid is point-symmetric), and the two polar
+//! images are correlated circularly over the angle. The correlation peaks at the yaw, modulo
+//! half a turn, so each peak gives two hypotheses; keypoints and RANSAC tell which holds.
+//! The DYT's polar correlation of the latents is taken about each scan's own centre, which
+//! a sideways offset of metres breaks; this one is not.
+
+use std::f32::consts::PI;
+
+use rustfft::FftPlanner;
+use rustfft::num_complex::Complex32;
+
+use super::grid::Grid;
+
+/// Angle bins over half a turn (1 degree each).
+pub const ANGLE_BINS: usize = 180;
+/// Lowest spatial frequency sampled (cycles per grid side): below it the spectrum holds the
+/// window and the scene's overall slope, not its structure.
+const MIN_RADIUS: usize = 3;
+
+/// A DEM's log-magnitude spectrum on a polar grid (angle-major), less its mean and scaled to
+/// unit norm, so that the correlation of two is in [-1, 1].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolarSpectrum {
+    radii: usize,
+    values: Vec<f32>,
+}
+
+impl PolarSpectrum {
+    /// The polar spectrum of a grid.
+    pub fn of(grid: &Grid) -> Self {
+        let n = grid.n;
+        let shifted = log_magnitude_centred(grid);
+        let max_radius = (n / 2).saturating_sub(2);
+        let radii = max_radius.saturating_sub(MIN_RADIUS) + 1;
+        let centre = (n / 2) as f32;
+        let mut values = Vec::with_capacity(ANGLE_BINS * radii);
+        for bin in 0..ANGLE_BINS {
+            let (s, c) = (bin as f32 * PI / ANGLE_BINS as f32).sin_cos();
+            for r in MIN_RADIUS..MIN_RADIUS + radii {
+                values.push(bilinear(&shifted, n, centre + r as f32 * c, centre + r as f32 * s));
+            }
+        }
+        let mean = values.iter().sum::<f32>() / values.len().max(1) as f32;
+        values.iter_mut().for_each(|v| *v -= mean);
+        let norm = values.iter().map(|v| v * v).sum::<f32>().sqrt();
+        if norm > 0.0 {
+            values.iter_mut().for_each(|v| *v /= norm);
+        }
+        Self { radii, values }
+    }
+
+    /// Circular correlation with `b` turned by each angle bin: entry `s` is high when this
+    /// spectrum is `b`'s turned by `s` bins.
+    fn correlation(&self, b: &Self) -> Vec<f32> {
+        let r = self.radii.min(b.radii);
+        (0..ANGLE_BINS)
+            .map(|shift| {
+                (0..ANGLE_BINS)
+                    .map(|i| {
+                        let j = (i + ANGLE_BINS - shift) % ANGLE_BINS;
+                        let (pa, pb) = (&self.values[i * self.radii..], &b.values[j * b.radii..]);
+                        pa[..r].iter().zip(&pb[..r]).map(|(x, y)| x * y).sum::<f32>()
+                    })
+                    .sum()
+            })
+            .collect()
+    }
+}
+
+/// The yaws (radians, in (-pi, pi]) that turn DEM b onto DEM a by the `peaks` highest local
+/// maxima of the spectra's correlation, best first, each followed by its half-turn twin.
+pub fn spectral_yaws(a: &PolarSpectrum, b: &PolarSpectrum, peaks: usize) -> Vec<f32> {
+    let c = a.correlation(b);
+    let at = |k: isize| c[k.rem_euclid(ANGLE_BINS as isize) as usize];
+    let mut maxima: Vec<(f32, f32)> = (0..ANGLE_BINS as isize)
+        .filter(|&k| at(k) > at(k - 1) && at(k) >= at(k + 1))
+        .map(|k| {
+            // A parabola through the peak and its neighbours places it between bins.
+            let (l, m, r) = (at(k - 1), at(k), at(k + 1));
+            let curvature = l - 2.0 * m + r;
+            let offset = if curvature < 0.0 { (0.5 * (l - r) / curvature).clamp(-0.5, 0.5) } else { 0.0 };
+            (m, (k as f32 + offset) * PI / ANGLE_BINS as f32)
+        })
+        .collect();
+    maxima.sort_by(|x, y| y.0.total_cmp(&x.0));
+    maxima.iter().take(peaks).flat_map(|&(_, yaw)| [wrap(yaw), wrap(yaw + PI)]).collect()
+}
+
+/// The angle between two yaws (radians, in [0, pi]).
+pub fn angle_between(a: f32, b: f32) -> f32 {
+    wrap(a - b).abs()
+}
+
+/// An angle in (-pi, pi].
+fn wrap(a: f32) -> f32 {
+    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
+    if w <= -PI { w + 2.0 * PI } else { w }
+}
+
+/// `ln(1 + |F|)` of the windowed grid, row-major with the zero frequency at `(n/2, n/2)`:
+/// entry `(n/2 + u, n/2 + v)` holds row frequency `u` and column frequency `v`.
+fn log_magnitude_centred(grid: &Grid) -> Vec<f32> {
+    let n = grid.n;
+    let half = (n as f32 - 1.0) / 2.0;
+    let radius = n as f32 / 2.0;
+    let window: Vec<f32> = (0..n * n)
+        .map(|k| {
+            let (r, c) = ((k / n) as f32 - half, (k % n) as f32 - half);
+            let rho = (r * r + c * c).sqrt() / radius;
+            if rho < 1.0 { 0.5 * (1.0 + (PI * rho).cos()) } else { 0.0 }
+        })
+        .collect();
+    let weight: f32 = window.iter().sum();
+    let mean = grid.data.iter().zip(&window).map(|(h, w)| h * w).sum::<f32>() / weight.max(f32::MIN_POSITIVE);
+    let mut buf: Vec<Complex32> =
+        grid.data.iter().zip(&window).map(|(h, w)| Complex32::new((h - mean) * w, 0.0)).collect();
+    let fft = FftPlanner::<f32>::new().plan_fft_forward(n);
+    // Along the rows (over columns), then along the columns of the transposed result.
+    buf.chunks_exact_mut(n).for_each(|row| fft.process(row));
+    let mut transposed: Vec<Complex32> = (0..n * n).map(|k| buf[(k % n) * n + k / n]).collect();
+    transposed.chunks_exact_mut(n).for_each(|col| fft.process(col));
+    // transposed[v * n + u] holds row frequency u, column frequency v.
+    let mut out = vec![0.0; n * n];
+    for u in 0..n {
+        for v in 0..n {
+            let (su, sv) = ((u + n / 2) % n, (v + n / 2) % n);
+            out[su * n + sv] = transposed[v * n + u].norm().ln_1p();
+        }
+    }
+    out
+}
+
+/// Bilinear sample of a row-major `n x n` image at fractional `(row, col)`, 0 outside.
+fn bilinear(img: &[f32], n: usize, row: f32, col: f32) -> f32 {
+    let last = (n - 1) as f32;
+    if !(row >= 0.0 && col >= 0.0 && row <= last && col <= last) {
+        return 0.0;
+    }
+    let (r0, c0) = ((row.floor() as usize).min(n - 2), (col.floor() as usize).min(n - 2));
+    let (fr, fc) = (row - r0 as f32, col - c0 as f32);
+    let at = |r: usize, c: usize| img[r * n + c];
+    let top = at(r0, c0) + (at(r0, c0 + 1) - at(r0, c0)) * fc;
+    let bottom = at(r0 + 1, c0) + (at(r0 + 1, c0 + 1) - at(r0 + 1, c0)) * fc;
+    top + (bottom - top) * fr
+}
+
+#[cfg(test)]
+mod tests;
