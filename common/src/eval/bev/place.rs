@@ -196,7 +196,8 @@ fn ms(since: Instant) -> f64 {
 
 /// The registration settings of verification: the given ones without the dense
 /// refinement (only the inliers and the rough offset are needed), without the fan of yaw
-/// hypotheses (a true place seldom needs it; the cost is per candidate) and without fallback.
+/// hypotheses (a true place seldom needs it; the cost is per candidate) and without fallback;
+/// the spectral yaw hypotheses are kept (they lifted Recall@1 on the validation split).
 pub fn verification_config(cfg: &RegisterConfig) -> RegisterConfig {
     let mut v = *cfg;
     v.se2.refine_iterations = 0;
