@@ -125,7 +125,7 @@ impl RegisterConfig {
             return out;
         }
         for yaw in spectral::spectral_yaws(a.spectrum(), b.spectrum(), self.spectral_peaks) {
-            if out.iter().all(|&y| spectral::angle_between(yaw, y).to_degrees() > SAME_YAW_DEG) {
+            if out.iter().all(|&y| crate::geom::angle_diff(yaw as f64, y as f64).to_degrees() > SAME_YAW_DEG as f64) {
                 out.push(yaw);
             }
         }

@@ -92,11 +92,6 @@ pub fn spectral_yaws(a: &PolarSpectrum, b: &PolarSpectrum, peaks: usize) -> Vec<
     maxima.iter().take(peaks).flat_map(|&(_, yaw)| [wrap(yaw), wrap(yaw + PI)]).collect()
 }
 
-/// The angle between two yaws (radians, in [0, pi]).
-pub fn angle_between(a: f32, b: f32) -> f32 {
-    wrap(a - b).abs()
-}
-
 /// An angle in (-pi, pi].
 fn wrap(a: f32) -> f32 {
     let w = (a + PI).rem_euclid(2.0 * PI) - PI;

@@ -1,5 +1,10 @@
 use super::*;
 
+/// The angle between two yaws (radians, in [0, pi]).
+fn angle_between(a: f32, b: f32) -> f32 {
+    crate::geom::angle_diff(a as f64, b as f64) as f32
+}
+
 /// A town seen from above: rectangles at random places, sizes, headings and heights
 /// (seeded), in cell units of the world frame.
 fn town(seed: u64) -> Vec<([f32; 2], [f32; 2], f32, f32)> {
