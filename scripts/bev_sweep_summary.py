@@ -26,14 +26,18 @@ def combine(parts, variant):
     }
 
 
-def main(run_dir, out):
-    rows = []
+def validation_parts(run_dir):
+    """(setting, [report of part a, report of part b]) for each setting with both parts."""
     for a in sorted(pathlib.Path(run_dir).glob("*.a/report.json")):
         name = a.parent.name[:-2]
         b = a.parent.parent / f"{name}.b" / "report.json"
-        if not b.is_file():
-            continue
-        parts = [json.loads(a.read_text()), json.loads(b.read_text())]
+        if b.is_file():
+            yield name, [json.loads(a.read_text()), json.loads(b.read_text())]
+
+
+def main(run_dir, out):
+    rows = []
+    for name, parts in validation_parts(run_dir):
         cmd = parts[0]["provenance"]["command"].split()
         flag = lambda f, d: cmd[cmd.index(f) + 1] if f in cmd else d
         h, steps, deg = int(flag("--yaw-hypotheses", 3)), int(flag("--yaw-fan-steps", 2)), float(flag("--yaw-fan-deg", 12))

@@ -73,10 +73,40 @@ fn eval_bev_finds_and_registers_real_revisits() {
         assert!(ap > 0.5 && ap <= 1.0, "{v}");
     }
     assert!(v["query_ms_median"].as_f64().unwrap() > 0.0);
+    let search_ms = v["search_ms_median"].as_f64().unwrap();
+    assert!(search_ms > 0.0 && search_ms <= v["query_ms_median"].as_f64().unwrap(), "{v}");
+    assert_eq!(v["config"]["search"]["verify_yaw_hypotheses"], 1, "the validation split's choice");
+    assert_eq!(v["config"]["search"]["key_turns"], 1);
     for name in ["scan_context_density", "scan_context_ring_key", "findernet_key_only"] {
         let r = v["baselines"][name]["recall_at_1"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&r), "{name}: {r}");
     }
+}
+
+/// The place search's options reach the search: with three keys per database frame and
+/// three DYT yaws per verification the report records them and still finds every revisit;
+/// a key count of 0 is refused as a usage error that names the flag.
+#[test]
+fn eval_bev_takes_the_search_options() {
+    let dir = tempfile::tempdir().unwrap();
+    small_sequence(dir.path());
+    let mut args: Vec<String> = vec!["eval-bev".into()];
+    args.extend(input_args(dir.path()));
+    let search = ["--split", "100", "--gap", "0", "--pair-step", "0", "--no-rotated", "--no-ap", "--no-baselines"];
+    args.extend(search.map(String::from));
+    let mut bad = args.clone();
+    args.extend(["--key-turns", "3", "--verify-yaw-hypotheses", "3", "--json"].map(String::from));
+    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+    let v: serde_json::Value = serde_json::from_str(&run_ok("findernet", &argv)).unwrap();
+    assert_eq!(v["config"]["search"]["key_turns"], 3);
+    assert_eq!(v["config"]["search"]["verify_yaw_hypotheses"], 3);
+    assert_eq!(v["recall_at_1"].as_f64().unwrap(), 1.0, "{}", v["misses"]);
+    bad.extend(["--key-turns", "0"].map(String::from));
+    let argv: Vec<&str> = bad.iter().map(String::as_str).collect();
+    let out = crate::util::run("findernet", &argv);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "a usage error: {err}");
+    assert!(err.contains("--key-turns"), "{err}");
 }
 
 /// A few training steps write a model that `eval-bev` then reads; a model without a key

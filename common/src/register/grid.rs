@@ -46,7 +46,8 @@ impl Grid {
         if !(r >= 0.0 && c >= 0.0 && r <= last && c <= last) {
             return None;
         }
-        let (r0, c0) = ((r.floor() as usize).min(self.n - 2), (c.floor() as usize).min(self.n - 2));
+        // r and c are not negative here, so truncation is the floor (and needs no libm call).
+        let (r0, c0) = ((r as usize).min(self.n - 2), (c as usize).min(self.n - 2));
         let (fr, fc) = (r - r0 as f32, c - c0 as f32);
         let (v00, v01) = (self.at(r0, c0), self.at(r0, c0 + 1));
         let (v10, v11) = (self.at(r0 + 1, c0), self.at(r0 + 1, c0 + 1));
@@ -59,9 +60,23 @@ impl Grid {
         Some((value, [-d_row, -d_col]))
     }
 
-    /// Bilinear height at `(x, y)`, 0 (bare ground) outside the grid.
+    /// Bilinear height at `(x, y)`, 0 (bare ground) outside the grid: the value of
+    /// [`Grid::sample_with_gradient`] without the gradient (the descriptors' hot loop).
     pub fn sample(&self, x: f32, y: f32) -> f32 {
-        self.sample_with_gradient(x, y).map_or(0.0, |(v, _)| v)
+        let n = self.n;
+        let half = n as f32 * 0.5;
+        let (r, c) = (half - x - 0.5, half - y - 0.5);
+        let last = (n - 1) as f32;
+        if !(r >= 0.0 && c >= 0.0 && r <= last && c <= last) {
+            return 0.0;
+        }
+        let (r0, c0) = ((r as usize).min(n - 2), (c as usize).min(n - 2));
+        let (fr, fc) = (r - r0 as f32, c - c0 as f32);
+        let i = r0 * n + c0;
+        let (v00, v01, v10, v11) = (self.data[i], self.data[i + 1], self.data[i + n], self.data[i + n + 1]);
+        let top = v00 + (v01 - v00) * fc;
+        let bottom = v10 + (v11 - v10) * fc;
+        top + (bottom - top) * fr
     }
 
     /// This grid blurred by a separable Gaussian of standard deviation `sigma` cells
@@ -117,6 +132,25 @@ mod tests {
             }
         }
         g
+    }
+
+    /// The plain sample is bit for bit the value of the sample with its gradient, inside
+    /// the grid, on its edge cells and outside it (0 there).
+    #[test]
+    fn plain_sample_is_the_value_of_the_sample_with_gradient() {
+        let n = 12;
+        let data: Vec<f32> = (0..n * n).map(|i| ((i * 7919) % 97) as f32 * 0.13 - 3.0).collect();
+        let g = Grid::new(n, data).unwrap();
+        let mut checked_outside = 0;
+        for i in -80..=80 {
+            for j in -80..=80 {
+                let (x, y) = (i as f32 * 0.091, j as f32 * 0.087);
+                let full = g.sample_with_gradient(x, y);
+                checked_outside += full.is_none() as usize;
+                assert_eq!(g.sample(x, y).to_bits(), full.map_or(0.0f32, |(v, _)| v).to_bits(), "at ({x}, {y})");
+            }
+        }
+        assert!(checked_outside > 0, "some points lie outside the grid");
     }
 
     /// Bilinear sampling reproduces a plane exactly, with its gradient, between cells.

@@ -11,9 +11,10 @@
 //! a sideways offset of metres breaks; this one is not.
 
 use std::f32::consts::PI;
+use std::sync::{Arc, OnceLock};
 
-use rustfft::FftPlanner;
 use rustfft::num_complex::Complex32;
+use rustfft::{Fft, FftPlanner};
 
 use super::grid::Grid;
 
@@ -23,54 +24,96 @@ pub const ANGLE_BINS: usize = 180;
 /// window and the scene's overall slope, not its structure.
 const MIN_RADIUS: usize = 3;
 
-/// A DEM's log-magnitude spectrum on a polar grid (angle-major), less its mean and scaled to
-/// unit norm, so that the correlation of two is in [-1, 1].
+/// Fourier coefficients kept per radius of a real angular profile of `ANGLE_BINS` values:
+/// the rest follow by Hermitian symmetry.
+const HALF_BINS: usize = ANGLE_BINS / 2 + 1;
+
+/// A DEM's log-magnitude spectrum on a polar grid, less its mean and scaled to unit norm, so
+/// that the correlation of two is in [-1, 1]. It is kept as the Fourier transform over the
+/// angle of each radius's profile (the non-redundant half), so that a correlation over
+/// every angle costs one product per coefficient and one inverse transform.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolarSpectrum {
     radii: usize,
-    values: Vec<f32>,
+    /// Radius-major: `HALF_BINS` coefficients of radius 0, then of radius 1, ...
+    angular: Vec<Complex32>,
+}
+
+/// The forward and inverse transforms over the angle bins.
+struct AnglePlans {
+    forward: Arc<dyn Fft<f32>>,
+    inverse: Arc<dyn Fft<f32>>,
+}
+
+/// The transforms over the angle bins, planned once.
+fn angle_ffts() -> &'static AnglePlans {
+    static PLANS: OnceLock<AnglePlans> = OnceLock::new();
+    PLANS.get_or_init(|| {
+        let mut planner = FftPlanner::<f32>::new();
+        AnglePlans { forward: planner.plan_fft_forward(ANGLE_BINS), inverse: planner.plan_fft_inverse(ANGLE_BINS) }
+    })
 }
 
 impl PolarSpectrum {
     /// The polar spectrum of a grid.
     pub fn of(grid: &Grid) -> Self {
-        let n = grid.n;
-        let shifted = log_magnitude_centred(grid);
-        let max_radius = (n / 2).saturating_sub(2);
-        let radii = max_radius.saturating_sub(MIN_RADIUS) + 1;
-        let centre = (n / 2) as f32;
-        let mut values = Vec::with_capacity(ANGLE_BINS * radii);
-        for bin in 0..ANGLE_BINS {
-            let (s, c) = (bin as f32 * PI / ANGLE_BINS as f32).sin_cos();
-            for r in MIN_RADIUS..MIN_RADIUS + radii {
-                values.push(bilinear(&shifted, n, centre + r as f32 * c, centre + r as f32 * s));
+        let values = polar_values(grid);
+        let radii = values.len() / ANGLE_BINS;
+        let forward = &angle_ffts().forward;
+        let mut angular = Vec::with_capacity(radii * HALF_BINS);
+        let mut profile = vec![Complex32::new(0.0, 0.0); ANGLE_BINS];
+        for r in 0..radii {
+            for (bin, p) in profile.iter_mut().enumerate() {
+                *p = Complex32::new(values[bin * radii + r], 0.0);
             }
+            forward.process(&mut profile);
+            angular.extend_from_slice(&profile[..HALF_BINS]);
         }
-        let mean = values.iter().sum::<f32>() / values.len().max(1) as f32;
-        values.iter_mut().for_each(|v| *v -= mean);
-        let norm = values.iter().map(|v| v * v).sum::<f32>().sqrt();
-        if norm > 0.0 {
-            values.iter_mut().for_each(|v| *v /= norm);
-        }
-        Self { radii, values }
+        Self { radii, angular }
     }
 
     /// Circular correlation with `b` turned by each angle bin: entry `s` is high when this
-    /// spectrum is `b`'s turned by `s` bins.
+    /// spectrum is `b`'s turned by `s` bins, that is `sum_i sum_r a[i][r] b[i - s][r]`.
     fn correlation(&self, b: &Self) -> Vec<f32> {
         let r = self.radii.min(b.radii);
-        (0..ANGLE_BINS)
-            .map(|shift| {
-                (0..ANGLE_BINS)
-                    .map(|i| {
-                        let j = (i + ANGLE_BINS - shift) % ANGLE_BINS;
-                        let (pa, pb) = (&self.values[i * self.radii..], &b.values[j * b.radii..]);
-                        pa[..r].iter().zip(&pb[..r]).map(|(x, y)| x * y).sum::<f32>()
-                    })
-                    .sum()
-            })
-            .collect()
+        let mut product = vec![Complex32::new(0.0, 0.0); ANGLE_BINS];
+        for radius in 0..r {
+            let (pa, pb) = (&self.angular[radius * HALF_BINS..], &b.angular[radius * HALF_BINS..]);
+            for k in 0..HALF_BINS {
+                product[k] += pa[k] * pb[k].conj();
+            }
+        }
+        // The correlation is real: its upper coefficients mirror the lower ones.
+        for k in HALF_BINS..ANGLE_BINS {
+            product[k] = product[ANGLE_BINS - k].conj();
+        }
+        angle_ffts().inverse.process(&mut product);
+        product.iter().map(|c| c.re / ANGLE_BINS as f32).collect()
     }
+}
+
+/// A grid's centred log-magnitude spectrum sampled on the polar grid (angle-major: each
+/// angle bin's radii in turn), less its mean, at unit norm.
+fn polar_values(grid: &Grid) -> Vec<f32> {
+    let n = grid.n;
+    let shifted = log_magnitude_centred(grid);
+    let max_radius = (n / 2).saturating_sub(2);
+    let radii = max_radius.saturating_sub(MIN_RADIUS) + 1;
+    let centre = (n / 2) as f32;
+    let mut values = Vec::with_capacity(ANGLE_BINS * radii);
+    for bin in 0..ANGLE_BINS {
+        let (s, c) = (bin as f32 * PI / ANGLE_BINS as f32).sin_cos();
+        for r in MIN_RADIUS..MIN_RADIUS + radii {
+            values.push(bilinear(&shifted, n, centre + r as f32 * c, centre + r as f32 * s));
+        }
+    }
+    let mean = values.iter().sum::<f32>() / values.len().max(1) as f32;
+    values.iter_mut().for_each(|v| *v -= mean);
+    let norm = values.iter().map(|v| v * v).sum::<f32>().sqrt();
+    if norm > 0.0 {
+        values.iter_mut().for_each(|v| *v /= norm);
+    }
+    values
 }
 
 /// The yaws (radians, in (-pi, pi]) that turn DEM b onto DEM a by the `peaks` highest local

@@ -264,6 +264,14 @@ pub struct EvalBevArgs {
     /// Extra candidates from the second key (the polar descriptor of the decoded DEM).
     #[arg(long, default_value_t = SearchConfig::default().polar_k)]
     pub polar_k: usize,
+    /// Keys per database frame: the upright key and the latent's key turned by each
+    /// 1/N of a quarter turn (the key is invariant to quarter turns; 1: the upright key alone).
+    #[arg(long, default_value_t = SearchConfig::default().key_turns, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u16).range(1..=16), usize::from))]
+    pub key_turns: usize,
+    /// DYT yaw hypotheses each verification of a candidate tries (the spectral ones are
+    /// added; the registration of the positive pairs takes `--yaw-hypotheses`).
+    #[arg(long, default_value_t = SearchConfig::default().verify_yaw_hypotheses, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u16).range(1..=8), usize::from))]
+    pub verify_yaw_hypotheses: usize,
     /// Yaw hypotheses from the DYT tried by each registration (its estimate, then the
     /// other peaks of its shift probabilities).
     #[arg(long, default_value_t = BevEvalConfig::default().register.yaw_hypotheses)]
@@ -319,7 +327,13 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
     let (model, keynet) = load_bev_models(args.model.as_deref(), args.keynet.as_deref(), &device)?;
     let cfg = BevEvalConfig {
         bits: args.bits,
-        search: SearchConfig { k: args.k, polar_k: args.polar_k, ..SearchConfig::default() },
+        search: SearchConfig {
+            k: args.k,
+            polar_k: args.polar_k,
+            key_turns: args.key_turns,
+            verify_yaw_hypotheses: args.verify_yaw_hypotheses,
+            ..SearchConfig::default()
+        },
         pair_step: args.pair_step,
         lcdnet_ap: !args.no_ap,
         baselines: !args.no_baselines,
@@ -404,14 +418,15 @@ fn print_bev_summary(r: &findernet::eval::bev::BevReport) {
     println!("{}: {} frames, database {}, {} queries", r.sequence, r.frames, r.database, r.queries);
     let line = |name: &str, v: &findernet::eval::bev::VariantReport| {
         println!(
-            "  {name:<8} R@1 {} R@5 {} R@10 {} (key alone R@1 {}, key candidates hold a positive {}), query {:.1} ms median / {:.1} p99",
+            "  {name:<8} R@1 {} R@5 {} R@10 {} (key alone R@1 {}, key candidates hold a positive {}), query {:.1} ms median / {:.1} p99 (search {:.1})",
             pct(v.recall_at_1),
             pct(v.recall_at_5),
             pct(v.recall_at_10),
             pct(v.key_recall_at_1),
             pct(v.key_recall_at_k),
             v.query_ms_median,
-            v.query_ms_p99
+            v.query_ms_p99,
+            v.search_ms_median
         );
         if let (Some(f), Some(p)) = (v.ap_fn, v.ap_fp) {
             println!("           LCDNet AP-FN {f:.3} AP-FP {p:.3}");

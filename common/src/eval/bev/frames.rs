@@ -7,6 +7,7 @@ use burn::prelude::*;
 use indicatif::ProgressBar;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use crate::baseline::scancontext::ScanContext;
 use crate::bev::BevImage;
@@ -15,6 +16,7 @@ use crate::codec::{Keyframe, QuantisedLatent};
 use crate::keynet::features::LearnedFeatures;
 use crate::keynet::features_turned;
 use crate::keynet::net::KeyNet;
+use crate::model::dyt::rotate;
 use crate::model::dyt_fast::{PolarFft, PolarSpectrum};
 use crate::model::{FinderNet, latent_tensor, latents_to_vecs};
 use crate::register::grid::Grid;
@@ -48,12 +50,16 @@ impl Variant {
 /// One frame as the broker holds it.
 #[derive(Clone, Debug)]
 pub struct PreparedFrame {
-    /// Bytes of its keyframe on the wire.
+    /// Bytes of its keyframe on the wire (set by [`prepare_all`]; 0 for a query prepared
+    /// alone, whose timed preparation need not compress it again).
     pub bytes: usize,
     /// The dequantised latent.
     pub latent: Vec<f32>,
     /// The retrieval key from that latent.
     pub key: Vec<f32>,
+    /// Keys of the latent turned by the fractions of a quarter turn the search asks for
+    /// (`SearchConfig::key_turns`; empty for a query, which needs only its upright key).
+    pub turned_keys: Vec<Vec<f32>>,
     /// The decoded DEM, prepared with classical (and learned) keypoints.
     pub dem: PreparedDem,
     /// The latent's polar spectrum for the fast DYT.
@@ -89,21 +95,60 @@ pub fn keyframes_of(model: &FinderNet, slots: &[Vec<f32>], bits: u8, device: &De
     latents.iter().map(|l| Keyframe::of_latent(QuantisedLatent::quantise_bits(l, shape, bits))).collect()
 }
 
-/// Prepare keyframes as the broker does on arrival: dequantise, key, polar spectrum,
-/// decode, classical keypoints and, with `keynet`, learned keypoints.
+impl PreparedFrame {
+    /// Squared distance from a query's key to this frame's nearest key (upright or turned).
+    pub fn key_distance(&self, query: &[f32]) -> f32 {
+        self.turned_keys.iter().fold(sq_dist(query, &self.key), |best, k| best.min(sq_dist(query, k)))
+    }
+}
+
+/// Squared Euclidean distance of two keys.
+fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+/// Keys `[n][dim]` of latents: flat rows of the key head's output.
+fn key_rows(model: &FinderNet, latents: Tensor<4>) -> Vec<Vec<f32>> {
+    let keys = model.keys(latents).expect("a model with a key head");
+    let [_, d] = keys.dims();
+    keys.into_data().try_into_vec::<f32>().expect("f32 keys").chunks_exact(d).map(<[f32]>::to_vec).collect()
+}
+
+/// For each latent, its keys turned by `j / turns` of a quarter turn, `j = 1..turns` (the
+/// DYT's bilinear turn of the latent): the key is invariant to quarter turns by
+/// construction, so these fill the gaps between them. Empty lists for `turns <= 1`.
+fn turned_keys(model: &FinderNet, latents: &Tensor<4>, turns: usize) -> Vec<Vec<Vec<f32>>> {
+    let [n, _, _, _] = latents.dims();
+    let mut out = vec![Vec::with_capacity(turns.saturating_sub(1)); n];
+    for j in 1..turns {
+        let angle = std::f32::consts::FRAC_PI_2 * j as f32 / turns as f32;
+        let filled = |v: f32| Tensor::<1>::from_data(TensorData::new(vec![v; n], [n]), &latents.device());
+        let turned = rotate(latents.clone(), filled(angle.cos()), filled(angle.sin()));
+        for (frame, key) in out.iter_mut().zip(key_rows(model, turned)) {
+            frame.push(key);
+        }
+    }
+    out
+}
+
+/// Prepare keyframes as the broker does on arrival: dequantise, key (and `key_turns - 1`
+/// turned keys), polar spectrum, decode, classical keypoints and, with `keynet`, learned
+/// keypoints.
 pub fn prepare(
     model: &FinderNet,
     keynet: Option<&KeyNet>,
     keyframes: &[Keyframe],
     cfg: &RegisterConfig,
+    key_turns: usize,
     device: &Device,
 ) -> Vec<PreparedFrame> {
     let c = &model.config;
     let latents: Vec<Vec<f32>> = keyframes.iter().map(|k| k.latent.dequantise()).collect();
     let refs: Vec<&[f32]> = latents.iter().map(Vec::as_slice).collect();
-    let keys = model.keys(latent_tensor(c, &refs, device)).expect("a model with a key head");
-    let [n, d] = keys.dims();
-    let keys = keys.into_data().try_into_vec::<f32>().expect("f32 keys");
+    let tensor = latent_tensor(c, &refs, device);
+    let mut turned = turned_keys(model, &tensor, key_turns).into_iter();
+    let keys = key_rows(model, tensor);
+    let n = keys.len();
     let grids: Vec<Grid> = decode_dems(model, &refs);
     let learned: Vec<Option<LearnedFeatures>> = match keynet {
         Some(net) => {
@@ -114,15 +159,22 @@ pub fn prepare(
     };
     let fft = PolarFft::new(c);
     let dems = PreparedDem::prepare(grids, cfg, Keypoints::Classical);
+    if cfg.spectral_peaks > 0 {
+        // Kept with the frame on arrival, as the DEM's keypoints are.
+        dems.par_iter().for_each(|d| {
+            d.spectrum();
+        });
+    }
     (0..n)
         .zip(dems.into_iter().zip(learned))
         .zip(latents)
         .map(|((i, (mut dem, learned)), latent)| {
             dem.learned = learned;
             let spectrum = fft.spectrum(&latent, c.latent_channels, c.latent_side());
-            let key = keys[i * d..(i + 1) * d].to_vec();
+            let key = keys[i].clone();
+            let turned_keys = turned.next().unwrap_or_default();
             let polar = decoded_polar(&dem.raw, c.dem.resolution);
-            PreparedFrame { bytes: keyframes[i].encode().len(), latent, key, dem, spectrum, polar }
+            PreparedFrame { bytes: 0, latent, key, turned_keys, dem, spectrum, polar }
         })
         .collect()
 }
@@ -147,7 +199,12 @@ pub fn prepare_all(
             .iter()
             .map(|&i| Ok(variant_image(seq, i, variant.turns[i], disc_px)?.slot(cells)))
             .collect::<Result<Vec<_>, crate::bev::BevError>>()?;
-        out.extend(prepare(model, Some(keynet), &keyframes_of(model, &slots, bits, &device), &cfg.register, &device));
+        let keyframes = keyframes_of(model, &slots, bits, &device);
+        let mut prepared = prepare(model, Some(keynet), &keyframes, &cfg.register, cfg.search.key_turns, &device);
+        for (frame, keyframe) in prepared.iter_mut().zip(&keyframes) {
+            frame.bytes = keyframe.encode().len();
+        }
+        out.extend(prepared);
         bar.inc(chunk.len() as u64);
     }
     Ok(out)

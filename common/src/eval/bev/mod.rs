@@ -108,6 +108,9 @@ pub struct VariantReport {
     pub query_ms_median: f64,
     /// 99th percentile of that time, ms.
     pub query_ms_p99: f64,
+    /// Median of its search part alone (candidates, DYT, verification; the rest is
+    /// decoding and preparing the query), ms.
+    pub search_ms_median: f64,
     /// Mean keyframe size on the wire (bytes).
     pub keyframe_bytes_mean: f64,
     /// Every registered pair of our method (not in the JSON report).
@@ -240,10 +243,11 @@ fn evaluate_variant(
 ) -> Result<VariantReport, BevEvalError> {
     let device = Device::flex();
     let reg = cfg.register;
-    let verify_cfg = verification_config(&reg);
+    let verify_cfg = verification_config(&reg, &cfg.search);
     let split = protocol.split.min(frames.len());
     let db = place::Database::new(frames);
     let (mut hits, mut key_hits, mut times) = ([0usize; 3], [0usize; 2], Vec::with_capacity(queries.len()));
+    let mut search_times = Vec::with_capacity(queries.len());
     let positions = seq.positions();
     let mut misses = Vec::new();
     for q in queries {
@@ -251,9 +255,10 @@ fn evaluate_variant(
         let keyframe = keyframes_of(model, &[slot], cfg.bits, &device);
         let start = Instant::now();
         // Classical verification needs no learned keypoints of the query.
-        let prepared = prepare(model, None, &keyframe, &reg, &device).swap_remove(0);
+        let prepared = prepare(model, None, &keyframe, &reg, 1, &device).swap_remove(0);
         let a = answer(model, &prepared, &db, split, &cfg.search, Verify::Classical, &verify_cfg);
         times.push(start.elapsed().as_secs_f64() * 1e3);
+        search_times.push(a.ms);
         let hit = |n: usize| a.ranked.iter().take(n).any(|j| q.positives.contains(j));
         for (h, n) in hits.iter_mut().zip([1, 5, 10]) {
             *h += hit(n) as usize;
@@ -283,6 +288,7 @@ fn evaluate_variant(
         key_recall_at_k: key_hits[1] as f64 / n,
         query_ms_median: t.median,
         query_ms_p99: crate::eval::stats::quantile(&mut times.clone(), 0.99),
+        search_ms_median: summarise(&search_times).median,
         keyframe_bytes_mean: frames.iter().map(|f| f.bytes as f64).sum::<f64>() / frames.len() as f64,
         misses,
         ..VariantReport::default()

@@ -34,11 +34,22 @@ pub struct SearchConfig {
     /// 0 turns the second key off. 5 by default: on the 00 validation split it adds the
     /// missing positive to the candidates of rotated queries (0.968 to 0.976) at no loss.
     pub polar_k: usize,
+    /// Keys per database frame: its latent's key and those of the latent turned by
+    /// `j / key_turns` of a quarter turn (`j = 1..key_turns`); a query's distance to a frame is
+    /// to the nearest of them. 1, the upright key alone, by default: 2 and 3 left the
+    /// validation split's Recall@1 and its candidates' positives as they were
+    /// (`docs/results/bev_val_search.json`).
+    pub key_turns: usize,
+    /// DYT yaw hypotheses each verification tries (with the spectral ones the registration
+    /// settings ask for); the pairs' registration keeps its own count. 1 by default: on the
+    /// 00 validation split 1, 2 and 3 gave the same Recall@1, plain and rotated, and 1 costs
+    /// the least (`docs/results/bev_val_search.json`).
+    pub verify_yaw_hypotheses: usize,
 }
 
 impl Default for SearchConfig {
     fn default() -> Self {
-        Self { k: 10, min_inliers: 8, verify_fraction: 0.6, polar_k: 5 }
+        Self { k: 10, min_inliers: 8, verify_fraction: 0.6, polar_k: 5, key_turns: 1, verify_yaw_hypotheses: 1 }
     }
 }
 
@@ -74,7 +85,7 @@ impl<'a> Database<'a> {
             scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             for (_, j) in scored.into_iter().take(search.polar_k) {
                 if !near.iter().any(|c| c.0 == j) {
-                    near.push((j, sq_dist(&query.key, &self.frames[j].key)));
+                    near.push((j, self.frames[j].key_distance(&query.key)));
                 }
             }
         }
@@ -117,15 +128,11 @@ pub struct Answer {
     pub ms: f64,
 }
 
-fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
-}
-
-/// The `k` database frames among `database` nearest to `query` by key, with their
-/// squared key distances (exact search).
+/// The `k` database frames among `database` nearest to `query` by key (each frame's
+/// nearest key, upright or turned), with their squared key distances (exact search).
 pub fn nearest_keys(query: &[f32], database: &[PreparedFrame], end: usize, k: usize) -> Vec<(usize, f32)> {
     let mut all: Vec<(usize, f32)> =
-        database[..end].iter().enumerate().map(|(j, f)| (j, sq_dist(query, &f.key))).collect();
+        database[..end].iter().enumerate().map(|(j, f)| (j, f.key_distance(query))).collect();
     let k = k.min(all.len());
     if k == 0 {
         return Vec::new();
@@ -196,10 +203,12 @@ fn ms(since: Instant) -> f64 {
 
 /// The registration settings of verification: the given ones without the dense
 /// refinement (only the inliers and the rough offset are needed), without the fan of yaw
-/// hypotheses (a true place seldom needs it; the cost is per candidate) and without fallback;
-/// the spectral yaw hypotheses are kept (they lifted Recall@1 on the validation split).
-pub fn verification_config(cfg: &RegisterConfig) -> RegisterConfig {
+/// hypotheses (a true place seldom needs it; the cost is per candidate), without fallback
+/// and with the search's count of DYT hypotheses; the spectral yaw hypotheses are kept
+/// (they lifted Recall@1 on the validation split).
+pub fn verification_config(cfg: &RegisterConfig, search: &SearchConfig) -> RegisterConfig {
     let mut v = *cfg;
+    v.yaw_hypotheses = search.verify_yaw_hypotheses.max(1);
     v.se2.refine_iterations = 0;
     v.yaw_fan_steps = 0;
     v.fallback = false;

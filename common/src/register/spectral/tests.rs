@@ -111,3 +111,24 @@ proptest::proptest! {
         proptest::prop_assert!(best.to_degrees() < 1.0, "yaw {} deg, offset ({tx}, {ty}): {hyps:?}", yaw.to_degrees());
     }
 }
+
+/// The correlation through the angle's Fourier transform is the direct circular sum
+/// `sum_i sum_r a[i][r] b[i - s][r]` of the two polar spectra, at every shift.
+#[test]
+fn fourier_correlation_is_the_direct_circular_sum() {
+    let town = town(5);
+    let (ga, gb) = (dem(&town, 0.3, [0.0, 0.0]), dem(&town, -0.8, [6.0, -4.0]));
+    let (va, vb) = (polar_values(&ga), polar_values(&gb));
+    let radii = va.len() / ANGLE_BINS;
+    let fast = PolarSpectrum::of(&ga).correlation(&PolarSpectrum::of(&gb));
+    assert_eq!(fast.len(), ANGLE_BINS);
+    for (s, got) in fast.iter().enumerate() {
+        let direct: f32 = (0..ANGLE_BINS)
+            .map(|i| {
+                let j = (i + ANGLE_BINS - s) % ANGLE_BINS;
+                (0..radii).map(|r| va[i * radii + r] * vb[j * radii + r]).sum::<f32>()
+            })
+            .sum();
+        assert!((got - direct).abs() < 1e-4, "shift {s}: {got} against {direct}");
+    }
+}
