@@ -71,6 +71,8 @@ def bev_recall():
         rows.append(f"| {name} (published) | " + " | ".join(f"{vals[s]:.1f}" for s in BEV_SEQS) + " |")
     row("queries", lambda r: str(r["queries"]))
     row("query time median / p99 (ms)", lambda r: f"{r['query_ms_median']:.1f} / {r['query_ms_p99']:.1f}")
+    row("of it the search (candidates, DYT, verification), median (ms)",
+        lambda r: f"{r['search_ms_median']:.1f}" if "search_ms_median" in r else "not recorded")
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 
 
@@ -125,6 +127,34 @@ def bev_val_sweep(name="bev_val_sweep", command="scripts/bev_registration_sweep.
     n = rows[0]["plain"] if rows else {}
     note = (f"\n\n{n.get('queries', '?')} validation queries, {n.get('pairs', '?')} positive pairs. `{name}.json`: "
             f"{p.get('commit', '?')}, {p.get('machine', '?')}: `{command}`")
+    return head + "\n".join(body) + note
+
+
+def bev_val_spectral2():
+    """One spectral peak against two, the same split, one run after the other (session 50)."""
+    return bev_val_sweep("bev_val_spectral2", "FINDERNET_SWEEP_SETTINGS='h3f2d6s1:3:2:6:1 h3f2d6s2:3:2:6:2' "
+                         "scripts/bev_registration_sweep.sh runs/bev_val_spectral2 docs/results/bev_val_spectral2.json")
+
+
+def bev_val_search():
+    """The place search's settings on the validation split (scripts/bev_search_sweep.sh)."""
+    path = RESULTS / "bev_val_search.json"
+    if not path.is_file():
+        return None
+    rows = json.loads(path.read_text())["search_sweep"]
+    head = ("| keys per frame | DYT yaws per verification | Recall@1 plain / rotated | key alone, Recall@1 plain / rotated "
+            "| candidates hold a positive, plain / rotated | query / search median (ms), plain |\n|---|---|---|---|---|---|\n")
+    body = []
+    for r in rows:
+        s, pl, ro = r["search"], r["plain"], r["rotated"]
+        body.append(f"| {s['key_turns']} | {s['verify_yaw_hypotheses']} | {pct(pl['recall_at_1'])} / {pct(ro['recall_at_1'])} | "
+                    f"{pct(pl['key_recall_at_1'])} / {pct(ro['key_recall_at_1'])} | "
+                    f"{pct(pl['key_recall_at_k'])} / {pct(ro['key_recall_at_k'])} | "
+                    f"{pl['query_ms_median']:.1f} / {pl['search_ms_median']:.1f} |")
+    p = rows[0]["provenance"][0] if rows else {}
+    n = rows[0]["plain"]["queries"] if rows else "?"
+    note = (f"\n\n{n} validation queries. `bev_val_search.json`: {p.get('commit', '?')}, {p.get('machine', '?')}: "
+            "`scripts/bev_search_sweep.sh` (the settings one after the other, nothing else running)")
     return head + "\n".join(body) + note
 
 
@@ -809,7 +839,7 @@ def real_scans():
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2}
 
 
 def main():
