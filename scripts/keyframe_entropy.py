@@ -6,8 +6,9 @@ models (no coder is built; the cost is the sum of -log2 of each code's adaptive 
     findernet encode SCAN -o K.kf      # for each scan
     python3 scripts/keyframe_entropy.py K.kf [...]
 
-Needs the `zstd` command. The models, per latent channel (codes row-major, 32 x 32):
-order 0; the left neighbour's code (in 16 buckets) as the context; the LOCO-I median
+Needs the `zstd` command; reads keyframes of the shipped model at 6 bits (4 x 32 x 32 codes),
+plain or row-delta. The models, per latent channel (codes row-major):
+order 0; the left neighbour's code (16 buckets, and a 17th at the row's start) as the context; the LOCO-I median
 predictor's residual, alone and with the local gradient (8 buckets) as the context.
 Counts start at 1/2 (Krichevsky-Trofimov), so the cost includes learning the model.
 """
@@ -24,9 +25,19 @@ LEVELS = 64
 def codes(path):
     data = open(path, "rb").read()
     start = data.find(ZSTD_MAGIC)
+    if start < 0:
+        sys.exit(f"{path}: no zstd frame (not a keyframe?)")
     # The frame runs to the CRC-32 at the end of the keyframe.
-    raw = subprocess.run(["zstd", "-d", "-c"], input=data[start:-4], capture_output=True, check=True).stdout
-    return data, len(data) - start - 4, list(raw)
+    raw = list(subprocess.run(["zstd", "-d", "-c"], input=data[start:-4], capture_output=True, check=True).stdout)
+    if max(raw) >= LEVELS:
+        # The encoder sent the row-delta payload (differences wrap modulo 256, so a falling
+        # code shows as 193-255; plain codes stay below 2^bits): undo it row by row.
+        for row in range(0, len(raw), SIDE):
+            for k in range(row + 1, row + SIDE):
+                raw[k] = (raw[k] + raw[k - 1]) % 256
+    if len(raw) % (SIDE * SIDE) or max(raw) >= LEVELS:
+        sys.exit(f"{path}: not {SIDE} x {SIDE} codes of {LEVELS} levels (the shipped model at 6 bits)")
+    return data, len(data) - start - 4, raw
 
 
 def adaptive_bytes(symbols, context_of):

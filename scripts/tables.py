@@ -143,7 +143,7 @@ def bev_val_search():
         return None
     rows = json.loads(path.read_text())["search_sweep"]
     head = ("| keys per frame | DYT yaws per verification | Recall@1 plain / rotated | key alone, Recall@1 plain / rotated "
-            "| candidates hold a positive, plain / rotated | query / search median (ms), plain |\n|---|---|---|---|---|---|\n")
+            "| candidates hold a positive, plain / rotated | query / search time, plain (ms; mean of the two parts' medians) |\n|---|---|---|---|---|---|\n")
     body = []
     for r in rows:
         s, pl, ro = r["search"], r["plain"], r["rotated"]

@@ -15,9 +15,10 @@ pub struct Grid {
 }
 
 impl Grid {
-    /// Wrap `n x n` heights; `None` if the length is not `n * n`.
+    /// Wrap `n x n` heights; `None` if the length is not `n * n` or the grid has fewer than
+    /// two cells a side (bilinear sampling needs a pair of rows and columns).
     pub fn new(n: usize, data: Vec<f32>) -> Option<Self> {
-        (n > 0 && data.len() == n * n).then_some(Self { n, data })
+        (n >= 2 && data.len() == n * n).then_some(Self { n, data })
     }
 
     /// Height of a cell.
@@ -134,8 +135,9 @@ mod tests {
         g
     }
 
-    /// The plain sample is bit for bit the value of the sample with its gradient, inside
-    /// the grid, on its edge cells and outside it (0 there).
+    /// The plain sample is bit for bit the value of the sample with its gradient, between
+    /// cells, at every cell centre (the last row and column included) and outside the grid
+    /// (0 there).
     #[test]
     fn plain_sample_is_the_value_of_the_sample_with_gradient() {
         let n = 12;
@@ -151,6 +153,12 @@ mod tests {
             }
         }
         assert!(checked_outside > 0, "some points lie outside the grid");
+        // Cell centres fall on whole rows and columns, the last ones included (the clamp).
+        for (row, col) in (0..n).flat_map(|r| (0..n).map(move |c| (r, c))) {
+            let [x, y] = g.cell_xy(row, col);
+            let full = g.sample_with_gradient(x, y).map(|(v, _)| v.to_bits());
+            assert_eq!(Some(g.sample(x, y).to_bits()), full, "at cell ({row}, {col})");
+        }
     }
 
     /// Bilinear sampling reproduces a plane exactly, with its gradient, between cells.

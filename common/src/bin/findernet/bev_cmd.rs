@@ -264,16 +264,18 @@ pub struct EvalBevArgs {
     /// Extra candidates from the second key (the polar descriptor of the decoded DEM).
     #[arg(long, default_value_t = SearchConfig::default().polar_k)]
     pub polar_k: usize,
-    /// Keys per database frame: the upright key and the latent's key turned by each
-    /// 1/N of a quarter turn (the key is invariant to quarter turns; 1: the upright key alone).
+    /// Keys per database frame, N: the upright key and the latent's keys turned by j/N of a
+    /// quarter turn, j = 1..N-1 (the key is invariant to quarter turns; 1: the upright key
+    /// alone).
     #[arg(long, default_value_t = SearchConfig::default().key_turns, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u16).range(1..=16), usize::from))]
     pub key_turns: usize,
     /// DYT yaw hypotheses each verification of a candidate tries (the spectral ones are
     /// added; the registration of the positive pairs takes `--yaw-hypotheses`).
     #[arg(long, default_value_t = SearchConfig::default().verify_yaw_hypotheses, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u16).range(1..=8), usize::from))]
     pub verify_yaw_hypotheses: usize,
-    /// Yaw hypotheses from the DYT tried by each registration (its estimate, then the
-    /// other peaks of its shift probabilities).
+    /// Yaw hypotheses from the DYT tried by each registration of a positive pair (its
+    /// estimate, then the other peaks of its shift probabilities; a candidate's verification
+    /// takes `--verify-yaw-hypotheses`).
     #[arg(long, default_value_t = BevEvalConfig::default().register.yaw_hypotheses)]
     pub yaw_hypotheses: usize,
     /// Also try the DYT yaw turned by +-k times `--yaw-fan-deg`, k = 1..=this.

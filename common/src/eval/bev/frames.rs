@@ -119,7 +119,7 @@ fn key_rows(model: &FinderNet, latents: Tensor<4>) -> Vec<Vec<f32>> {
 /// construction, so these fill the gaps between them. Empty lists for `turns <= 1`.
 fn turned_keys(model: &FinderNet, latents: &Tensor<4>, turns: usize) -> Vec<Vec<Vec<f32>>> {
     let [n, _, _, _] = latents.dims();
-    let mut out = vec![Vec::with_capacity(turns.saturating_sub(1)); n];
+    let mut out: Vec<Vec<Vec<f32>>> = (0..n).map(|_| Vec::with_capacity(turns.saturating_sub(1))).collect();
     for j in 1..turns {
         let angle = std::f32::consts::FRAC_PI_2 * j as f32 / turns as f32;
         let filled = |v: f32| Tensor::<1>::from_data(TensorData::new(vec![v; n], [n]), &latents.device());
@@ -133,7 +133,8 @@ fn turned_keys(model: &FinderNet, latents: &Tensor<4>, turns: usize) -> Vec<Vec<
 
 /// Prepare keyframes as the broker does on arrival: dequantise, key (and `key_turns - 1`
 /// turned keys), polar spectrum, decode, classical keypoints and, with `keynet`, learned
-/// keypoints.
+/// keypoints. The frames' `bytes` are left at 0 (a caller that reports sizes sets them, as
+/// [`prepare_all`] does).
 pub fn prepare(
     model: &FinderNet,
     keynet: Option<&KeyNet>,
@@ -208,4 +209,42 @@ pub fn prepare_all(
         bar.inc(chunk.len() as u64);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ModelConfig;
+    use crate::model::key::KeyConfig;
+
+    /// With three keys per frame each prepared frame holds two turned keys besides its
+    /// upright one (the same upright key as with one key per frame, which holds none), and
+    /// its key distance to a query is the smallest over the three.
+    #[test]
+    fn turned_keys_are_kept_and_the_nearest_counts() {
+        let _guard = crate::model::test_rng_lock();
+        let device = Device::flex();
+        let model = FinderNet::new(ModelConfig { key: Some(KeyConfig::default()), ..ModelConfig::default() }, &device);
+        let cells = model.config.dem.cells;
+        let block =
+            |s: usize, i: usize| if (i / cells / 16 + i % cells / 16 + s).is_multiple_of(3) { 3.0 } else { 0.0 };
+        let slots: Vec<Vec<f32>> = (0..2).map(|s| (0..cells * cells).map(|i| block(s, i)).collect()).collect();
+        let keyframes = keyframes_of(&model, &slots, 6, &device);
+        let cfg = RegisterConfig::default();
+        let three = prepare(&model, None, &keyframes, &cfg, 3, &device);
+        let one = prepare(&model, None, &keyframes, &cfg, 1, &device);
+        for (a, b) in three.iter().zip(&one) {
+            assert_eq!(a.turned_keys.len(), 2);
+            assert!(b.turned_keys.is_empty());
+            assert_eq!(a.key, b.key);
+            assert!(a.turned_keys.iter().all(|k| sq_dist(k, &a.key) > 1e-8), "a turned key is the upright one");
+        }
+        let (query, frame) = (&one[1].key, &three[0]);
+        let nearest = std::iter::once(&frame.key)
+            .chain(&frame.turned_keys)
+            .map(|k| sq_dist(query, k))
+            .fold(f32::INFINITY, f32::min);
+        assert_eq!(frame.key_distance(query), nearest);
+        assert_eq!(one[0].key_distance(query), sq_dist(query, &one[0].key));
+    }
 }

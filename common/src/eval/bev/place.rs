@@ -36,9 +36,9 @@ pub struct SearchConfig {
     pub polar_k: usize,
     /// Keys per database frame: its latent's key and those of the latent turned by
     /// `j / key_turns` of a quarter turn (`j = 1..key_turns`); a query's distance to a frame is
-    /// to the nearest of them. 1, the upright key alone, by default: 2 and 3 left the
-    /// validation split's Recall@1 and its candidates' positives as they were
-    /// (`docs/results/bev_val_search.json`).
+    /// to the nearest of them. 1, the upright key alone, by default: on the validation split
+    /// 2 and 3 left the candidates' positives as they were, lowered the key's own Recall@1,
+    /// and 3 lowered the rotated images' Recall@1 (`docs/results/bev_val_search.json`).
     pub key_turns: usize,
     /// DYT yaw hypotheses each verification tries (with the spectral ones the registration
     /// settings ask for); the pairs' registration keeps its own count. 1 by default: on the
@@ -203,9 +203,10 @@ fn ms(since: Instant) -> f64 {
 
 /// The registration settings of verification: the given ones without the dense
 /// refinement (only the inliers and the rough offset are needed), without the fan of yaw
-/// hypotheses (a true place seldom needs it; the cost is per candidate), without fallback
-/// and with the search's count of DYT hypotheses; the spectral yaw hypotheses are kept
-/// (they lifted Recall@1 on the validation split).
+/// hypotheses (a true place seldom needs it; the cost is per candidate), without fallback,
+/// with any 2 inliers a motion (the search's own `min_inliers` judges them) and with the
+/// search's count of DYT hypotheses; the spectral yaw hypotheses are kept (they lifted
+/// Recall@1 on the validation split).
 pub fn verification_config(cfg: &RegisterConfig, search: &SearchConfig) -> RegisterConfig {
     let mut v = *cfg;
     v.yaw_hypotheses = search.verify_yaw_hypotheses.max(1);
