@@ -26,7 +26,7 @@ for s in "${settings[@]}"; do
         if [[ $part == a ]]; then fr=(--frames 1700 --split 1500); else fr=(--frames 2500 --split 2400); fi
         [[ -f "$out/$name.$part/report.json" ]] && continue
         "$bin" eval-bev --images "$data/kitti_bev/00/imgs" --poses "$data/kitti_poses/00.txt" \
-            --calib "$data/kitti_calib/Tr_velo_to_cam.txt" --kitti-seq 0 "${fr[@]}" --gap 0 \
+            --calib "$data/kitti_calib/Tr_velo_to_cam.txt" --kitti-seq 0 "${fr[@]}" --gap 0 --positive-gap 200 \
             --name "val_$name.$part" --no-ap --no-baselines --yaw-hypotheses "$h" \
             --yaw-fan-steps "$steps" --yaw-fan-deg "$deg" --yaw-spectral-peaks "${spectral:-0}" \
             --out "$out/$name.$part" >"$out/$name.$part.log" 2>&1

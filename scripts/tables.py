@@ -87,10 +87,32 @@ def bev_registration():
         for variant, v in [("plain", r), ("rotated", r.get("rotated"))]:
             if not v:
                 continue
-            for kind, key in [("ours (learned, classical fallback)", "registration"), ("learned alone", "registration_learned"), ("classical alone", "registration_classical")]:
+            for kind, key in [("ours (learned, classical fallback)", "registration"), ("learned alone", "registration_learned"), ("classical alone", "registration_classical"),
+                              ("ours, each query against its own pass (control)", "same_pass_registration")]:
                 g = v.get(key)
                 if g:
                     rows.append(f"| {r['sequence']} | {variant} | {kind} | {g['pairs']} | {pct(g['success_rate'])} % | {med(g['te_median_m'])} | {med(g['yaw_median_deg'])} | {g['te_m']['median']:.3f} / {g['yaw_deg']['median']:.3f} | {g['dyt_yaw_err_deg']['median']:.2f} / {g['dyt_yaw_err_deg']['p95']:.1f} |")
+    return head + "\n".join(rows)
+
+
+def bev_registration_offset():
+    """Our registration's success by the pairs' true offset (1 m bands), and of the own-pass control."""
+    reps = {f"bev_{s}": r for s, r in ((s, load(f"bev_{s}.json").get(f"bev_{s}")) for s in BEV_SEQS) if r}
+    if not any((r.get("registration") or {}).get("by_offset") for r in reps.values()):
+        return None
+    edges = list(range(5))
+    head = ("| sequence | images | pairs | " + " | ".join(f"{e}-{e + 1} m" for e in edges) + " |\n|---|---|---|"
+            + "---|" * len(edges) + "\n")
+    rows = []
+    for r in sorted(reps.values(), key=lambda r: r["sequence"]):
+        for variant, v in [("plain", r), ("rotated", r.get("rotated"))]:
+            for kind, key in [("", "registration"), (", own pass (control)", "same_pass_registration")]:
+                g = (v or {}).get(key)
+                if not g or not g.get("by_offset"):
+                    continue
+                band = {int(b["from_m"]): b for b in g["by_offset"]}
+                cells = [f"{pct(band[e]['success_rate'])} % ({band[e]['pairs']})" if e in band else "-" for e in edges]
+                rows.append(f"| {r['sequence']} | {variant}{kind} | {g['pairs']} | " + " | ".join(cells) + " |")
     return head + "\n".join(rows)
 
 
@@ -155,6 +177,34 @@ def bev_val_search():
     n = rows[0]["plain"]["queries"] if rows else "?"
     note = (f"\n\n{n} validation queries. `bev_val_search.json`: {p.get('commit', '?')}, {p.get('machine', '?')}: "
             "`scripts/bev_search_sweep.sh` (the settings one after the other, nothing else running)")
+    return head + "\n".join(body) + note
+
+
+def bev_val_settings(name, command):
+    """Settings compared on the validation split by `scripts/bev_search_sweep.sh` into NAME.json."""
+    path = RESULTS / f"{name}.json"
+    if not path.is_file():
+        return None
+    rows = json.loads(path.read_text())["search_sweep"]
+    reg = lambda v, k: f"{pct(v[k]['success_rate'])} %" if k in v else "-"
+    head = ("| setting | flags | positives within (m) | Recall@1 plain / rotated | key alone, Recall@1 plain / rotated "
+            "| candidates hold a positive, plain / rotated | registration, plain / rotated (pairs) "
+            "| own-pass control, plain | query / search time, plain (ms) |\n|---|---|---|---|---|---|---|---|---|\n")
+    body = []
+    for r in rows:
+        pl, ro = r["plain"], r["rotated"]
+        pairs = pl["registration"]["pairs"] if "registration" in pl else "-"
+        flags = " ".join(f"`{f}`" for f in r["flags"]) or "(defaults)"
+        body.append(f"| {r['setting']} | {flags} | {r.get('positive_radius_m', 5):g} | "
+                    f"{pct(pl['recall_at_1'])} / {pct(ro['recall_at_1'])} | "
+                    f"{pct(pl['key_recall_at_1'])} / {pct(ro['key_recall_at_1'])} | "
+                    f"{pct(pl['key_recall_at_k'])} / {pct(ro['key_recall_at_k'])} | "
+                    f"{reg(pl, 'registration')} / {reg(ro, 'registration')} ({pairs}) | {reg(pl, 'same_pass_registration')} | "
+                    f"{pl['query_ms_median']:.1f} / {pl['search_ms_median']:.1f} |")
+    p = rows[0]["provenance"][0] if rows else {}
+    n = rows[0]["plain"]["queries"] if rows else "?"
+    note = (f"\n\n{n} validation queries (positives at least 200 frames back). `{name}.json`: "
+            f"{p.get('commit', '?')}, {p.get('machine', '?')}: `{command}` (one setting after the other, nothing else running)")
     return head + "\n".join(body) + note
 
 
@@ -839,7 +889,7 @@ def real_scans():
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_registration_offset": bev_registration_offset, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2}
 
 
 def main():

@@ -49,8 +49,8 @@ fn input_args(dir: &Path) -> Vec<String> {
 }
 
 /// The shipped BEV model reads the images, encodes them into keyframes, finds each revisit
-/// query's place among the database frames and registers the positive pairs, with the
-/// report's keys; the baselines run on the same queries.
+/// query's place among the database frames and registers the positive pairs and the
+/// own-pass control pairs, with the report's keys; the baselines run on the same queries.
 #[test]
 fn eval_bev_finds_and_registers_real_revisits() {
     let dir = tempfile::tempdir().unwrap();
@@ -68,6 +68,9 @@ fn eval_bev_finds_and_registers_real_revisits() {
     assert!(reg["success_rate"].as_f64().unwrap() >= 0.8, "{reg}");
     assert!(reg["te_median_m"].as_f64().unwrap() < 0.5, "{reg}");
     assert!(v["rotated"]["registration"]["success_rate"].as_f64().unwrap() >= 0.7);
+    let own_pass = &v["same_pass_registration"];
+    assert!(own_pass["pairs"].as_u64().unwrap() > 0, "{own_pass}");
+    assert!(own_pass["success_rate"].as_f64().unwrap() >= 0.7, "{own_pass}");
     for ap in ["ap_fn", "ap_fp"] {
         let ap = v[ap].as_f64().unwrap();
         assert!(ap > 0.5 && ap <= 1.0, "{v}");
@@ -83,9 +86,10 @@ fn eval_bev_finds_and_registers_real_revisits() {
     }
 }
 
-/// The place search's options reach the search: with three keys per database frame and
-/// three DYT yaws per verification the report records them and still finds every revisit;
-/// a key count of 0 is refused as a usage error that names the flag.
+/// The place search's options reach the search: with three keys per database frame, three
+/// DYT yaws per verification and the most inliers deciding, the report records them and
+/// still finds every revisit; a key count of 0 and a fraction over 1 are refused as usage
+/// errors that name the flag.
 #[test]
 fn eval_bev_takes_the_search_options() {
     let dir = tempfile::tempdir().unwrap();
@@ -94,19 +98,27 @@ fn eval_bev_takes_the_search_options() {
     args.extend(input_args(dir.path()));
     let search = ["--split", "100", "--gap", "0", "--pair-step", "0", "--no-rotated", "--no-ap", "--no-baselines"];
     args.extend(search.map(String::from));
-    let mut bad = args.clone();
-    args.extend(["--key-turns", "3", "--verify-yaw-hypotheses", "3", "--json"].map(String::from));
+    let bad = args.clone();
+    let options = ["--key-turns", "3", "--verify-yaw-hypotheses", "3", "--verify-fraction", "1", "--min-inliers", "6"];
+    args.extend(options.map(String::from));
+    args.push("--json".into());
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
     let v: serde_json::Value = serde_json::from_str(&run_ok("findernet", &argv)).unwrap();
-    assert_eq!(v["config"]["search"]["key_turns"], 3);
-    assert_eq!(v["config"]["search"]["verify_yaw_hypotheses"], 3);
+    let search = &v["config"]["search"];
+    assert_eq!(search["key_turns"], 3);
+    assert_eq!(search["verify_yaw_hypotheses"], 3);
+    assert_eq!(search["verify_fraction"], 1.0);
+    assert_eq!(search["min_inliers"], 6);
     assert_eq!(v["recall_at_1"].as_f64().unwrap(), 1.0, "{}", v["misses"]);
-    bad.extend(["--key-turns", "0"].map(String::from));
-    let argv: Vec<&str> = bad.iter().map(String::as_str).collect();
-    let out = crate::util::run("findernet", &argv);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "a usage error: {err}");
-    assert!(err.contains("--key-turns"), "{err}");
+    for (flag, value) in [("--key-turns", "0"), ("--verify-fraction", "1.5")] {
+        let mut bad = bad.clone();
+        bad.extend([flag, value].map(String::from));
+        let argv: Vec<&str> = bad.iter().map(String::as_str).collect();
+        let out = crate::util::run("findernet", &argv);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}: a usage error: {err}");
+        assert!(err.contains(flag), "{err}");
+    }
 }
 
 /// A few training steps write a model that `eval-bev` then reads; a model without a key

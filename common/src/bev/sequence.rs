@@ -121,7 +121,7 @@ fn list_frames(dir: &Path) -> Result<Vec<PathBuf>, SequenceError> {
 
 /// BEVPlace's place-recognition protocol on one sequence: database frames `[0, split)`,
 /// queries `[split + gap, end)` with at least one database frame within the radius
-/// (planar distance); the others are dropped.
+/// (planar distance) and at least `positive_gap` frames earlier; the others are dropped.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct BevProtocol {
     /// First frame that is not in the database.
@@ -130,6 +130,10 @@ pub struct BevProtocol {
     pub gap: usize,
     /// A database frame within this planar distance of a query is a positive (metres).
     pub positive_radius: f64,
+    /// Fewest frames between a query and a positive (BEVPlace: 0, as its 200-frame gap
+    /// already keeps the query's own pass out of the database). A validation split inside
+    /// one sequence needs it, or the frames just before the split answer the first queries.
+    pub positive_gap: usize,
 }
 
 impl BevProtocol {
@@ -148,7 +152,7 @@ impl BevProtocol {
 
     /// The protocol with database `[0, split)`, the 200-frame gap and 5 m positives.
     pub fn with_split(split: usize) -> Self {
-        Self { split, gap: 200, positive_radius: 5.0 }
+        Self { split, gap: 200, positive_radius: 5.0, positive_gap: 0 }
     }
 
     /// The queries of a sequence of these `positions`: each with its positives (database
@@ -158,8 +162,10 @@ impl BevProtocol {
         let r = self.positive_radius;
         (self.split + self.gap..positions.len())
             .filter_map(|q| {
+                // Positives j <= q - positive_gap.
+                let end = db.min((q + 1).saturating_sub(self.positive_gap));
                 let mut pos: Vec<(usize, f64)> =
-                    (0..db).map(|j| (j, planar(&positions[q], &positions[j]))).filter(|(_, d)| *d < r).collect();
+                    (0..end).map(|j| (j, planar(&positions[q], &positions[j]))).filter(|(_, d)| *d < r).collect();
                 pos.sort_by(|a, b| a.1.total_cmp(&b.1));
                 (!pos.is_empty()).then(|| BevQuery { frame: q, positives: pos.into_iter().map(|(j, _)| j).collect() })
             })

@@ -99,6 +99,31 @@ fn protocol_keeps_bevplaces_query_counts() {
     }
 }
 
+/// With a positive gap, the frames just before a mid-sequence split stop answering the
+/// first queries: only the earlier pass of a loop is a positive.
+#[test]
+fn positive_gap_keeps_the_query_s_own_pass_out() {
+    use nalgebra::Vector3;
+    // Frames 0-99 drive east 1 m a frame; 100-149 come back west along the same road.
+    let positions: Vec<Vector3<f64>> = (0..100)
+        .map(|i| Vector3::new(i as f64, 0.0, 0.0))
+        .chain((100..150).map(|i| Vector3::new((199 - i) as f64, 2.0, 0.0)))
+        .collect();
+    let mut protocol = BevProtocol::with_split(100);
+    protocol.gap = 0;
+    let all = protocol.queries(&positions);
+    assert_eq!(all[0].frame, 100);
+    assert!(all[0].positives.contains(&99), "without the gap the last frame before the split is a positive");
+    protocol.positive_gap = 60;
+    let revisits = protocol.queries(&positions);
+    assert!(revisits.iter().all(|q| q.positives.iter().all(|&j| j + 60 <= q.frame)), "{revisits:?}");
+    // Query 120 sits at x = 79 (2 m aside), frame 79 of the earlier pass is 41 frames back:
+    // too recent; query 140 at x = 59 has frame 59, 81 frames back.
+    assert!(!revisits.iter().any(|q| q.frame == 120));
+    let q140 = revisits.iter().find(|q| q.frame == 140).expect("query 140 is a revisit");
+    assert_eq!(q140.positives[0], 59);
+}
+
 /// Bad input names what is wrong.
 #[test]
 fn bad_images_and_folders_are_refused_with_reasons() {

@@ -39,6 +39,34 @@ impl BevInput {
     }
 }
 
+/// `cfg` with each `FIELD=VALUE` of `sets` over it (dotted field paths, JSON values).
+pub fn with_register_sets(
+    cfg: findernet::register::RegisterConfig,
+    sets: &[String],
+) -> Result<findernet::register::RegisterConfig> {
+    let mut tree = serde_json::to_value(cfg)?;
+    for set in sets {
+        let (path, value) =
+            set.split_once('=').with_context(|| format!("--register-set `{set}` is not FIELD=VALUE"))?;
+        let value: serde_json::Value = serde_json::from_str(value.trim())
+            .with_context(|| format!("--register-set `{set}`: `{}` is not a JSON value", value.trim()))?;
+        let mut node = &mut tree;
+        for key in path.trim().split('.') {
+            node = node.get_mut(key).with_context(|| {
+                format!("--register-set `{set}`: no setting `{key}` (the fields of the broker's [places.register])")
+            })?;
+        }
+        *node = value;
+    }
+    serde_json::from_value(tree).context("--register-set: a value of the wrong type")
+}
+
+/// A fraction in [0, 1] (for `--verify-fraction`).
+pub fn parse_fraction(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("`{s}` is not a number: {e}"))?;
+    if (0.0..=1.0).contains(&v) { Ok(v) } else { Err(format!("{v} is not between 0 and 1")) }
+}
+
 /// A frame range `A..B` on the command line.
 pub fn parse_range(s: &str) -> Result<Range<usize>, String> {
     let (a, b) = s.split_once("..").ok_or_else(|| format!("'{s}' is not a range A..B"))?;
@@ -240,8 +268,18 @@ pub struct EvalBevArgs {
     /// Frames after the split that are neither database nor query.
     #[arg(long, default_value_t = 200)]
     pub gap: usize,
-    /// Only the first N frames of the sequence (the validation protocol inside KITTI 00's
-    /// training frames: `--frames 3000 --split 1500 --gap 0`).
+    /// Fewest frames between a query and a positive (0 under BEVPlace's protocol, where the
+    /// gap keeps the query's pass out; a validation split inside one sequence takes 200, the
+    /// revisits `train-bev --val-gap` validates on).
+    #[arg(long, default_value_t = 0)]
+    pub positive_gap: usize,
+    /// A database frame this close to a query is a positive (metres; BEVPlace: 5). A
+    /// validation of the registration at larger offsets may take more.
+    #[arg(long, default_value_t = 5.0)]
+    pub positive_radius: f64,
+    /// Only the first N frames of the sequence (a validation split inside KITTI 00's
+    /// training frames, one of the two parts `train-bev` holds out: `--frames 1700 --split
+    /// 1500 --gap 0 --positive-gap 200`).
     #[arg(long)]
     pub frames: Option<usize>,
     /// Sequence name in the report (the image folder's parent by default).
@@ -273,6 +311,14 @@ pub struct EvalBevArgs {
     /// added; the registration of the positive pairs takes `--yaw-hypotheses`).
     #[arg(long, default_value_t = SearchConfig::default().verify_yaw_hypotheses, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u16).range(1..=8), usize::from))]
     pub verify_yaw_hypotheses: usize,
+    /// A candidate is verified when its RANSAC inliers reach this share of the best
+    /// candidate's (and `--min-inliers`); the verified one registered nearest wins (1: the
+    /// candidate with the most inliers).
+    #[arg(long, default_value_t = SearchConfig::default().verify_fraction, value_parser = parse_fraction)]
+    pub verify_fraction: f64,
+    /// Fewest RANSAC inliers of a verified candidate.
+    #[arg(long, default_value_t = SearchConfig::default().min_inliers)]
+    pub min_inliers: usize,
     /// Yaw hypotheses from the DYT tried by each registration of a positive pair (its
     /// estimate, then the other peaks of its shift probabilities; a candidate's verification
     /// takes `--verify-yaw-hypotheses`).
@@ -288,12 +334,21 @@ pub struct EvalBevArgs {
     /// with its half-turn twin (independent of the offset between the scans; 0: none).
     #[arg(long, default_value_t = BevEvalConfig::default().register.spectral_peaks)]
     pub yaw_spectral_peaks: usize,
+    /// One registration setting over the flags' (repeatable): a field of the broker's
+    /// `[places.register]` table by its dotted path, the value as JSON, e.g.
+    /// `--register-set keypoints.ratio=0.9` or `--register-set se2.inlier_cells=3`.
+    #[arg(long, value_name = "FIELD=VALUE")]
+    pub register_set: Vec<String>,
     /// Register every n-th positive pair (0: skip the registration).
     #[arg(long, default_value_t = 1)]
     pub pair_step: usize,
     /// Skip the rotated variant.
     #[arg(long)]
     pub no_rotated: bool,
+    /// Skip the control registration of each query against its own pass (the frames within
+    /// 5 m at most 100 frames away, whose ground truth is accurate locally).
+    #[arg(long)]
+    pub no_same_pass: bool,
     /// Skip LCDNet's AP over all revisits.
     #[arg(long)]
     pub no_ap: bool,
@@ -326,6 +381,13 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
         (None, None) => anyhow::bail!("give --split (or --kitti-seq for BEVPlace's KITTI splits)"),
     };
     protocol.gap = args.gap;
+    protocol.positive_gap = args.positive_gap;
+    anyhow::ensure!(
+        args.positive_radius.is_finite() && args.positive_radius > 0.0,
+        "--positive-radius must be a positive number of metres (got {})",
+        args.positive_radius
+    );
+    protocol.positive_radius = args.positive_radius;
     let (model, keynet) = load_bev_models(args.model.as_deref(), args.keynet.as_deref(), &device)?;
     let cfg = BevEvalConfig {
         bits: args.bits,
@@ -334,19 +396,24 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
             polar_k: args.polar_k,
             key_turns: args.key_turns,
             verify_yaw_hypotheses: args.verify_yaw_hypotheses,
-            ..SearchConfig::default()
+            verify_fraction: args.verify_fraction,
+            min_inliers: args.min_inliers,
         },
         pair_step: args.pair_step,
         lcdnet_ap: !args.no_ap,
         baselines: !args.no_baselines,
         rotated: !args.no_rotated,
-        register: findernet::register::RegisterConfig {
-            yaw_hypotheses: args.yaw_hypotheses,
-            yaw_fan_steps: args.yaw_fan_steps,
-            yaw_fan_deg: args.yaw_fan_deg,
-            spectral_peaks: args.yaw_spectral_peaks,
-            ..findernet::register::RegisterConfig::default()
-        },
+        same_pass: !args.no_same_pass,
+        register: with_register_sets(
+            findernet::register::RegisterConfig {
+                yaw_hypotheses: args.yaw_hypotheses,
+                yaw_fan_steps: args.yaw_fan_steps,
+                yaw_fan_deg: args.yaw_fan_deg,
+                spectral_peaks: args.yaw_spectral_peaks,
+                ..findernet::register::RegisterConfig::default()
+            },
+            &args.register_set,
+        )?,
         ..BevEvalConfig::default()
     };
     cfg.register.check_yaw_search().context("--yaw-hypotheses, --yaw-fan-steps, --yaw-fan-deg")?;
@@ -433,9 +500,13 @@ fn print_bev_summary(r: &findernet::eval::bev::BevReport) {
         if let (Some(f), Some(p)) = (v.ap_fn, v.ap_fp) {
             println!("           LCDNet AP-FN {f:.3} AP-FP {p:.3}");
         }
-        for (what, reg) in
-            [("ours", &v.registration), ("learned", &v.registration_learned), ("classical", &v.registration_classical)]
-        {
+        let kinds = [
+            ("ours", &v.registration),
+            ("learned", &v.registration_learned),
+            ("classical", &v.registration_classical),
+            ("ours, own pass", &v.same_pass_registration),
+        ];
+        for (what, reg) in kinds {
             if let Some(g) = reg {
                 println!(
                     "           registration ({what}): success {} % of {} pairs, TE median {:.3} m, yaw median {:.3} deg (DYT yaw error median {:.2} / p95 {:.1} deg)",
@@ -461,5 +532,40 @@ fn print_bev_summary(r: &findernet::eval::bev::BevReport) {
             pct(b.recall_at_5),
             pct(b.recall_at_10)
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use findernet::register::RegisterConfig;
+
+    /// Dotted settings reach nested fields and leave the rest as given; an unknown field, a
+    /// value that is not JSON and one of the wrong type are refused, naming what is wrong.
+    #[test]
+    fn register_sets_reach_nested_fields_and_refuse_bad_ones() {
+        let base = RegisterConfig { yaw_hypotheses: 3, ..RegisterConfig::default() };
+        let sets = ["keypoints.ratio=0.9", "se2.inlier_cells = 3", "min_inliers=5"].map(String::from);
+        let cfg = with_register_sets(base, &sets).unwrap();
+        assert_eq!(cfg.keypoints.ratio, 0.9);
+        assert_eq!(cfg.se2.inlier_cells, 3.0);
+        assert_eq!(cfg.min_inliers, 5);
+        assert_eq!(cfg.yaw_hypotheses, 3, "a flag's value stays");
+        assert_eq!(cfg.keypoints.max_keypoints, base.keypoints.max_keypoints);
+        let err = |set: &str| format!("{:#}", with_register_sets(base, &[set.to_owned()]).unwrap_err());
+        assert!(err("keypoints.ratoi=0.9").contains("no setting `ratoi`"), "{}", err("keypoints.ratoi=0.9"));
+        assert!(err("min_inliers").contains("not FIELD=VALUE"));
+        assert!(err("min_inliers=five").contains("not a JSON value"));
+        assert!(err("min_inliers=-1").contains("wrong type"), "{}", err("min_inliers=-1"));
+    }
+
+    /// Fractions outside [0, 1] and non-numbers are refused.
+    #[test]
+    fn fractions_are_between_zero_and_one() {
+        assert_eq!(parse_fraction("0.6"), Ok(0.6));
+        assert_eq!(parse_fraction("1"), Ok(1.0));
+        assert!(parse_fraction("1.5").is_err());
+        assert!(parse_fraction("NaN").is_err());
+        assert!(parse_fraction("most").is_err());
     }
 }

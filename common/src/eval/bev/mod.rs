@@ -53,6 +53,9 @@ pub struct BevEvalConfig {
     pub rotated: bool,
     /// Registration settings (verification uses them without the dense refinement).
     pub register: RegisterConfig,
+    /// Also register each query against the frames of its own pass within the positive
+    /// radius (the control of [`VariantReport::same_pass_registration`]).
+    pub same_pass: bool,
 }
 
 impl Default for BevEvalConfig {
@@ -76,6 +79,7 @@ impl Default for BevEvalConfig {
                 spectral_peaks: 1,
                 ..RegisterConfig::default()
             },
+            same_pass: true,
         }
     }
 }
@@ -104,6 +108,11 @@ pub struct VariantReport {
     pub registration_learned: Option<RegistrationResult>,
     /// The same with the classical keypoints alone.
     pub registration_classical: Option<RegistrationResult>,
+    /// Our registration of each query against the frames of its own pass within the
+    /// positive radius (every `pair_step`-th pair), if computed: the offsets of the
+    /// positive pairs, but a ground truth from one drive that is accurate locally, so it
+    /// measures the registration apart from any offset between two passes' ground truth.
+    pub same_pass_registration: Option<RegistrationResult>,
     /// Median time to answer a query (decode and prepare it, search, verify), ms.
     pub query_ms_median: f64,
     /// 99th percentile of that time, ms.
@@ -307,8 +316,43 @@ fn evaluate_variant(
             Some(register_pairs(model, frames, &pairs, &truth, &alone, Keypoints::Learned(keynet)).0);
         report.registration_classical =
             Some(register_pairs(model, frames, &pairs, &truth, &alone, Keypoints::Classical).0);
+        if cfg.same_pass {
+            let (pairs, truth) = same_pass_pairs(seq, variant, queries, protocol.positive_radius, cfg.pair_step);
+            report.same_pass_registration =
+                Some(register_pairs(model, frames, &pairs, &truth, &reg, Keypoints::Learned(keynet)).0);
+        }
     }
     Ok(report)
+}
+
+/// How far from a query, in frames, its own pass is looked for.
+const SAME_PASS_FRAMES: usize = 100;
+
+/// Every `step`-th (query, frame) pair of the queries' own passes: the frames at most
+/// [`SAME_PASS_FRAMES`] away in the sequence within `radius` of the query (planar), with
+/// their planar ground truth in the variant.
+fn same_pass_pairs(
+    seq: &BevSequence,
+    variant: &Variant,
+    queries: &[BevQuery],
+    radius: f64,
+    step: usize,
+) -> (Vec<(usize, usize)>, Vec<PlanarTruth>) {
+    let positions = seq.positions();
+    let pairs: Vec<(usize, usize)> = queries
+        .iter()
+        .flat_map(|q| {
+            let near = q.frame.saturating_sub(SAME_PASS_FRAMES)..(q.frame + SAME_PASS_FRAMES + 1).min(seq.len());
+            let positions = &positions;
+            near.filter(move |&j| {
+                j != q.frame && crate::bev::sequence::planar(&positions[q.frame], &positions[j]) < radius
+            })
+            .map(move |j| (q.frame, j))
+        })
+        .step_by(step.max(1))
+        .collect();
+    let truth = planar_truths(seq, variant, &pairs);
+    (pairs, truth)
 }
 
 /// LCDNet's AP-FP and AP-FN over every frame of the sequence as a query (planar 4 m, the
@@ -338,6 +382,14 @@ fn lcdnet_ap(
 /// The planar ground truth of a pair: yaw (radians) and translation (metres).
 type PlanarTruth = (f64, [f64; 2]);
 
+/// The planar ground truth of each pair in the variant.
+fn planar_truths(seq: &BevSequence, variant: &Variant, pairs: &[(usize, usize)]) -> Vec<PlanarTruth> {
+    pairs
+        .iter()
+        .map(|&(a, b)| planar_truth(&seq.poses[a], &seq.poses[b], variant.turns[a] as f64, variant.turns[b] as f64))
+        .collect()
+}
+
 /// Every `step`-th (query, positive) pair with its planar ground truth in the variant.
 fn positive_pairs(
     seq: &BevSequence,
@@ -347,9 +399,42 @@ fn positive_pairs(
 ) -> (Vec<(usize, usize)>, Vec<PlanarTruth>) {
     let pairs: Vec<(usize, usize)> =
         queries.iter().flat_map(|q| q.positives.iter().map(move |&j| (q.frame, j))).step_by(step.max(1)).collect();
-    let truth = pairs
-        .iter()
-        .map(|&(a, b)| planar_truth(&seq.poses[a], &seq.poses[b], variant.turns[a] as f64, variant.turns[b] as f64))
-        .collect();
+    let truth = planar_truths(seq, variant, &pairs);
     (pairs, truth)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+    /// A straight drive east at 1 m a frame (300 frames), then back west 3 m aside.
+    fn loop_sequence() -> BevSequence {
+        let pose = |x: f64, y: f64, yaw: f64| {
+            Isometry3::from_parts(Translation3::new(x, y, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw))
+        };
+        let poses: Vec<Isometry3<f64>> = (0..300)
+            .map(|i| pose(i as f64, 0.0, 0.0))
+            .chain((300..600).map(|i| pose((599 - i) as f64, 3.0, std::f64::consts::PI)))
+            .collect();
+        BevSequence { images: vec![std::path::PathBuf::new(); poses.len()], poses }
+    }
+
+    /// A query's own-pass pairs are its neighbours along its own drive within the radius,
+    /// never the earlier pass, with the ground truth of the variant's turns.
+    #[test]
+    fn same_pass_pairs_stay_on_the_query_s_drive() {
+        let seq = loop_sequence();
+        let variant = Variant::plain(seq.len());
+        let q = BevQuery { frame: 450, positives: vec![149] };
+        let (pairs, truth) = same_pass_pairs(&seq, &variant, std::slice::from_ref(&q), 5.0, 1);
+        let partners: Vec<usize> = pairs.iter().map(|p| p.1).collect();
+        assert_eq!(partners, vec![446, 447, 448, 449, 451, 452, 453, 454], "within 5 m, not itself");
+        assert!(pairs.iter().all(|p| p.0 == 450));
+        // Frame 446 is 4 m behind the westbound query: x = -4 in its frame.
+        let (yaw, [x, y]) = truth[0];
+        assert!(yaw.abs() < 1e-9 && (x + 4.0).abs() < 1e-9 && y.abs() < 1e-9, "{:?}", truth[0]);
+        let (every_other, _) = same_pass_pairs(&seq, &variant, &[q], 5.0, 2);
+        assert_eq!(every_other.len(), 4);
+    }
 }

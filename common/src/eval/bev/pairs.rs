@@ -72,12 +72,45 @@ pub struct RegistrationResult {
     pub dyt_yaw_err_deg: Summary,
     /// Wall time per pair (ms): the run's wall time over the pairs (pairs run in parallel).
     pub ms_per_pair: f64,
+    /// Success by the pairs' true planar offset, in bands of 1 m from 0.
+    pub by_offset: Vec<OffsetBand>,
 }
 
-/// Summarise per-pair errors (with the DYT's yaw errors, degrees).
-pub fn summarise_pairs(errs: &[PairErrors], dyt: &[f64], seconds: f64) -> RegistrationResult {
+/// The pairs whose true offset lies in `[from_m, from_m + 1)` and how many succeeded.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct OffsetBand {
+    /// Lower edge of the band (m).
+    pub from_m: f64,
+    /// Pairs in the band.
+    pub pairs: usize,
+    /// Share of them within 2 m and 5 degrees.
+    pub success_rate: f64,
+}
+
+/// Whether a pair's errors are within the success line (2 m, 5 degrees).
+fn succeeded(errs: &PairErrors) -> bool {
+    errs.is_some_and(|(te, re)| te <= SUCCESS_TE_M && re <= SUCCESS_RE_DEG)
+}
+
+/// Success per 1 m band of the true offsets (bands without pairs are left out).
+fn offset_bands(offsets: &[f64], errs: &[PairErrors]) -> Vec<OffsetBand> {
+    let mut bands: std::collections::BTreeMap<u32, (usize, usize)> = std::collections::BTreeMap::new();
+    for (offset, e) in offsets.iter().zip(errs) {
+        let band = bands.entry(offset.max(0.0) as u32).or_default();
+        band.0 += 1;
+        band.1 += succeeded(e) as usize;
+    }
+    bands
+        .into_iter()
+        .map(|(b, (pairs, ok))| OffsetBand { from_m: b as f64, pairs, success_rate: ok as f64 / pairs as f64 })
+        .collect()
+}
+
+/// Summarise per-pair errors (with the DYT's yaw errors, degrees, and the pairs' true
+/// offsets, metres).
+pub fn summarise_pairs(errs: &[PairErrors], dyt: &[f64], offsets: &[f64], seconds: f64) -> RegistrationResult {
     let inf = |f: fn(&(f64, f64)) -> f64| errs.iter().map(|e| e.as_ref().map_or(f64::INFINITY, f)).collect::<Vec<_>>();
-    let ok = errs.iter().flatten().filter(|(te, re)| *te <= SUCCESS_TE_M && *re <= SUCCESS_RE_DEG).count();
+    let ok = errs.iter().filter(|e| succeeded(e)).count();
     RegistrationResult {
         pairs: errs.len(),
         registered: errs.iter().flatten().count(),
@@ -88,6 +121,7 @@ pub fn summarise_pairs(errs: &[PairErrors], dyt: &[f64], seconds: f64) -> Regist
         yaw_deg: summarise(&errs.iter().flatten().map(|e| e.1).collect::<Vec<_>>()),
         dyt_yaw_err_deg: summarise(dyt),
         ms_per_pair: seconds * 1e3 / errs.len().max(1) as f64,
+        by_offset: offset_bands(offsets, errs),
     }
 }
 
@@ -129,19 +163,39 @@ pub fn register_pairs(
         .zip(truth)
         .map(|(&(a, b), &t)| pair_errors(model, &frames[a], &frames[b], t, cfg, keypoints))
         .unzip();
+    let offsets: Vec<f64> = truth.iter().map(|t| t.1[0].hypot(t.1[1])).collect();
     let rows = pairs
         .iter()
-        .zip(truth)
+        .zip(truth.iter().zip(&offsets))
         .zip(dyt.iter().zip(&errs))
-        .map(|((&(a, b), t), (&d, e))| PairRow {
+        .map(|((&(a, b), (t, &offset)), (&d, e))| PairRow {
             a,
             b,
             true_yaw_deg: t.0.to_degrees(),
-            true_offset_m: t.1[0].hypot(t.1[1]),
+            true_offset_m: offset,
             dyt_yaw_err_deg: d,
             te_m: e.map(|e| e.0),
             yaw_err_deg: e.map(|e| e.1),
         })
         .collect();
-    (summarise_pairs(&errs, &dyt, start.elapsed().as_secs_f64()), rows)
+    (summarise_pairs(&errs, &dyt, &offsets, start.elapsed().as_secs_f64()), rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Pairs fall into 1 m bands of their true offset; a failure, an unregistered pair and
+    /// a yaw beyond the line count against their band's success.
+    #[test]
+    fn success_is_counted_per_metre_of_offset() {
+        let offsets = [0.2, 0.9, 1.0, 4.99, 4.5, 4.1];
+        let errs = [Some((0.1, 0.2)), Some((2.5, 0.1)), Some((0.3, 0.3)), None, Some((0.2, 6.0)), Some((1.9, 4.9))];
+        let bands = offset_bands(&offsets, &errs);
+        let got: Vec<(f64, usize, f64)> = bands.iter().map(|b| (b.from_m, b.pairs, b.success_rate)).collect();
+        assert_eq!(got, vec![(0.0, 2, 0.5), (1.0, 1, 1.0), (4.0, 3, 1.0 / 3.0)]);
+        let summary = summarise_pairs(&errs, &[0.0; 6], &offsets, 1.0);
+        assert_eq!(summary.by_offset.len(), 3);
+        assert!((summary.success_rate - 3.0 / 6.0).abs() < 1e-12);
+    }
 }
