@@ -100,7 +100,7 @@ def bev_registration_offset():
     reps = {f"bev_{s}": r for s, r in ((s, load(f"bev_{s}.json").get(f"bev_{s}")) for s in BEV_SEQS) if r}
     if not any((r.get("registration") or {}).get("by_offset") for r in reps.values()):
         return None
-    edges = list(range(5))
+    edges = list(range(6))
     head = ("| sequence | images | pairs | " + " | ".join(f"{e}-{e + 1} m" for e in edges) + " |\n|---|---|---|"
             + "---|" * len(edges) + "\n")
     rows = []
@@ -189,7 +189,9 @@ def bev_val_settings(name, command):
     reg = lambda v, k: f"{pct(v[k]['success_rate'])} %" if k in v else "-"
     head = ("| setting | flags | positives within (m) | Recall@1 plain / rotated | key alone, Recall@1 plain / rotated "
             "| candidates hold a positive, plain / rotated | registration, plain / rotated (pairs) "
-            "| own-pass control, plain | query / search time, plain (ms) |\n|---|---|---|---|---|---|---|---|---|\n")
+            "| own-pass control, plain | TE median per part, plain: registration / own pass (m) "
+            "| query / search time, plain (ms) |\n|---|---|---|---|---|---|---|---|---|---|\n")
+    te = lambda v, k: ", ".join(f"{t:.2f}" for t in v[k]["te_median_m_per_part"]) if k in v else "-"
     body = []
     for r in rows:
         pl, ro = r["plain"], r["rotated"]
@@ -200,6 +202,7 @@ def bev_val_settings(name, command):
                     f"{pct(pl['key_recall_at_1'])} / {pct(ro['key_recall_at_1'])} | "
                     f"{pct(pl['key_recall_at_k'])} / {pct(ro['key_recall_at_k'])} | "
                     f"{reg(pl, 'registration')} / {reg(ro, 'registration')} ({pairs}) | {reg(pl, 'same_pass_registration')} | "
+                    f"{te(pl, 'registration')} / {te(pl, 'same_pass_registration')} | "
                     f"{pl['query_ms_median']:.1f} / {pl['search_ms_median']:.1f} |")
     p = rows[0]["provenance"][0] if rows else {}
     n = rows[0]["plain"]["queries"] if rows else "?"
@@ -889,7 +892,9 @@ def real_scans():
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_registration_offset": bev_registration_offset, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2}
+TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_registration_offset": bev_registration_offset, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2,
+          "bev_val_models": lambda: bev_val_settings("bev_val_models", "FINDERNET_SEARCH_SETTINGS='shipped: k64:--model=runs/bev_k64' FINDERNET_SWEEP_FLAGS='--pair-step 4' scripts/bev_search_sweep.sh runs/bev_val_models docs/results/bev_val_models.json"),
+          "bev_val_reg8": lambda: bev_val_settings("bev_val_reg8", "FINDERNET_SEARCH_SETTINGS='base: s15:--register-set=keypoints.smooth_sigma=1.5 kp800:--register-set=keypoints.max_keypoints=800' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 8 --no-same-pass' scripts/bev_search_sweep.sh runs/bev_val_reg8 docs/results/bev_val_reg8.json")}
 
 
 def main():

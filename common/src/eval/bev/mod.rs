@@ -307,22 +307,39 @@ fn evaluate_variant(
         (report.ap_fp, report.ap_fn) = (Some(ap_fp), Some(ap_fn));
     }
     if cfg.pair_step > 0 {
-        let (pairs, truth) = positive_pairs(seq, variant, queries, cfg.pair_step);
-        let mut alone = reg;
-        alone.fallback = false;
-        let (ours, rows) = register_pairs(model, frames, &pairs, &truth, &reg, Keypoints::Learned(keynet));
-        (report.registration, report.pair_rows) = (Some(ours), rows);
-        report.registration_learned =
-            Some(register_pairs(model, frames, &pairs, &truth, &alone, Keypoints::Learned(keynet)).0);
-        report.registration_classical =
-            Some(register_pairs(model, frames, &pairs, &truth, &alone, Keypoints::Classical).0);
-        if cfg.same_pass {
-            let (pairs, truth) = same_pass_pairs(seq, variant, queries, protocol.positive_radius, cfg.pair_step);
-            report.same_pass_registration =
-                Some(register_pairs(model, frames, &pairs, &truth, &reg, Keypoints::Learned(keynet)).0);
-        }
+        register_variant(seq, variant, frames, queries, protocol, model, keynet, cfg, &mut report);
     }
     Ok(report)
+}
+
+/// Register the positive pairs of one variant (ours, learned alone, classical alone) and,
+/// when asked, the own-pass control pairs, into `report`.
+#[allow(clippy::too_many_arguments)]
+fn register_variant(
+    seq: &BevSequence,
+    variant: &Variant,
+    frames: &[PreparedFrame],
+    queries: &[BevQuery],
+    protocol: &BevProtocol,
+    model: &FinderNet,
+    keynet: &KeyNet,
+    cfg: &BevEvalConfig,
+    report: &mut VariantReport,
+) {
+    let reg = cfg.register;
+    let (pairs, truth) = positive_pairs(seq, variant, queries, cfg.pair_step);
+    let mut alone = reg;
+    alone.fallback = false;
+    let (ours, rows) = register_pairs(model, frames, &pairs, &truth, &reg, Keypoints::Learned(keynet));
+    (report.registration, report.pair_rows) = (Some(ours), rows);
+    report.registration_learned =
+        Some(register_pairs(model, frames, &pairs, &truth, &alone, Keypoints::Learned(keynet)).0);
+    report.registration_classical = Some(register_pairs(model, frames, &pairs, &truth, &alone, Keypoints::Classical).0);
+    if cfg.same_pass {
+        let (pairs, truth) = same_pass_pairs(seq, variant, queries, protocol.positive_radius, cfg.pair_step);
+        report.same_pass_registration =
+            Some(register_pairs(model, frames, &pairs, &truth, &reg, Keypoints::Learned(keynet)).0);
+    }
 }
 
 /// How far from a query, in frames, its own pass is looked for.
