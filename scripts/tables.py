@@ -158,6 +158,11 @@ def bev_val_spectral2():
                          "scripts/bev_registration_sweep.sh runs/bev_val_spectral2 docs/results/bev_val_spectral2.json")
 
 
+def recall_cells(plain, rotated):
+    """A validation row's Recall@1, key Recall@1 and candidates' ceiling, plain / rotated, as three cells."""
+    return " | ".join(f"{pct(plain[k])} / {pct(rotated[k])}" for k in ["recall_at_1", "key_recall_at_1", "key_recall_at_k"])
+
+
 def bev_val_search():
     """The place search's settings on the validation split (scripts/bev_search_sweep.sh)."""
     path = RESULTS / "bev_val_search.json"
@@ -169,9 +174,7 @@ def bev_val_search():
     body = []
     for r in rows:
         s, pl, ro = r["search"], r["plain"], r["rotated"]
-        body.append(f"| {s['key_turns']} | {s['verify_yaw_hypotheses']} | {pct(pl['recall_at_1'])} / {pct(ro['recall_at_1'])} | "
-                    f"{pct(pl['key_recall_at_1'])} / {pct(ro['key_recall_at_1'])} | "
-                    f"{pct(pl['key_recall_at_k'])} / {pct(ro['key_recall_at_k'])} | "
+        body.append(f"| {s['key_turns']} | {s['verify_yaw_hypotheses']} | {recall_cells(pl, ro)} | "
                     f"{pl['query_ms_median']:.1f} / {pl['search_ms_median']:.1f} |")
     p = rows[0]["provenance"][0] if rows else {}
     n = rows[0]["plain"]["queries"] if rows else "?"
@@ -197,10 +200,7 @@ def bev_val_settings(name, command):
         pl, ro = r["plain"], r["rotated"]
         pairs = pl["registration"]["pairs"] if "registration" in pl else "-"
         flags = " ".join(f"`{f}`" for f in r["flags"]) or "(defaults)"
-        body.append(f"| {r['setting']} | {flags} | {r.get('positive_radius_m', 5):g} | "
-                    f"{pct(pl['recall_at_1'])} / {pct(ro['recall_at_1'])} | "
-                    f"{pct(pl['key_recall_at_1'])} / {pct(ro['key_recall_at_1'])} | "
-                    f"{pct(pl['key_recall_at_k'])} / {pct(ro['key_recall_at_k'])} | "
+        body.append(f"| {r['setting']} | {flags} | {r.get('positive_radius_m', 5):g} | {recall_cells(pl, ro)} | "
                     f"{reg(pl, 'registration')} / {reg(ro, 'registration')} ({pairs}) | {reg(pl, 'same_pass_registration')} | "
                     f"{te(pl, 'registration')} / {te(pl, 'same_pass_registration')} | "
                     f"{pl['query_ms_median']:.1f} / {pl['search_ms_median']:.1f} |")
