@@ -10,8 +10,12 @@
 //! decoded heights, and the lift to SE(3) with both scans' roll, pitch and ground height
 //! ([`se3`]).
 //!
+//! When no keypoint hypothesis finds a consensus, the configuration can ask for a dense
+//! translation search over the same yaws instead ([`correlation`]).
+//!
 //! - [`grid`]: the height grid with metric coordinates and bilinear sampling.
 
+pub mod correlation;
 pub mod grid;
 pub mod keypoints;
 pub mod matching;
@@ -32,6 +36,7 @@ use crate::keynet::features_turned;
 use crate::keynet::net::KeyNet;
 use crate::model::dyt::YawEstimate;
 use crate::model::{FinderNet, latent_tensor};
+use correlation::{CorrelationConfig, correlate_hypotheses};
 use grid::Grid;
 use keypoints::{Features, KeypointConfig, describe_points, detect, match_features};
 use se2::{Se2, Se2Config, ransac_given_yaw, refine_dense};
@@ -64,6 +69,9 @@ pub struct RegisterConfig {
     /// with its half-turn twin ([`spectral`]: it does not depend on the scans' offset, which
     /// the DYT's does); 0 tries none.
     pub spectral_peaks: usize,
+    /// The dense translation search over the yaw hypotheses when no keypoints find a
+    /// consensus (off by default).
+    pub correlation: CorrelationConfig,
 }
 
 impl Default for RegisterConfig {
@@ -80,6 +88,7 @@ impl Default for RegisterConfig {
             yaw_fan_steps: 0,
             yaw_fan_deg: 0.0,
             spectral_peaks: 0,
+            correlation: CorrelationConfig::default(),
         }
     }
 }
@@ -161,6 +170,9 @@ pub enum KeypointMethod {
     Learned,
     /// The classical ones (chosen, or the fallback).
     Classical,
+    /// None: the dense translation search ([`correlation`]), after the keypoints found no
+    /// consensus.
+    Correlation,
 }
 
 /// The planar motion between two DEMs and how well it is supported.
@@ -168,7 +180,7 @@ pub enum KeypointMethod {
 pub struct PlanarMatch {
     /// `p_a = R(yaw) p_b + t`, translation in metres.
     pub motion: Se2,
-    /// RANSAC inliers.
+    /// RANSAC inliers (0 from the dense translation search).
     pub inliers: usize,
     /// Matches that entered RANSAC.
     pub matches: usize,
@@ -431,7 +443,36 @@ pub fn register_hypotheses(
     keypoints: Keypoints,
 ) -> Result<(f32, PlanarMatch), RegisterError> {
     let yaws = cfg.with_spectral(yaws, a, b);
-    best_hypothesis(&yaws, cfg, |_, yaw| register_prepared_dems(a, b, yaw, resolution, cfg, keypoints))
+    let found = best_hypothesis(&yaws, cfg, |_, yaw| register_prepared_dems(a, b, yaw, resolution, cfg, keypoints));
+    or_correlation(found, a, b, &yaws, resolution, cfg)
+}
+
+/// `found`, or when it is a missing consensus and the configuration asks for it, the dense
+/// translation search over the same yaws; the keypoints' error when that scores below its
+/// line too.
+fn or_correlation(
+    found: Result<(f32, PlanarMatch), RegisterError>,
+    a: &PreparedDem,
+    b: &PreparedDem,
+    yaws: &[f32],
+    resolution: f32,
+    cfg: &RegisterConfig,
+) -> Result<(f32, PlanarMatch), RegisterError> {
+    let c = &cfg.correlation;
+    match found {
+        Err(e @ RegisterError::NoConsensus { .. }) if c.enabled() => {
+            let max_shift = c.max_shift_m / resolution;
+            let found = correlate_hypotheses(&a.smooth, &b.smooth, yaws, max_shift, c.min_score, &cfg.se2).ok_or(e)?;
+            let m = found.motion;
+            let motion = Se2 { yaw: m.yaw, t: [m.t[0] * resolution, m.t[1] * resolution] };
+            let keypoints = [0, 0];
+            Ok((
+                found.seed_yaw,
+                PlanarMatch { motion, inliers: 0, matches: 0, keypoints, method: KeypointMethod::Correlation },
+            ))
+        }
+        other => other,
+    }
 }
 
 /// The motion with the most inliers over the yaw hypotheses (tried in turn by `one`), with
@@ -496,8 +537,9 @@ pub fn register_turned(
     let yaws = cfg.with_spectral(&given, &a.dem, &b.dem);
     let spectral = turned_features(net, &b.dem, &yaws[given.len()..], cfg);
     let features = |k: usize| if k < given.len() { &turned[k].1 } else { &spectral[k - given.len()].1 };
-    let (yaw, planar) =
-        best_hypothesis(&yaws, cfg, |k, yaw| planar_learned(&a.dem, &b.dem, fa, features(k), yaw, resolution, cfg))?;
+    let found =
+        best_hypothesis(&yaws, cfg, |k, yaw| planar_learned(&a.dem, &b.dem, fa, features(k), yaw, resolution, cfg));
+    let (yaw, planar) = or_correlation(found, &a.dem, &b.dem, &yaws, resolution, cfg)?;
     Ok(registration(a, b, yaw, planar, ms(start)))
 }
 

@@ -12,6 +12,7 @@ use findernet::eval::bev::place::SearchConfig;
 use findernet::model::key::KeyConfig;
 use findernet::model::train_place::{PlaceFrames, PlaceTrainConfig, ValQuery, Validation, train_place};
 use findernet::model::{ModelConfig, RasterKind};
+use findernet::register::KeypointMethod;
 use rayon::prelude::*;
 
 /// Where the BEV images and their poses are.
@@ -466,10 +467,15 @@ pub fn load_bev_models(
 
 fn write_pair_rows(path: &std::path::Path, rows: &[findernet::eval::bev::pairs::PairRow]) -> Result<()> {
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
-    let mut csv = String::from("a,b,true_yaw_deg,true_offset_m,dyt_yaw_err_deg,te_m,yaw_err_deg\n");
+    let mut csv = String::from("a,b,true_yaw_deg,true_offset_m,dyt_yaw_err_deg,te_m,yaw_err_deg,method\n");
     for r in rows {
+        let method = r.method.map_or("", |m| match m {
+            KeypointMethod::Learned => "learned",
+            KeypointMethod::Classical => "classical",
+            KeypointMethod::Correlation => "correlation",
+        });
         csv += &format!(
-            "{},{},{:.3},{:.3},{:.3},{},{}\n",
+            "{},{},{:.3},{:.3},{:.3},{},{},{method}\n",
             r.a,
             r.b,
             r.true_yaw_deg,
@@ -509,9 +515,10 @@ fn print_bev_summary(r: &findernet::eval::bev::BevReport) {
         for (what, reg) in kinds {
             if let Some(g) = reg {
                 println!(
-                    "           registration ({what}): success {} % of {} pairs, TE median {:.3} m, yaw median {:.3} deg (DYT yaw error median {:.2} / p95 {:.1} deg)",
+                    "           registration ({what}): success {} % of {} pairs ({} by the dense search), TE median {:.3} m, yaw median {:.3} deg (DYT yaw error median {:.2} / p95 {:.1} deg)",
                     pct(g.success_rate),
                     g.pairs,
+                    g.by_correlation,
                     g.te_median_m,
                     g.yaw_median_deg,
                     g.dyt_yaw_err_deg.median,

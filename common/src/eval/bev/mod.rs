@@ -26,6 +26,7 @@ use crate::eval::loops::{LoopProtocol, TopOne};
 use crate::eval::stats::summarise;
 use crate::keynet::net::KeyNet;
 use crate::model::FinderNet;
+use crate::register::correlation::CorrelationConfig;
 use crate::register::{Keypoints, RegisterConfig};
 use baselines::BaselineResult;
 use frames::{PreparedFrame, Variant, keyframes_of, prepare, prepare_all, variant_image};
@@ -71,12 +72,16 @@ impl Default for BevEvalConfig {
             rotated: true,
             // Chosen on the validation split (docs/results/bev_val_sweep.json): the DYT's 3
             // most likely yaws, each also turned by +-6 and +-12 degrees; and one peak of the
-            // rasters' spectral correlation with its twin (bev_val_spectral.json).
+            // rasters' spectral correlation with its twin (bev_val_spectral.json). When no
+            // keypoints agree, the dense translation search up to 10 m, kept from an overlap
+            // correlation of 0.4 (bev_val_corr.json: on the validation pairs up to 8 m, 0.3
+            // and 0.4 registered the most, 0.4 is the stricter; 0.1 and 0.2 add wrong ones).
             register: RegisterConfig {
                 yaw_hypotheses: 3,
                 yaw_fan_steps: 2,
                 yaw_fan_deg: 6.0,
                 spectral_peaks: 1,
+                correlation: CorrelationConfig { max_shift_m: 10.0, min_score: 0.4 },
                 ..RegisterConfig::default()
             },
             same_pass: true,
@@ -328,8 +333,10 @@ fn register_variant(
 ) {
     let reg = cfg.register;
     let (pairs, truth) = positive_pairs(seq, variant, queries, cfg.pair_step);
+    // Each kind of keypoint alone: no classical fallback, no dense translation search.
     let mut alone = reg;
     alone.fallback = false;
+    alone.correlation.max_shift_m = 0.0;
     let (ours, rows) = register_pairs(model, frames, &pairs, &truth, &reg, Keypoints::Learned(keynet));
     (report.registration, report.pair_rows) = (Some(ours), rows);
     report.registration_learned =

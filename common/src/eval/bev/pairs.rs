@@ -14,7 +14,7 @@ use crate::eval::stats::{Summary, summarise};
 use crate::geom::angle_diff;
 use crate::model::FinderNet;
 use crate::model::dyt_fast::{PolarFft, yaw_of};
-use crate::register::{Keypoints, RegisterConfig, register_hypotheses};
+use crate::register::{KeypointMethod, Keypoints, RegisterConfig, register_hypotheses};
 
 /// The planar relative pose `T_ab` (maps b's points into a's frame) as (yaw, [x, y]),
 /// with frame a turned by `turn_a` and frame b by `turn_b` (the rotated variant).
@@ -29,8 +29,9 @@ pub fn planar_truth(a: &Isometry3<f64>, b: &Isometry3<f64>, turn_a: f64, turn_b:
 /// Errors of one pair: translation (m) and yaw (deg); `None` when nothing registered.
 pub type PairErrors = Option<(f64, f64)>;
 
-/// One pair's outcome: the DYT's yaw error (deg) and the registration's errors.
-type PairOutcome = (f64, PairErrors);
+/// One pair's outcome: the DYT's yaw error (deg), the registration's errors, and what gave
+/// them.
+type PairOutcome = (f64, PairErrors, Option<KeypointMethod>);
 
 /// One registered pair, for a per-pair table.
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -49,6 +50,9 @@ pub struct PairRow {
     pub te_m: Option<f64>,
     /// Yaw error (deg), `None` when nothing registered.
     pub yaw_err_deg: Option<f64>,
+    /// What registered the pair (learned or classical keypoints, or the dense translation
+    /// search), `None` when nothing did.
+    pub method: Option<KeypointMethod>,
 }
 
 /// Registration accuracy of one method over the positive pairs.
@@ -58,6 +62,9 @@ pub struct RegistrationResult {
     pub pairs: usize,
     /// Pairs that gave a motion.
     pub registered: usize,
+    /// Of them, those the dense translation search registered after the keypoints found no
+    /// consensus.
+    pub by_correlation: usize,
     /// Share within 2 m and 5 degrees.
     pub success_rate: f64,
     /// Median translation error (m), a failure counting as infinite.
@@ -114,6 +121,7 @@ pub fn summarise_pairs(errs: &[PairErrors], dyt: &[f64], offsets: &[f64], second
     RegistrationResult {
         pairs: errs.len(),
         registered: errs.iter().flatten().count(),
+        by_correlation: 0,
         success_rate: ok as f64 / errs.len().max(1) as f64,
         te_median_m: summarise(&inf(|e| e.0)).median,
         yaw_median_deg: summarise(&inf(|e| e.1)).median,
@@ -139,12 +147,12 @@ fn pair_errors(
     let dyt = yaw_of(&PolarFft::new(c), &a.spectrum, &b.spectrum, c.dyt_temperature);
     let yaws = cfg.with_fan(dyt.hypotheses(cfg.yaw_hypotheses));
     let dyt = angle_diff(yaws[0] as f64, truth.0).to_degrees();
-    let found = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints);
-    let errs = found.ok().map(|(_, m)| {
+    let found = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints).ok();
+    let errs = found.map(|(_, m)| {
         let te = (m.motion.t[0] as f64 - truth.1[0]).hypot(m.motion.t[1] as f64 - truth.1[1]);
         (te, angle_diff(m.motion.yaw as f64, truth.0).to_degrees())
     });
-    (dyt, errs)
+    (dyt, errs, found.map(|(_, m)| m.method))
 }
 
 /// Register every `(a, b)` pair of `pairs` (frame indices into `frames`) with `keypoints`
@@ -158,17 +166,20 @@ pub fn register_pairs(
     keypoints: Keypoints,
 ) -> (RegistrationResult, Vec<PairRow>) {
     let start = Instant::now();
-    let (dyt, errs): (Vec<f64>, Vec<PairErrors>) = pairs
+    let outcomes: Vec<PairOutcome> = pairs
         .par_iter()
         .zip(truth)
         .map(|(&(a, b), &t)| pair_errors(model, &frames[a], &frames[b], t, cfg, keypoints))
-        .unzip();
+        .collect();
+    let seconds = start.elapsed().as_secs_f64();
+    let dyt: Vec<f64> = outcomes.iter().map(|o| o.0).collect();
+    let errs: Vec<PairErrors> = outcomes.iter().map(|o| o.1).collect();
     let offsets: Vec<f64> = truth.iter().map(|t| t.1[0].hypot(t.1[1])).collect();
     let rows = pairs
         .iter()
         .zip(truth.iter().zip(&offsets))
-        .zip(dyt.iter().zip(&errs))
-        .map(|((&(a, b), (t, &offset)), (&d, e))| PairRow {
+        .zip(&outcomes)
+        .map(|((&(a, b), (t, &offset)), &(d, e, method))| PairRow {
             a,
             b,
             true_yaw_deg: t.0.to_degrees(),
@@ -176,9 +187,12 @@ pub fn register_pairs(
             dyt_yaw_err_deg: d,
             te_m: e.map(|e| e.0),
             yaw_err_deg: e.map(|e| e.1),
+            method,
         })
         .collect();
-    (summarise_pairs(&errs, &dyt, &offsets, start.elapsed().as_secs_f64()), rows)
+    let mut summary = summarise_pairs(&errs, &dyt, &offsets, seconds);
+    summary.by_correlation = outcomes.iter().filter(|o| o.2 == Some(KeypointMethod::Correlation)).count();
+    (summary, rows)
 }
 
 #[cfg(test)]

@@ -213,6 +213,8 @@ pub fn verification_config(cfg: &RegisterConfig, search: &SearchConfig) -> Regis
     v.se2.refine_iterations = 0;
     v.yaw_fan_steps = 0;
     v.fallback = false;
+    // Candidates are ranked by their inliers, which the dense search does not have.
+    v.correlation.max_shift_m = 0.0;
     v.min_inliers = 2;
     v
 }
