@@ -8,7 +8,8 @@ parts); OUT.json gets, per setting, its eval-bev flags, the search configuration
 report, and over both parts, plain and rotated: Recall@1, the key's Recall@1, the share of
 queries whose candidates hold a positive, the query-weighted mean of the two parts'
 median query and search times, and when the pairs were registered the pair-weighted
-success and each part's TE median of our registration and of its own-pass control;
+success, the pairs registered (and of them by the dense translation search) and each part's
+TE median of our registration and of its own-pass control;
 and each part's provenance.
 """
 
@@ -27,6 +28,8 @@ def registration(variant, key):
     return {
         "pairs": pairs,
         "success_rate": sum(g["success_rate"] * g["pairs"] for g in regs) / pairs,
+        "registered": sum(g["registered"] for g in regs),
+        "by_correlation": sum(g.get("by_correlation", 0) for g in regs),
         "te_median_m_per_part": [g["te_median_m"] for g in regs],
     }
 

@@ -211,6 +211,34 @@ def bev_val_settings(name, command):
     return head + "\n".join(body) + note
 
 
+def bev_val_corr():
+    """The dense translation search's score line on the validation pairs up to 8 m (scripts/bev_search_sweep.sh)."""
+    path = RESULTS / "bev_val_corr.json"
+    if not path.is_file():
+        return None
+    rows = json.loads(path.read_text())["search_sweep"]
+    head = ("| setting | dense search: up to (m), from a score of | registration, plain / rotated (pairs) "
+            "| registered, plain / rotated (of them by the dense search) | registered but wrong, plain / rotated "
+            "| Recall@1 plain / rotated |\n|---|---|---|---|---|---|\n")
+    body = []
+    for r in rows:
+        c, pl, ro = r["register"]["correlation"], r["plain"], r["rotated"]
+        reach = f"{c['max_shift_m']:g}, {c['min_score']:g}" if c["max_shift_m"] > 0 else "off"
+        g = [v["registration"] for v in (pl, ro)]
+        wrong = [x["registered"] - round(x["success_rate"] * x["pairs"]) for x in g]
+        body.append(f"| {r['setting']} | {reach} | {pct(g[0]['success_rate'])} % / {pct(g[1]['success_rate'])} % ({g[0]['pairs']}) | "
+                    f"{g[0]['registered']} ({g[0]['by_correlation']}) / {g[1]['registered']} ({g[1]['by_correlation']}) | "
+                    f"{wrong[0]} / {wrong[1]} | {pct(pl['recall_at_1'])} / {pct(ro['recall_at_1'])} |")
+    p = rows[0]["provenance"][0] if rows else {}
+    n = rows[0]["plain"]["queries"] if rows else "?"
+    note = (f"\n\n{n} validation queries (positives within 8 m, at least 200 frames back). `bev_val_corr.json`: "
+            f"{p.get('commit', '?')}, {p.get('machine', '?')}: `FINDERNET_SEARCH_SETTINGS='base: c03:--register-set=correlation.max_shift_m=10,"
+            "--register-set=correlation.min_score=0.3 ...' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 8 --no-same-pass' "
+            "scripts/bev_search_sweep.sh runs/bev_val_corr docs/results/bev_val_corr.json` (one setting after the other; "
+            "c01 and c02 in a second call into the same directory)")
+    return head + "\n".join(body) + note
+
+
 def bev_val_spectral():
     """The spectral yaw hypotheses against the BEV default, on the same validation split."""
     return bev_val_sweep("bev_val_spectral", "FINDERNET_SWEEP_SETTINGS='h3f2d6:3:2:6 h3f2d6s1:3:2:6:1' "
@@ -894,6 +922,7 @@ def real_scans():
 
 TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_registration_offset": bev_registration_offset, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2,
           "bev_val_models": lambda: bev_val_settings("bev_val_models", "FINDERNET_SEARCH_SETTINGS='shipped: k64:--model=runs/bev_k64' FINDERNET_SWEEP_FLAGS='--pair-step 4' scripts/bev_search_sweep.sh runs/bev_val_models docs/results/bev_val_models.json"),
+          "bev_val_corr": bev_val_corr,
           "bev_val_reg8": lambda: bev_val_settings("bev_val_reg8", "FINDERNET_SEARCH_SETTINGS='base: s15:--register-set=keypoints.smooth_sigma=1.5 kp800:--register-set=keypoints.max_keypoints=800' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 8 --no-same-pass' scripts/bev_search_sweep.sh runs/bev_val_reg8 docs/results/bev_val_reg8.json")}
 
 

@@ -79,6 +79,11 @@ pub struct YawSearchArgs {
     /// with its half-turn twin (independent of the scans' offset; 0: none).
     #[arg(long, default_value_t = closure_register_config().spectral_peaks)]
     yaw_spectral_peaks: usize,
+    /// One registration setting over the flags' (repeatable): a field of the broker's
+    /// `[places.register]` table by its dotted path, the value as JSON, e.g.
+    /// `--register-set correlation.max_shift_m=10` or `--register-set se2.inlier_cells=3`.
+    #[arg(long, value_name = "FIELD=VALUE")]
+    register_set: Vec<String>,
 }
 
 impl YawSearchArgs {
@@ -92,6 +97,7 @@ impl YawSearchArgs {
             spectral_peaks: self.yaw_spectral_peaks,
             ..closure_register_config()
         };
+        let register = bev_cmd::with_register_sets(register, &self.register_set)?;
         register.check_yaw_search().context("--yaw-hypotheses, --yaw-fan-steps, --yaw-fan-deg")?;
         Ok(register)
     }
