@@ -411,7 +411,7 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
                 yaw_fan_steps: args.yaw_fan_steps,
                 yaw_fan_deg: args.yaw_fan_deg,
                 spectral_peaks: args.yaw_spectral_peaks,
-                ..findernet::register::RegisterConfig::default()
+                ..BevEvalConfig::default().register
             },
             &args.register_set,
         )?,
