@@ -217,13 +217,13 @@ def bev_val_corr():
     if not path.is_file():
         return None
     rows = json.loads(path.read_text())["search_sweep"]
-    head = ("| setting | dense search: up to (m), from a score of | registration, plain / rotated (pairs) "
+    head = ("| setting | dense search: up to (m), from a score of, peaks per yaw | registration, plain / rotated (pairs) "
             "| registered, plain / rotated (of them by the dense search) | registered but wrong, plain / rotated "
             "| Recall@1 plain / rotated |\n|---|---|---|---|---|---|\n")
     body = []
     for r in rows:
         c, pl, ro = r["register"]["correlation"], r["plain"], r["rotated"]
-        reach = f"{c['max_shift_m']:g}, {c['min_score']:g}" if c["max_shift_m"] > 0 else "off"
+        reach = f"{c['max_shift_m']:g}, {c['min_score']:g}, {c.get('peaks', 1)}" if c["max_shift_m"] > 0 else "off"
         g = [v["registration"] for v in (pl, ro)]
         wrong = [x["registered"] - round(x["success_rate"] * x["pairs"]) for x in g]
         body.append(f"| {r['setting']} | {reach} | {pct(g[0]['success_rate'])} % / {pct(g[1]['success_rate'])} % ({g[0]['pairs']}) | "
@@ -235,7 +235,7 @@ def bev_val_corr():
             f"{p.get('commit', '?')}, {p.get('machine', '?')}: `FINDERNET_SEARCH_SETTINGS='base: c03:--register-set=correlation.max_shift_m=10,"
             "--register-set=correlation.min_score=0.3 ...' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 8 --no-same-pass' "
             "scripts/bev_search_sweep.sh runs/bev_val_corr docs/results/bev_val_corr.json` (one setting after the other; "
-            "c01 and c02 in a second call into the same directory)")
+            "c01 and c02 in a second call into the same directory, c04p3 and c04p5 in a third, from the build with `peaks`)")
     return head + "\n".join(body) + note
 
 
@@ -877,17 +877,23 @@ def closure_yaw():
     reps = load("dev_luf5_closure_*.json")
     if not reps:
         return None
+    def dense(r):
+        c = r["closure_protocol"].get("correlation", {})
+        return (c.get("max_shift_m", 0.0), -c.get("min_score", 0.0), c.get("peaks", 1))
     def order(r):
         y = r["closure_protocol"]["yaw_search"]
-        return (y.get("spectral_peaks", 0), y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"])
-    head = ("| yaw hypotheses | fan | spectral peaks | tries per pair | success | TE median (m) | RE median (deg) "
-            "| registered | ms / pair |\n|---|---|---|---|---|---|---|---|---|\n")
+        return (dense(r)[0] > 0, y.get("spectral_peaks", 0), y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"],
+                dense(r))
+    head = ("| yaw hypotheses | fan | spectral peaks | tries per pair | dense search: up to (m), from a score of, peaks "
+            "| success | TE median (m) | RE median (deg) | registered | ms / pair |\n|---|---|---|---|---|---|---|---|---|---|\n")
     rows = []
     for r in sorted(reps.values(), key=order):
-        p, h, f, d = order(r)
+        _, p, h, f, d, _ = order(r)
         fan = f"{f} x {d:g} deg" if f else "none"
         tries = f"{h + 2 * f}" + (f" + up to {2 * p}" if p else "")
-        rows.append(f"| {h} | {fan} | {p} | {tries} | {pct(r['success_rate'])} % | {num(r.get('te_median_m'))} "
+        shift, score, peaks = dense(r)
+        reach = f"{shift:g}, {-score:g}, {peaks}" if shift > 0 else "off"
+        rows.append(f"| {h} | {fan} | {p} | {tries} | {reach} | {pct(r['success_rate'])} % | {num(r.get('te_median_m'))} "
                     f"| {num(r.get('re_median_deg'))} | {r['registered']} / {r['pairs']} | {num(r['ms_per_pair'], 1)} |")
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 

@@ -80,6 +80,11 @@ fn eval_bev_finds_and_registers_real_revisits() {
     assert!(search_ms > 0.0 && search_ms <= v["query_ms_median"].as_f64().unwrap(), "{v}");
     assert_eq!(v["config"]["search"]["verify_yaw_hypotheses"], 1, "the validation split's choice");
     assert_eq!(v["config"]["search"]["key_turns"], 1);
+    let dense = &v["config"]["register"]["correlation"];
+    // The dense translation search is on, as chosen on the validation split (f32 values).
+    assert_eq!(dense["max_shift_m"].as_f64(), Some(10.0), "{dense}");
+    assert!((dense["min_score"].as_f64().unwrap() - 0.4).abs() < 1e-6, "{dense}");
+    assert!(reg["by_correlation"].as_u64().unwrap() <= reg["registered"].as_u64().unwrap(), "{reg}");
     for name in ["scan_context_density", "scan_context_ring_key", "findernet_key_only"] {
         let r = v["baselines"][name]["recall_at_1"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&r), "{name}: {r}");

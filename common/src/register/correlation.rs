@@ -23,12 +23,16 @@ pub struct CorrelationConfig {
     pub max_shift_m: f32,
     /// Lowest overlap correlation (in [-1, 1]) that counts as a registration.
     pub min_score: f32,
+    /// Peaks of the phase correlation refined and scored per yaw hypothesis (the best
+    /// score wins; at least 1).
+    pub peaks: usize,
 }
 
 impl Default for CorrelationConfig {
-    /// Off (the keypoints alone register), with a score line of 0.5 when it is turned on.
+    /// Off (the keypoints alone register); when it is turned on, a score line of 0.5 and
+    /// the highest peak alone.
     fn default() -> Self {
-        Self { max_shift_m: 0.0, min_score: 0.5 }
+        Self { max_shift_m: 0.0, min_score: 0.5, peaks: 1 }
     }
 }
 
@@ -119,12 +123,17 @@ fn turned(b: &Grid, yaw: f32) -> Grid {
     out
 }
 
-/// The phase correlation's highest peak within `max_shift` cells: the translation (cells,
-/// sub-cell by a parabola through the peak's neighbours) that moves `b_turned` onto a.
-fn peak_shift(a: &Spectrum2, b_turned: &Spectrum2, max_shift: f32) -> Option<[f32; 2]> {
+/// Peaks of the phase correlation closer than this (cells, in both axes) to a stronger one
+/// are the same peak.
+const PEAK_SEPARATION: isize = 2;
+
+/// The phase correlation's `peaks` highest separated peaks within `max_shift` cells, best
+/// first: each the translation (cells, sub-cell by a parabola through the peak's
+/// neighbours) that moves `b_turned` onto a.
+fn peak_shifts(a: &Spectrum2, b_turned: &Spectrum2, max_shift: f32, peaks: usize) -> Vec<[f32; 2]> {
     let (n, m) = (a.side, 2 * a.side);
     if b_turned.side != n {
-        return None;
+        return Vec::new();
     }
     let mut cross: Vec<Complex32> = a
         .data
@@ -139,28 +148,34 @@ fn peak_shift(a: &Spectrum2, b_turned: &Spectrum2, max_shift: f32) -> Option<[f3
     let limit = (max_shift.floor() as isize).min(n as isize - 1);
     let wrap = |d: isize| d.rem_euclid(m as isize) as usize;
     let value = |dr: isize, dc: isize| cross[wrap(dr) * m + wrap(dc)].re;
-    let mut best: Option<(f32, isize, isize)> = None;
-    for dr in -limit..=limit {
-        for dc in -limit..=limit {
-            if ((dr * dr + dc * dc) as f32).sqrt() > max_shift {
-                continue;
-            }
-            let v = value(dr, dc);
-            if best.is_none_or(|b| v > b.0) {
-                best = Some((v, dr, dc));
-            }
+    let mut cells: Vec<(f32, isize, isize)> = (-limit..=limit)
+        .flat_map(|dr| (-limit..=limit).map(move |dc| (dr, dc)))
+        .filter(|&(dr, dc)| ((dr * dr + dc * dc) as f32).sqrt() <= max_shift)
+        .map(|(dr, dc)| (value(dr, dc), dr, dc))
+        .collect();
+    cells.sort_by(|x, y| y.0.total_cmp(&x.0));
+    let mut kept: Vec<(f32, isize, isize)> = Vec::new();
+    for c in cells {
+        if kept.len() == peaks {
+            break;
+        }
+        if kept.iter().all(|k| (k.1 - c.1).abs() > PEAK_SEPARATION || (k.2 - c.2).abs() > PEAK_SEPARATION) {
+            kept.push(c);
         }
     }
-    let (v, dr, dc) = best?;
-    let vertex = |lo: f32, hi: f32| {
-        let denom = lo - 2.0 * v + hi;
-        if denom < 0.0 { (0.5 * (lo - hi) / denom).clamp(-0.5, 0.5) } else { 0.0 }
-    };
-    let fr = dr as f32 + vertex(value(dr - 1, dc), value(dr + 1, dc));
-    let fc = dc as f32 + vertex(value(dr, dc - 1), value(dr, dc + 1));
-    // a(row, col) matches b_turned(row - fr, col - fc); x falls as the row grows, y as the
-    // column grows, so the translation in metric cells is (-fr, -fc).
-    Some([-fr, -fc])
+    kept.into_iter()
+        .map(|(v, dr, dc)| {
+            let vertex = |lo: f32, hi: f32| {
+                let denom = lo - 2.0 * v + hi;
+                if denom < 0.0 { (0.5 * (lo - hi) / denom).clamp(-0.5, 0.5) } else { 0.0 }
+            };
+            let fr = dr as f32 + vertex(value(dr - 1, dc), value(dr + 1, dc));
+            let fc = dc as f32 + vertex(value(dr, dc - 1), value(dr, dc + 1));
+            // a(row, col) matches b_turned(row - fr, col - fc); x falls as the row grows, y
+            // as the column grows, so the translation in metric cells is (-fr, -fc).
+            [-fr, -fc]
+        })
+        .collect()
 }
 
 /// Zero-mean correlation of `a` and `b` moved by `m` (`b(R^T (x - t))`), over the cells of
@@ -192,15 +207,15 @@ pub fn overlap_score(a: &Grid, b: &Grid, m: &Se2) -> f32 {
     if saa <= 0.0 || sbb <= 0.0 { 0.0 } else { (sab / (saa * sbb).sqrt()) as f32 }
 }
 
-/// For each yaw (radians), the translation of the phase correlation within `max_shift`
-/// cells, refined densely; the best-scoring one at or above `min_score`. `a` and `b` are
-/// the smoothed DEMs.
+/// For each yaw (radians), the translations of the phase correlation's `cfg.peaks` best
+/// peaks within `max_shift` cells, each refined densely; the best-scoring one at or above
+/// `cfg.min_score`. `a` and `b` are the smoothed DEMs.
 pub fn correlate_hypotheses(
     a: &Grid,
     b: &Grid,
     yaws: &[f32],
     max_shift: f32,
-    min_score: f32,
+    cfg: &CorrelationConfig,
     se2: &Se2Config,
 ) -> Option<Correlated> {
     if a.n != b.n || yaws.is_empty() || max_shift <= 0.0 {
@@ -209,11 +224,12 @@ pub fn correlate_hypotheses(
     let spectrum_a = Spectrum2::of(a);
     let mut best: Option<Correlated> = None;
     for &yaw in yaws {
-        let Some(t) = peak_shift(&spectrum_a, &Spectrum2::of(&turned(b, yaw)), max_shift) else { continue };
-        let motion = refine_dense(a, b, Se2 { yaw, t }, se2);
-        let score = overlap_score(a, b, &motion);
-        if score >= min_score && best.is_none_or(|c| score > c.score) {
-            best = Some(Correlated { seed_yaw: yaw, motion, score });
+        for t in peak_shifts(&spectrum_a, &Spectrum2::of(&turned(b, yaw)), max_shift, cfg.peaks.max(1)) {
+            let motion = refine_dense(a, b, Se2 { yaw, t }, se2);
+            let score = overlap_score(a, b, &motion);
+            if score >= cfg.min_score && best.is_none_or(|c| score > c.score) {
+                best = Some(Correlated { seed_yaw: yaw, motion, score });
+            }
         }
     }
     best
@@ -223,6 +239,11 @@ pub fn correlate_hypotheses(
 mod tests {
     use super::*;
     use crate::register::keypoints::tests::scene;
+
+    /// The search on, with the default score line and one peak.
+    fn on() -> CorrelationConfig {
+        CorrelationConfig { max_shift_m: 10.0, ..CorrelationConfig::default() }
+    }
 
     /// The boxes scene turned and shifted is found again from the true yaw alone, to a
     /// tenth of a cell, with a high score; a shift beyond the search is not found.
@@ -234,11 +255,11 @@ mod tests {
         // b shows a's point p at R(yaw) p + shift, so p_a = R(-yaw) (p_b - shift).
         let (s, c) = (-yaw).sin_cos();
         let t = [-(c * shift[0] - s * shift[1]), -(s * shift[0] + c * shift[1])];
-        let found = correlate_hypotheses(&a, &b, &[-yaw], 12.0, 0.5, &Se2Config::default()).expect("registered");
+        let found = correlate_hypotheses(&a, &b, &[-yaw], 12.0, &on(), &Se2Config::default()).expect("registered");
         let m = found.motion;
         assert!((m.t[0] - t[0]).abs() < 0.1 && (m.t[1] - t[1]).abs() < 0.1, "{m:?} against {t:?}");
         assert!(found.score > 0.9, "{found:?}");
-        assert!(correlate_hypotheses(&a, &b, &[-yaw], 4.0, 0.5, &Se2Config::default()).is_none());
+        assert!(correlate_hypotheses(&a, &b, &[-yaw], 4.0, &on(), &Se2Config::default()).is_none());
     }
 
     /// Of several yaws, the true one wins; a wrong yaw alone scores below the line.
@@ -246,10 +267,30 @@ mod tests {
     fn the_true_yaw_scores_best() {
         let a = scene(96, [0.0, 0.0], 0.0).blurred(1.0);
         let b = scene(96, [3.0, 2.0], 0.0).blurred(1.0);
-        let found = correlate_hypotheses(&a, &b, &[0.6, 0.0, -0.6], 10.0, 0.5, &Se2Config::default()).unwrap();
+        let found = correlate_hypotheses(&a, &b, &[0.6, 0.0, -0.6], 10.0, &on(), &Se2Config::default()).unwrap();
         assert!(found.motion.yaw.abs() < 0.01, "{found:?}");
         assert!((found.motion.t[0] + 3.0).abs() < 0.1 && (found.motion.t[1] + 2.0).abs() < 0.1, "{found:?}");
-        assert!(correlate_hypotheses(&a, &b, &[0.6], 10.0, 0.5, &Se2Config::default()).is_none());
+        assert!(correlate_hypotheses(&a, &b, &[0.6], 10.0, &on(), &Se2Config::default()).is_none());
+    }
+
+    /// Several peaks come best first, the first the single best one, and no two within the
+    /// separation of each other.
+    #[test]
+    fn peaks_are_separated_and_best_first() {
+        let a = scene(96, [0.0, 0.0], 0.0).blurred(1.0);
+        let b = scene(96, [3.0, 2.0], 0.0).blurred(1.0);
+        let (sa, sb) = (Spectrum2::of(&a), Spectrum2::of(&turned(&b, 0.0)));
+        let one = peak_shifts(&sa, &sb, 10.0, 1);
+        let three = peak_shifts(&sa, &sb, 10.0, 3);
+        assert_eq!((one.len(), three.len()), (1, 3));
+        assert_eq!(one[0], three[0]);
+        assert!((one[0][0] + 3.0).abs() < 0.2 && (one[0][1] + 2.0).abs() < 0.2, "{one:?}");
+        for (i, p) in three.iter().enumerate() {
+            for q in &three[i + 1..] {
+                let apart = (p[0] - q[0]).abs().max((p[1] - q[1]).abs());
+                assert!(apart > PEAK_SEPARATION as f32 - 1.0, "{three:?}");
+            }
+        }
     }
 
     /// The overlap score is 1 for a grid against itself, 0 against a flat grid.

@@ -462,7 +462,7 @@ fn or_correlation(
     match found {
         Err(e @ RegisterError::NoConsensus { .. }) if c.enabled() => {
             let max_shift = c.max_shift_m / resolution;
-            let found = correlate_hypotheses(&a.smooth, &b.smooth, yaws, max_shift, c.min_score, &cfg.se2).ok_or(e)?;
+            let found = correlate_hypotheses(&a.smooth, &b.smooth, yaws, max_shift, c, &cfg.se2).ok_or(e)?;
             let m = found.motion;
             let motion = Se2 { yaw: m.yaw, t: [m.t[0] * resolution, m.t[1] * resolution] };
             let keypoints = [0, 0];

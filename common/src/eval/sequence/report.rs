@@ -7,6 +7,7 @@ use crate::eval::closure::{ByDirection, ClosureResult, SUCCESS_RE_DEG, SUCCESS_T
 use crate::eval::place::{MethodResult, PlaceEvalConfig};
 use crate::eval::provenance::Provenance;
 use crate::register::RegisterConfig;
+use crate::register::correlation::CorrelationConfig;
 
 /// Loop-detection figures of one method.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -151,6 +152,9 @@ pub struct ClosureProtocol {
     /// estimate alone.
     #[serde(default)]
     pub yaw_search: YawSearch,
+    /// The dense translation search when no keypoints agree (older reports: off).
+    #[serde(default)]
+    pub correlation: CorrelationConfig,
 }
 
 impl ClosureProtocol {
@@ -162,6 +166,7 @@ impl ClosureProtocol {
             success_re_deg: SUCCESS_RE_DEG,
             every_nth_true_loop: step,
             yaw_search: YawSearch::of(register),
+            correlation: register.correlation,
         }
     }
 }
