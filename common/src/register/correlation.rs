@@ -14,6 +14,7 @@ use rustfft::{Fft, FftPlanner};
 
 use super::grid::Grid;
 use super::se2::{Se2, Se2Config, refine_dense};
+use crate::keynet::warp::Warp;
 
 /// Settings of the dense translation search.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -59,7 +60,7 @@ const STRUCTURE: f32 = 0.05;
 
 /// A DEM's 2-D Fourier transform, zero-padded to twice its side (so that a shift does not
 /// wrap onto the other edge), in the transposed layout [`fft2`] leaves.
-pub struct Spectrum2 {
+struct Spectrum2 {
     side: usize,
     data: Vec<Complex32>,
 }
@@ -92,10 +93,11 @@ fn fft2(data: &mut [Complex32], m: usize, inverse: bool) {
 impl Spectrum2 {
     /// The transform of `grid` less its mean over the cells with structure (empty cells
     /// stay 0, so the padding and the unseen parts weigh nothing).
-    pub fn of(grid: &Grid) -> Self {
+    fn of(grid: &Grid) -> Self {
         let (n, m) = (grid.n, 2 * grid.n);
-        let structured: Vec<f32> = grid.data.iter().copied().filter(|v| *v > STRUCTURE).collect();
-        let mean = structured.iter().sum::<f32>() / structured.len().max(1) as f32;
+        let (sum, count) =
+            grid.data.iter().filter(|v| **v > STRUCTURE).fold((0.0f32, 0usize), |(s, k), v| (s + v, k + 1));
+        let mean = sum / count.max(1) as f32;
         let mut data = vec![Complex32::new(0.0, 0.0); m * m];
         for r in 0..n {
             for c in 0..n {
@@ -108,19 +110,6 @@ impl Spectrum2 {
         fft2(&mut data, m, false);
         Self { side: n, data }
     }
-}
-
-/// Grid `b` turned by `yaw` about the centre, on a's cells: `b_turned(x) = b(R(yaw)^T x)`.
-fn turned(b: &Grid, yaw: f32) -> Grid {
-    let (s, c) = yaw.sin_cos();
-    let mut out = Grid { n: b.n, data: vec![0.0; b.n * b.n] };
-    for r in 0..b.n {
-        for col in 0..b.n {
-            let [x, y] = out.cell_xy(r, col);
-            out.data[r * b.n + col] = b.sample(c * x + s * y, -s * x + c * y);
-        }
-    }
-    out
 }
 
 /// Peaks of the phase correlation closer than this (cells, in both axes) to a stronger one
@@ -224,7 +213,9 @@ pub fn correlate_hypotheses(
     let spectrum_a = Spectrum2::of(a);
     let mut best: Option<Correlated> = None;
     for &yaw in yaws {
-        for t in peak_shifts(&spectrum_a, &Spectrum2::of(&turned(b, yaw)), max_shift, cfg.peaks.max(1)) {
+        for t in
+            peak_shifts(&spectrum_a, &Spectrum2::of(&Warp { yaw, t: [0.0, 0.0] }.grid(b)), max_shift, cfg.peaks.max(1))
+        {
             let motion = refine_dense(a, b, Se2 { yaw, t }, se2);
             let score = overlap_score(a, b, &motion);
             if score >= cfg.min_score && best.is_none_or(|c| score > c.score) {
@@ -279,7 +270,7 @@ mod tests {
     fn peaks_are_separated_and_best_first() {
         let a = scene(96, [0.0, 0.0], 0.0).blurred(1.0);
         let b = scene(96, [3.0, 2.0], 0.0).blurred(1.0);
-        let (sa, sb) = (Spectrum2::of(&a), Spectrum2::of(&turned(&b, 0.0)));
+        let (sa, sb) = (Spectrum2::of(&a), Spectrum2::of(&b));
         let one = peak_shifts(&sa, &sb, 10.0, 1);
         let three = peak_shifts(&sa, &sb, 10.0, 3);
         assert_eq!((one.len(), three.len()), (1, 3));

@@ -113,15 +113,21 @@ fn offset_bands(offsets: &[f64], errs: &[PairErrors]) -> Vec<OffsetBand> {
         .collect()
 }
 
-/// Summarise per-pair errors (with the DYT's yaw errors, degrees, and the pairs' true
-/// offsets, metres).
-pub fn summarise_pairs(errs: &[PairErrors], dyt: &[f64], offsets: &[f64], seconds: f64) -> RegistrationResult {
+/// Summarise per-pair errors (with the DYT's yaw errors, degrees, the pairs' true offsets,
+/// metres, and how many of them the dense translation search registered).
+pub fn summarise_pairs(
+    errs: &[PairErrors],
+    dyt: &[f64],
+    offsets: &[f64],
+    by_correlation: usize,
+    seconds: f64,
+) -> RegistrationResult {
     let inf = |f: fn(&(f64, f64)) -> f64| errs.iter().map(|e| e.as_ref().map_or(f64::INFINITY, f)).collect::<Vec<_>>();
     let ok = errs.iter().filter(|e| succeeded(e)).count();
     RegistrationResult {
         pairs: errs.len(),
         registered: errs.iter().flatten().count(),
-        by_correlation: 0,
+        by_correlation,
         success_rate: ok as f64 / errs.len().max(1) as f64,
         te_median_m: summarise(&inf(|e| e.0)).median,
         yaw_median_deg: summarise(&inf(|e| e.1)).median,
@@ -190,9 +196,8 @@ pub fn register_pairs(
             method,
         })
         .collect();
-    let mut summary = summarise_pairs(&errs, &dyt, &offsets, seconds);
-    summary.by_correlation = outcomes.iter().filter(|o| o.2 == Some(KeypointMethod::Correlation)).count();
-    (summary, rows)
+    let by_correlation = outcomes.iter().filter(|o| o.2 == Some(KeypointMethod::Correlation)).count();
+    (summarise_pairs(&errs, &dyt, &offsets, by_correlation, seconds), rows)
 }
 
 #[cfg(test)]
@@ -208,7 +213,7 @@ mod tests {
         let bands = offset_bands(&offsets, &errs);
         let got: Vec<(f64, usize, f64)> = bands.iter().map(|b| (b.from_m, b.pairs, b.success_rate)).collect();
         assert_eq!(got, vec![(0.0, 2, 0.5), (1.0, 1, 1.0), (4.0, 3, 1.0 / 3.0)]);
-        let summary = summarise_pairs(&errs, &[0.0; 6], &offsets, 1.0);
+        let summary = summarise_pairs(&errs, &[0.0; 6], &offsets, 0, 1.0);
         assert_eq!(summary.by_offset.len(), 3);
         assert!((summary.success_rate - 3.0 / 6.0).abs() < 1e-12);
     }
