@@ -183,7 +183,7 @@ def bev_val_search():
     return head + "\n".join(body) + note
 
 
-def bev_val_settings(name, command):
+def bev_val_settings(name, command, aside="one setting after the other, nothing else running"):
     """Settings compared on the validation split by `scripts/bev_search_sweep.sh` into NAME.json."""
     path = RESULTS / f"{name}.json"
     if not path.is_file():
@@ -192,8 +192,12 @@ def bev_val_settings(name, command):
     reg = lambda v, k: f"{pct(v[k]['success_rate'])} %" if k in v else "-"
     head = ("| setting | flags | positives within (m) | Recall@1 plain / rotated | key alone, Recall@1 plain / rotated "
             "| candidates hold a positive, plain / rotated | registration, plain / rotated (pairs) "
+            "| registered but wrong, plain / rotated "
             "| own-pass control, plain | TE median per part, plain: registration / own pass (m) "
-            "| query / search time, plain (ms) |\n|---|---|---|---|---|---|---|---|---|---|\n")
+            "| query / search time, plain (ms) |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+    def wrong(v):
+        g = v.get("registration")
+        return "-" if not g or "registered" not in g else str(g["registered"] - round(g["success_rate"] * g["pairs"]))
     te = lambda v, k: ", ".join(f"{t:.2f}" for t in v[k]["te_median_m_per_part"]) if k in v else "-"
     body = []
     for r in rows:
@@ -201,13 +205,14 @@ def bev_val_settings(name, command):
         pairs = pl["registration"]["pairs"] if "registration" in pl else "-"
         flags = " ".join(f"`{f}`" for f in r["flags"]) or "(defaults)"
         body.append(f"| {r['setting']} | {flags} | {r.get('positive_radius_m', 5):g} | {recall_cells(pl, ro)} | "
-                    f"{reg(pl, 'registration')} / {reg(ro, 'registration')} ({pairs}) | {reg(pl, 'same_pass_registration')} | "
+                    f"{reg(pl, 'registration')} / {reg(ro, 'registration')} ({pairs}) | {wrong(pl)} / {wrong(ro)} | "
+                    f"{reg(pl, 'same_pass_registration')} | "
                     f"{te(pl, 'registration')} / {te(pl, 'same_pass_registration')} | "
                     f"{pl['query_ms_median']:.1f} / {pl['search_ms_median']:.1f} |")
     p = rows[0]["provenance"][0] if rows else {}
     n = rows[0]["plain"]["queries"] if rows else "?"
     note = (f"\n\n{n} validation queries (positives at least 200 frames back). `{name}.json`: "
-            f"{p.get('commit', '?')}, {p.get('machine', '?')}: `{command}` (one setting after the other, nothing else running)")
+            f"{p.get('commit', '?')}, {p.get('machine', '?')}: `{command}` ({aside})")
     return head + "\n".join(body) + note
 
 
@@ -873,28 +878,38 @@ def dev_car():
 
 def closure_yaw():
     """The loop closure's yaw search swept on the development world 5 (every 2nd true loop,
-    from keyframes): DYT hypotheses and the fan of extra yaws around its estimate."""
+    from keyframes): DYT hypotheses and the fan of extra yaws around its estimate, the dense
+    translation search (its correlation) and the window of what each DEM saw."""
     reps = load("dev_luf5_closure_*.json")
     if not reps:
         return None
     def dense(r):
         c = r["closure_protocol"].get("correlation", {})
-        return (c.get("max_shift_m", 0.0), -c.get("min_score", 0.0), c.get("peaks", 1))
+        return (c.get("max_shift_m", 0.0), -c.get("min_score", 0.0), c.get("peaks", 1), c.get("statistic", "phase"))
+    def window(r):
+        w = r["closure_protocol"].get("se2") or {}
+        parts = ([f"disc {w['window_radius_cells']:g} cells"] if w.get("window_radius_cells", 0) > 0 else []) + (
+            ["square"] if w.get("window_square") else [])
+        return ", ".join(parts) or "none"
     def order(r):
         y = r["closure_protocol"]["yaw_search"]
-        return (dense(r)[0] > 0, y.get("spectral_peaks", 0), y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"],
-                dense(r))
-    head = ("| yaw hypotheses | fan | spectral peaks | tries per pair | dense search: up to (m), from a score of, peaks "
-            "| success | TE median (m) | RE median (deg) | registered | ms / pair |\n|---|---|---|---|---|---|---|---|---|---|\n")
+        return (window(r) != "none", dense(r)[3] != "phase", dense(r)[0] > 0, y.get("spectral_peaks", 0),
+                y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"], dense(r))
+    head = ("| yaw hypotheses | fan | spectral peaks | tries per pair | dense search: up to (m), from a score of, peaks, correlation "
+            "| window | success | TE median (m) | RE median (deg) | registered | ms / pair |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
     rows = []
     for r in sorted(reps.values(), key=order):
-        _, p, h, f, d, _ = order(r)
+        y = r["closure_protocol"]["yaw_search"]
+        p, h, f, d = y.get("spectral_peaks", 0), y["yaw_hypotheses"], y["yaw_fan_steps"], y["yaw_fan_deg"]
         fan = f"{f} x {d:g} deg" if f else "none"
         tries = f"{h + 2 * f}" + (f" + up to {2 * p}" if p else "")
-        shift, score, peaks = dense(r)
-        reach = f"{shift:g}, {-score:g}, {peaks}" if shift > 0 else "off"
-        rows.append(f"| {h} | {fan} | {p} | {tries} | {reach} | {pct(r['success_rate'])} % | {num(r.get('te_median_m'))} "
-                    f"| {num(r.get('re_median_deg'))} | {r['registered']} / {r['pairs']} | {num(r['ms_per_pair'], 1)} |")
+        shift, score, peaks, stat = dense(r)
+        stat = {"phase": "phase", "masked_ncc": "masked NCC"}.get(stat, stat)
+        reach = f"{shift:g}, {-score:g}, {peaks}, {stat}" if shift > 0 else "off"
+        rows.append(f"| {h} | {fan} | {p} | {tries} | {reach} | {window(r)} | {pct(r['success_rate'])} % "
+                    f"| {num(r.get('te_median_m'))} | {num(r.get('re_median_deg'))} | {r['registered']} / {r['pairs']} "
+                    f"| {num(r['ms_per_pair'], 1)} |")
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 
 
@@ -929,6 +944,9 @@ def real_scans():
 TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_registration_offset": bev_registration_offset, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2,
           "bev_val_models": lambda: bev_val_settings("bev_val_models", "FINDERNET_SEARCH_SETTINGS='shipped: k64:--model=runs/bev_k64' FINDERNET_SWEEP_FLAGS='--pair-step 4' scripts/bev_search_sweep.sh runs/bev_val_models docs/results/bev_val_models.json"),
           "bev_val_corr": bev_val_corr,
+          "bev_val_window": lambda: bev_val_settings("bev_val_window", "FINDERNET_SEARCH_SETTINGS='w4:--register-set=se2.window_radius_cells=62.5 w4p3:...,--register-set=correlation.peaks=3 w8:...,--register-set=se2.window_margin_cells=8 ncc:--register-set=correlation.statistic=\"masked_ncc\" nccw:...,--register-set=se2.window_radius_cells=62.5' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 8 --no-same-pass' scripts/bev_search_sweep.sh runs/bev_val_window docs/results/bev_val_window.json", "base: the c04 runs of bev_val_corr, the same defaults; one setting after the other, the masked NCC's beside the test evaluations, which changes the times only"),
+          "bev_val_window12": lambda: bev_val_settings("bev_val_window12", "FINDERNET_SEARCH_SETTINGS='base: w4:--register-set=se2.window_radius_cells=62.5 w4p3:...,--register-set=correlation.peaks=3' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 12 --no-same-pass' scripts/bev_search_sweep.sh runs/bev_val_window12 docs/results/bev_val_window12.json", "one setting after the other; a release build ran beside w4p3, which changes the times only"),
+          "bev_val_choose": lambda: bev_val_settings("bev_val_choose", "FINDERNET_SEARCH_SETTINGS='base: ov:--choose=overlap' FINDERNET_SWEEP_FLAGS='--pair-step 0' scripts/bev_search_sweep.sh runs/bev_val_choose docs/results/bev_val_choose.json"),
           "bev_val_reg8": lambda: bev_val_settings("bev_val_reg8", "FINDERNET_SEARCH_SETTINGS='base: s15:--register-set=keypoints.smooth_sigma=1.5 kp800:--register-set=keypoints.max_keypoints=800' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 8 --no-same-pass' scripts/bev_search_sweep.sh runs/bev_val_reg8 docs/results/bev_val_reg8.json")}
 
 

@@ -104,7 +104,18 @@ fn eval_bev_takes_the_search_options() {
     let search = ["--split", "100", "--gap", "0", "--pair-step", "0", "--no-rotated", "--no-ap", "--no-baselines"];
     args.extend(search.map(String::from));
     let bad = args.clone();
-    let options = ["--key-turns", "3", "--verify-yaw-hypotheses", "3", "--verify-fraction", "1", "--min-inliers", "6"];
+    let options = [
+        "--key-turns",
+        "3",
+        "--verify-yaw-hypotheses",
+        "3",
+        "--verify-fraction",
+        "1",
+        "--min-inliers",
+        "6",
+        "--choose",
+        "overlap",
+    ];
     args.extend(options.map(String::from));
     args.push("--json".into());
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -114,8 +125,9 @@ fn eval_bev_takes_the_search_options() {
     assert_eq!(search["verify_yaw_hypotheses"], 3);
     assert_eq!(search["verify_fraction"], 1.0);
     assert_eq!(search["min_inliers"], 6);
+    assert_eq!(search["choose"], "overlap");
     assert_eq!(v["recall_at_1"].as_f64().unwrap(), 1.0, "{}", v["misses"]);
-    for (flag, value) in [("--key-turns", "0"), ("--verify-fraction", "1.5")] {
+    for (flag, value) in [("--key-turns", "0"), ("--verify-fraction", "1.5"), ("--choose", "nearest")] {
         let mut bad = bad.clone();
         bad.extend([flag, value].map(String::from));
         let argv: Vec<&str> = bad.iter().map(String::as_str).collect();

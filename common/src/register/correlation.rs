@@ -13,6 +13,7 @@ use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 
 use super::grid::Grid;
+use super::ncc::masked_ncc;
 use super::se2::{Se2, Se2Config, refine_dense};
 use crate::keynet::warp::Warp;
 
@@ -24,17 +25,31 @@ pub struct CorrelationConfig {
     pub max_shift_m: f32,
     /// Lowest overlap correlation (in [-1, 1]) that counts as a registration.
     pub min_score: f32,
-    /// Peaks of the phase correlation refined and scored per yaw hypothesis (the best
-    /// score wins; at least 1).
+    /// Peaks of the correlation refined and scored per yaw hypothesis (the best score
+    /// wins; at least 1).
     pub peaks: usize,
+    /// The correlation whose peaks are the candidate shifts.
+    pub statistic: Statistic,
 }
 
 impl Default for CorrelationConfig {
-    /// Off (the keypoints alone register); when it is turned on, a score line of 0.5 and
-    /// the highest peak alone.
+    /// Off (the keypoints alone register); when it is turned on, a score line of 0.5, the
+    /// highest peak alone, of the phase correlation.
     fn default() -> Self {
-        Self { max_shift_m: 0.0, min_score: 0.5, peaks: 1 }
+        Self { max_shift_m: 0.0, min_score: 0.5, peaks: 1, statistic: Statistic::Phase }
     }
+}
+
+/// The correlation over every shift that proposes the dense search's translations.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Statistic {
+    /// Phase correlation of the cells with structure (Kuglin and Hines 1975).
+    #[default]
+    Phase,
+    /// Normalised cross-correlation over the cells both DEMs saw at each shift
+    /// ([`super::ncc`]): each DEM's square and the window of [`Se2Config`].
+    MaskedNcc,
 }
 
 impl CorrelationConfig {
@@ -83,7 +98,7 @@ fn transpose(data: &mut [Complex32], m: usize) {
 
 /// Rows, transpose, rows: the forward transform leaves `[k_col][k_row]`, and the inverse of
 /// that layout gives back `[row][col]`.
-fn fft2(data: &mut [Complex32], m: usize, inverse: bool) {
+pub(super) fn fft2(data: &mut [Complex32], m: usize, inverse: bool) {
     let fft = plan(m, inverse);
     fft.process(data);
     transpose(data, m);
@@ -91,18 +106,20 @@ fn fft2(data: &mut [Complex32], m: usize, inverse: bool) {
 }
 
 impl Spectrum2 {
-    /// The transform of `grid` less its mean over the cells with structure (empty cells
-    /// stay 0, so the padding and the unseen parts weigh nothing).
-    fn of(grid: &Grid) -> Self {
+    /// The transform of `grid` less its mean over the cells with structure inside the
+    /// window (empty cells and those outside stay 0, so the padding and the unseen parts
+    /// weigh nothing).
+    fn of(grid: &Grid, window: &Se2Config) -> Self {
         let (n, m) = (grid.n, 2 * grid.n);
+        let seen = |i: usize| grid.data[i] > STRUCTURE && window.in_window(grid.cell_xy(i / n, i % n), n, 0.0);
         let (sum, count) =
-            grid.data.iter().filter(|v| **v > STRUCTURE).fold((0.0f32, 0usize), |(s, k), v| (s + v, k + 1));
+            (0..n * n).filter(|&i| seen(i)).fold((0.0f32, 0usize), |(s, k), i| (s + grid.data[i], k + 1));
         let mean = sum / count.max(1) as f32;
         let mut data = vec![Complex32::new(0.0, 0.0); m * m];
         for r in 0..n {
             for c in 0..n {
                 let v = grid.data[r * n + c];
-                if v > STRUCTURE {
+                if seen(r * n + c) {
                     data[r * m + c] = Complex32::new(v - mean, 0.0);
                 }
             }
@@ -116,14 +133,10 @@ impl Spectrum2 {
 /// are the same peak.
 const PEAK_SEPARATION: isize = 2;
 
-/// The phase correlation's `peaks` highest separated peaks within `max_shift` cells, best
-/// first: each the translation (cells, sub-cell by a parabola through the peak's
-/// neighbours) that moves `b_turned` onto a.
-fn peak_shifts(a: &Spectrum2, b_turned: &Spectrum2, max_shift: f32, peaks: usize) -> Vec<[f32; 2]> {
-    let (n, m) = (a.side, 2 * a.side);
-    if b_turned.side != n {
-        return Vec::new();
-    }
+/// The phase correlation of a and `b_turned` over every shift: `m x m` values (`m` twice
+/// the side), row-major, a shift of `(dr, dc)` cells at `(dr mod m, dc mod m)`.
+fn phase_surface(a: &Spectrum2, b_turned: &Spectrum2) -> Vec<f32> {
+    let m = 2 * a.side;
     let mut cross: Vec<Complex32> = a
         .data
         .iter()
@@ -134,13 +147,25 @@ fn peak_shifts(a: &Spectrum2, b_turned: &Spectrum2, max_shift: f32, peaks: usize
         })
         .collect();
     fft2(&mut cross, m, true);
+    cross.iter().map(|c| c.re).collect()
+}
+
+/// The `peaks` highest separated peaks of a correlation surface of an `n x n` pair (laid
+/// out as [`phase_surface`]'s) within `max_shift` cells, best first: each the translation
+/// (cells, sub-cell by a parabola through the peak's neighbours) that moves b onto a.
+pub(super) fn surface_peaks(surface: &[f32], n: usize, max_shift: f32, peaks: usize) -> Vec<[f32; 2]> {
+    let m = 2 * n;
+    if surface.len() != m * m {
+        return Vec::new();
+    }
     let limit = (max_shift.floor() as isize).min(n as isize - 1);
     let wrap = |d: isize| d.rem_euclid(m as isize) as usize;
-    let value = |dr: isize, dc: isize| cross[wrap(dr) * m + wrap(dc)].re;
+    let value = |dr: isize, dc: isize| surface[wrap(dr) * m + wrap(dc)];
     let mut cells: Vec<(f32, isize, isize)> = (-limit..=limit)
         .flat_map(|dr| (-limit..=limit).map(move |dc| (dr, dc)))
         .filter(|&(dr, dc)| ((dr * dr + dc * dc) as f32).sqrt() <= max_shift)
         .map(|(dr, dc)| (value(dr, dc), dr, dc))
+        .filter(|c| c.0.is_finite())
         .collect();
     cells.sort_by(|x, y| y.0.total_cmp(&x.0));
     let mut kept: Vec<(f32, isize, isize)> = Vec::new();
@@ -156,28 +181,38 @@ fn peak_shifts(a: &Spectrum2, b_turned: &Spectrum2, max_shift: f32, peaks: usize
         .map(|(v, dr, dc)| {
             let vertex = |lo: f32, hi: f32| {
                 let denom = lo - 2.0 * v + hi;
-                if denom < 0.0 { (0.5 * (lo - hi) / denom).clamp(-0.5, 0.5) } else { 0.0 }
+                if denom < 0.0 && denom.is_finite() { (0.5 * (lo - hi) / denom).clamp(-0.5, 0.5) } else { 0.0 }
             };
             let fr = dr as f32 + vertex(value(dr - 1, dc), value(dr + 1, dc));
             let fc = dc as f32 + vertex(value(dr, dc - 1), value(dr, dc + 1));
-            // a(row, col) matches b_turned(row - fr, col - fc); x falls as the row grows, y
-            // as the column grows, so the translation in metric cells is (-fr, -fc).
+            // a(row, col) matches b(row - fr, col - fc); x falls as the row grows, y as the
+            // column grows, so the translation in metric cells is (-fr, -fc).
             [-fr, -fc]
         })
         .collect()
 }
 
+/// The phase correlation's `peaks` best peaks within `max_shift` cells ([`surface_peaks`]).
+fn peak_shifts(a: &Spectrum2, b_turned: &Spectrum2, max_shift: f32, peaks: usize) -> Vec<[f32; 2]> {
+    if b_turned.side != a.side {
+        return Vec::new();
+    }
+    surface_peaks(&phase_surface(a, b_turned), a.side, max_shift, peaks)
+}
+
 /// Zero-mean correlation of `a` and `b` moved by `m` (`b(R^T (x - t))`), over the cells of
-/// a where either has structure; 0 when fewer than 2 cells take part or one side is flat.
-pub fn overlap_score(a: &Grid, b: &Grid, m: &Se2) -> f32 {
+/// a where either has structure and both saw the place ([`Se2Config::both_in_window`]); 0
+/// when fewer than 2 cells take part or one side is flat.
+pub fn overlap_score(a: &Grid, b: &Grid, m: &Se2, window: &Se2Config) -> f32 {
     let (s, c) = m.yaw.sin_cos();
     let mut pairs = Vec::new();
     for r in 0..a.n {
         for col in 0..a.n {
             let [x, y] = a.cell_xy(r, col);
             let (dx, dy) = (x - m.t[0], y - m.t[1]);
-            let (va, vb) = (a.data[r * a.n + col], b.sample(c * dx + s * dy, -s * dx + c * dy));
-            if va > STRUCTURE || vb > STRUCTURE {
+            let xy_b = [c * dx + s * dy, -s * dx + c * dy];
+            let (va, vb) = (a.data[r * a.n + col], b.sample(xy_b[0], xy_b[1]));
+            if (va > STRUCTURE || vb > STRUCTURE) && window.both_in_window([x, y], xy_b, a.n) {
                 pairs.push((va as f64, vb as f64));
             }
         }
@@ -210,14 +245,28 @@ pub fn correlate_hypotheses(
     if a.n != b.n || yaws.is_empty() || max_shift <= 0.0 {
         return None;
     }
-    let spectrum_a = Spectrum2::of(a);
+    let spectrum_a = (cfg.statistic == Statistic::Phase).then(|| Spectrum2::of(a, se2));
+    let seen_a: Vec<bool> = (0..a.n * a.n).map(|i| se2.in_window(a.cell_xy(i / a.n, i % a.n), a.n, 0.0)).collect();
     let mut best: Option<Correlated> = None;
     for &yaw in yaws {
-        for t in
-            peak_shifts(&spectrum_a, &Spectrum2::of(&Warp { yaw, t: [0.0, 0.0] }.grid(b)), max_shift, cfg.peaks.max(1))
-        {
+        let warp = Warp { yaw, t: [0.0, 0.0] };
+        let turned = warp.grid(b);
+        let shifts = match &spectrum_a {
+            Some(spectrum_a) => peak_shifts(spectrum_a, &Spectrum2::of(&turned, se2), max_shift, cfg.peaks.max(1)),
+            None => {
+                let back = warp.inverse();
+                let seen_b: Vec<bool> = (0..b.n * b.n)
+                    .map(|i| {
+                        let [x, y] = back.apply(b.cell_xy(i / b.n, i % b.n));
+                        b.inside(x, y, 0.0) && se2.in_window([x, y], b.n, 0.0)
+                    })
+                    .collect();
+                surface_peaks(&masked_ncc(a, &seen_a, &turned, &seen_b), a.n, max_shift, cfg.peaks.max(1))
+            }
+        };
+        for t in shifts {
             let motion = refine_dense(a, b, Se2 { yaw, t }, se2);
-            let score = overlap_score(a, b, &motion);
+            let score = overlap_score(a, b, &motion, se2);
             if score >= cfg.min_score && best.is_none_or(|c| score > c.score) {
                 best = Some(Correlated { seed_yaw: yaw, motion, score });
             }
@@ -270,7 +319,8 @@ mod tests {
     fn peaks_are_separated_and_best_first() {
         let a = scene(96, [0.0, 0.0], 0.0).blurred(1.0);
         let b = scene(96, [3.0, 2.0], 0.0).blurred(1.0);
-        let (sa, sb) = (Spectrum2::of(&a), Spectrum2::of(&b));
+        let window = Se2Config::default();
+        let (sa, sb) = (Spectrum2::of(&a, &window), Spectrum2::of(&b, &window));
         let one = peak_shifts(&sa, &sb, 10.0, 1);
         let three = peak_shifts(&sa, &sb, 10.0, 3);
         assert_eq!((one.len(), three.len()), (1, 3));
@@ -284,13 +334,60 @@ mod tests {
         }
     }
 
+    /// A corridor seen through a disc of `radius` cells about the sensor: two walls along x
+    /// that run through the whole disc, and posts on the centre line every 23 cells; the
+    /// scene moved `along` cells in x.
+    fn corridor(n: usize, along: f32, radius: f32) -> Grid {
+        let mut g = Grid::new(n, vec![0.0; n * n]).unwrap();
+        for r in 0..n {
+            for col in 0..n {
+                let [x, y] = g.cell_xy(r, col);
+                let wx = x - along;
+                let wall = (y.abs() - 12.0).abs() <= 1.0;
+                let post = (wx.rem_euclid(23.0) - 11.5).abs() <= 1.0 && y.abs() <= 1.0;
+                if x * x + y * y <= radius * radius {
+                    g.data[r * n + col] = if post {
+                        5.0
+                    } else if wall {
+                        3.0
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
+        g.blurred(1.0)
+    }
+
+    /// Driving 8 cells down a corridor seen through a disc. The walls, cut at the same
+    /// place around the sensor in both views, overlap best at no shift: the phase
+    /// correlation's highest peak stays there, with the truth second. The masked NCC over
+    /// the disc compares only what both saw, so the posts decide and its highest peak is
+    /// the truth; the overlap score over the disc also tells the truth from no shift by
+    /// far more than over the whole grid.
+    #[test]
+    fn over_the_window_a_corridor_does_not_pull_the_shift_to_zero() {
+        let (n, radius) = (96, 40.0);
+        let (a, b) = (corridor(n, 0.0, radius), corridor(n, 8.0, radius));
+        let (plain, disc) = (Se2Config::default(), Se2Config { window_radius_cells: radius, ..Se2Config::default() });
+        let phase = peak_shifts(&Spectrum2::of(&a, &plain), &Spectrum2::of(&b, &plain), 12.0, 2);
+        assert!(phase[0][0].abs() < 1.0 && (phase[1][0] + 8.0).abs() < 0.5, "{phase:?}");
+        let loose = CorrelationConfig { min_score: -1.0, statistic: Statistic::MaskedNcc, ..on() };
+        let found = correlate_hypotheses(&a, &b, &[0.0], 12.0, &loose, &disc).expect("a peak");
+        let t = found.motion.t;
+        assert!((t[0] + 8.0).abs() < 0.5 && t[1].abs() < 0.5, "{found:?}");
+        let (truth, zero) = (Se2 { yaw: 0.0, t: [-8.0, 0.0] }, Se2 { yaw: 0.0, t: [0.0, 0.0] });
+        let lead = |w: &Se2Config| overlap_score(&a, &b, &truth, w) - overlap_score(&a, &b, &zero, w);
+        assert!(lead(&disc) > 0.2 && lead(&disc) > 5.0 * lead(&plain), "{} against {}", lead(&disc), lead(&plain));
+    }
+
     /// The overlap score is 1 for a grid against itself, 0 against a flat grid.
     #[test]
     fn overlap_score_is_a_correlation() {
         let a = scene(64, [0.0, 0.0], 0.0);
         let zero = Se2 { yaw: 0.0, t: [0.0, 0.0] };
-        assert!((overlap_score(&a, &a, &zero) - 1.0).abs() < 1e-5);
+        assert!((overlap_score(&a, &a, &zero, &Se2Config::default()) - 1.0).abs() < 1e-5);
         let flat = Grid { n: 64, data: vec![0.0; 64 * 64] };
-        assert_eq!(overlap_score(&a, &flat, &zero), 0.0);
+        assert_eq!(overlap_score(&a, &flat, &zero, &Se2Config::default()), 0.0);
     }
 }

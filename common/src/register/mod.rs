@@ -19,6 +19,7 @@ pub mod correlation;
 pub mod grid;
 pub mod keypoints;
 pub mod matching;
+pub mod ncc;
 pub mod se2;
 pub mod se3;
 pub mod spectral;
@@ -400,7 +401,8 @@ fn matched_points(matches: &[(usize, usize)], a: &[[f32; 2]], b: &[[f32; 2]]) ->
     matches.iter().map(|&(i, j)| (a[i], b[j])).unzip()
 }
 
-/// RANSAC given the yaw on matched points, checked against the required inliers, then the
+/// RANSAC given the yaw on the matched points away from the window's edge
+/// ([`Se2Config::in_window`]), checked against the required inliers, then the
 /// dense refinement; the motion in metres.
 #[allow(clippy::too_many_arguments)]
 fn planar_motion(
@@ -414,9 +416,17 @@ fn planar_motion(
     keypoints: [usize; 2],
     method: KeypointMethod,
 ) -> Result<PlanarMatch, RegisterError> {
+    let margin = cfg.se2.window_margin_cells;
+    let (pa, pb): (Vec<[f32; 2]>, Vec<[f32; 2]>) = pa
+        .iter()
+        .zip(pb)
+        .filter(|(p, q)| cfg.se2.in_window(**p, a.raw.n, margin) && cfg.se2.in_window(**q, b.raw.n, margin))
+        .map(|(p, q)| (*p, *q))
+        .unzip();
     let matches = pa.len();
     let no_consensus = |inliers| RegisterError::NoConsensus { inliers, matches, required: cfg.min_inliers };
-    let (motion, inliers) = ransac_given_yaw(pa, pb, yaw, &cfg.se2, cfg.min_inliers).ok_or_else(|| no_consensus(0))?;
+    let (motion, inliers) =
+        ransac_given_yaw(&pa, &pb, yaw, &cfg.se2, cfg.min_inliers).ok_or_else(|| no_consensus(0))?;
     if inliers.len() < cfg.min_inliers {
         return Err(no_consensus(inliers.len()));
     }

@@ -33,11 +33,52 @@ pub struct Se2Config {
     pub refine_iterations: usize,
     /// The dense refinement may move the keypoint solution by at most this (cells).
     pub refine_max_shift_cells: f32,
+    /// Radius (cells, about the grid centre, where the sensor is) of the disc each DEM saw
+    /// when its scan was cropped to one, as BEV images are to 25 m; 0: no disc.
+    pub window_radius_cells: f32,
+    /// Whether each DEM's own square counts as the edge of what it saw (a scan reaches
+    /// farther than the DEM's extent, so the DEM's border cuts its walls).
+    pub window_square: bool,
+    /// Keypoints this close to the window's edge (cells) are not matched.
+    pub window_margin_cells: f32,
 }
 
 impl Default for Se2Config {
     fn default() -> Self {
-        Self { inlier_cells: 2.0, yaw_gate_deg: 6.0, refine_iterations: 15, refine_max_shift_cells: 3.0 }
+        Self {
+            inlier_cells: 2.0,
+            yaw_gate_deg: 6.0,
+            refine_iterations: 15,
+            refine_max_shift_cells: 3.0,
+            window_radius_cells: 0.0,
+            window_square: false,
+            window_margin_cells: 4.0,
+        }
+    }
+}
+
+/// The window: what each DEM saw, its disc ([`Se2Config::window_radius_cells`]) and its
+/// square ([`Se2Config::window_square`]). With a window, the dense refinement and the dense
+/// search's score compare only the cells that lie inside both DEMs' windows, and a keypoint
+/// match is dropped before RANSAC when either point lies within
+/// [`Se2Config::window_margin_cells`] of its window's edge. A wall that runs through both
+/// views is cut at the same place in both, around the sensor: without the window those cut
+/// ends look like corners and the wall's overlap looks largest at no shift, which pulls a
+/// drive-by's translation towards zero.
+impl Se2Config {
+    /// Whether `(x, y)` (metric cells about the centre of an `n x n` grid) lies at least
+    /// `margin` cells inside the window; always with no window.
+    pub fn in_window(&self, [x, y]: [f32; 2], n: usize, margin: f32) -> bool {
+        let r = self.window_radius_cells;
+        let lim = n as f32 * 0.5 - 0.5 - margin;
+        (r <= 0.0 || x * x + y * y <= (r - margin).max(0.0).powi(2))
+            && (!self.window_square || (x.abs() <= lim && y.abs() <= lim))
+    }
+
+    /// Whether a cell of grid a at `xy_a`, and the point `xy_b` of grid b it is compared
+    /// with, both lie in their DEMs' windows (grids of `n x n`).
+    pub fn both_in_window(&self, xy_a: [f32; 2], xy_b: [f32; 2], n: usize) -> bool {
+        self.in_window(xy_a, n, 0.0) && self.in_window(xy_b, n, 0.0)
     }
 }
 
@@ -131,7 +172,8 @@ pub fn ransac_given_yaw(
 
 /// Dense Gauss-Newton refinement of `m` minimising the squared height difference between
 /// grid `a` and grid `b` mapped into it (both already smoothed), over the cells of `a` where
-/// either grid has structure under `m`. Returns `m` unchanged if the problem is degenerate
+/// either grid has structure under `m` and both grids saw the place
+/// ([`Se2Config::both_in_window`]). Returns `m` unchanged if the problem is degenerate
 /// or the solution leaves the allowed neighbourhood.
 pub fn refine_dense(a: &Grid, b: &Grid, m: Se2, cfg: &Se2Config) -> Se2 {
     if cfg.refine_iterations == 0 {
@@ -143,8 +185,9 @@ pub fn refine_dense(a: &Grid, b: &Grid, m: Se2, cfg: &Se2Config) -> Se2 {
         .filter_map(|i| {
             let (va, xy) = (a.data[i], a.cell_xy(i / a.n, i % a.n));
             let (dx, dy) = (xy[0] - m.t[0], xy[1] - m.t[1]);
-            let vb = b.sample(c * dx + s * dy, -s * dx + c * dy);
-            (va > 0.05 || vb > 0.05).then_some((va, xy))
+            let xy_b = [c * dx + s * dy, -s * dx + c * dy];
+            let vb = b.sample(xy_b[0], xy_b[1]);
+            ((va > 0.05 || vb > 0.05) && cfg.both_in_window(xy, xy_b, a.n)).then_some((va, xy))
         })
         .collect();
     let mut cur = m;
@@ -188,6 +231,23 @@ pub fn refine_dense(a: &Grid, b: &Grid, m: Se2, cfg: &Se2Config) -> Se2 {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// Without a window every point is inside; with a disc, a point is inside when it lies
+    /// the margin within the disc's edge, and a pair when both of its points lie in the
+    /// disc; with the square, when it lies the margin within the outermost cell centres.
+    #[test]
+    fn the_window_is_a_disc_or_the_square_less_its_margin() {
+        let none = Se2Config::default();
+        assert!(none.in_window([1e6, -1e6], 32, 4.0));
+        let disc = Se2Config { window_radius_cells: 10.0, ..none };
+        assert!(disc.in_window([5.0, -1.0], 32, 4.0) && disc.in_window([0.0, 0.0], 32, 4.0));
+        assert!(!disc.in_window([5.0, 4.0], 32, 4.0) && disc.in_window([5.0, 4.0], 32, 0.0));
+        assert!(!disc.in_window([0.0, -10.5], 32, 0.0));
+        assert!(disc.both_in_window([9.0, 0.0], [0.0, 9.9], 32) && !disc.both_in_window([9.0, 0.0], [8.0, 8.0], 32));
+        let square = Se2Config { window_square: true, ..none };
+        assert!(square.in_window([15.5, -15.5], 32, 0.0) && !square.in_window([15.6, 0.0], 32, 0.0));
+        assert!(square.in_window([11.5, 11.5], 32, 4.0) && !square.in_window([0.0, 12.0], 32, 4.0));
+    }
 
     proptest! {
         /// Least squares recovers an exact rigid motion of random points.

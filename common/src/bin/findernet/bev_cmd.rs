@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use findernet::bev::sequence::{BevProtocol, BevSequence};
 use findernet::dem::DemConfig;
 use findernet::eval::bev::BevEvalConfig;
-use findernet::eval::bev::place::SearchConfig;
+use findernet::eval::bev::place::{Choice, SearchConfig};
 use findernet::model::key::KeyConfig;
 use findernet::model::train_place::{PlaceFrames, PlaceTrainConfig, ValQuery, Validation, train_place};
 use findernet::model::{ModelConfig, RasterKind};
@@ -320,6 +320,11 @@ pub struct EvalBevArgs {
     /// Fewest RANSAC inliers of a verified candidate.
     #[arg(long, default_value_t = SearchConfig::default().min_inliers)]
     pub min_inliers: usize,
+    /// Which verified candidate answers: the one registered nearest (`offset`), or the one
+    /// whose decoded raster correlates best with the query's under its registration
+    /// (`overlap`).
+    #[arg(long, value_enum, default_value_t = SearchConfig::default().choose)]
+    pub choose: Choice,
     /// Yaw hypotheses from the DYT tried by each registration of a positive pair (its
     /// estimate, then the other peaks of its shift probabilities; a candidate's verification
     /// takes `--verify-yaw-hypotheses`).
@@ -399,6 +404,7 @@ pub fn run_eval_bev(args: &EvalBevArgs) -> Result<()> {
             verify_yaw_hypotheses: args.verify_yaw_hypotheses,
             verify_fraction: args.verify_fraction,
             min_inliers: args.min_inliers,
+            choose: args.choose,
         },
         pair_step: args.pair_step,
         lcdnet_ap: !args.no_ap,
@@ -467,7 +473,9 @@ pub fn load_bev_models(
 
 fn write_pair_rows(path: &std::path::Path, rows: &[findernet::eval::bev::pairs::PairRow]) -> Result<()> {
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
-    let mut csv = String::from("a,b,true_yaw_deg,true_offset_m,dyt_yaw_err_deg,te_m,yaw_err_deg,method\n");
+    let mut csv = String::from(
+        "a,b,true_yaw_deg,true_offset_m,dyt_yaw_err_deg,te_m,yaw_err_deg,est_offset_m,te_along_m,method\n",
+    );
     for r in rows {
         let method = r.method.map_or("", |m| match m {
             KeypointMethod::Learned => "learned",
@@ -475,14 +483,16 @@ fn write_pair_rows(path: &std::path::Path, rows: &[findernet::eval::bev::pairs::
             KeypointMethod::Correlation => "correlation",
         });
         csv += &format!(
-            "{},{},{:.3},{:.3},{:.3},{},{},{method}\n",
+            "{},{},{:.3},{:.3},{:.3},{},{},{},{},{method}\n",
             r.a,
             r.b,
             r.true_yaw_deg,
             r.true_offset_m,
             r.dyt_yaw_err_deg,
             opt(r.te_m),
-            opt(r.yaw_err_deg)
+            opt(r.yaw_err_deg),
+            opt(r.est_offset_m),
+            opt(r.te_along_m)
         );
     }
     std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))

@@ -81,7 +81,12 @@ impl Default for BevEvalConfig {
                 yaw_fan_steps: 2,
                 yaw_fan_deg: 6.0,
                 spectral_peaks: 1,
-                correlation: CorrelationConfig { max_shift_m: 10.0, min_score: 0.4, peaks: 1 },
+                correlation: CorrelationConfig {
+                    max_shift_m: 10.0,
+                    min_score: 0.4,
+                    peaks: 1,
+                    ..CorrelationConfig::default()
+                },
                 ..RegisterConfig::default()
             },
             same_pass: true,

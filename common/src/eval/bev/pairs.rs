@@ -29,9 +29,18 @@ pub fn planar_truth(a: &Isometry3<f64>, b: &Isometry3<f64>, turn_a: f64, turn_b:
 /// Errors of one pair: translation (m) and yaw (deg); `None` when nothing registered.
 pub type PairErrors = Option<(f64, f64)>;
 
-/// One pair's outcome: the DYT's yaw error (deg), the registration's errors, and what gave
-/// them.
-type PairOutcome = (f64, PairErrors, Option<KeypointMethod>);
+/// One pair's outcome.
+#[derive(Clone, Copy, Debug)]
+struct PairOutcome {
+    /// The DYT's yaw error (deg).
+    dyt: f64,
+    /// The registration's errors.
+    errs: PairErrors,
+    /// What registered it.
+    method: Option<KeypointMethod>,
+    /// The registered translation (m), `None` when nothing registered.
+    estimate: Option<[f64; 2]>,
+}
 
 /// One registered pair, for a per-pair table.
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -50,6 +59,12 @@ pub struct PairRow {
     pub te_m: Option<f64>,
     /// Yaw error (deg), `None` when nothing registered.
     pub yaw_err_deg: Option<f64>,
+    /// Length of the registered translation (m): near 0 when the registration stayed
+    /// where it started.
+    pub est_offset_m: Option<f64>,
+    /// The translation error along the true offset's direction (m; negative: the
+    /// registration fell short of the true offset, `-true_offset_m` when it found none).
+    pub te_along_m: Option<f64>,
     /// What registered the pair (learned or classical keypoints, or the dense translation
     /// search), `None` when nothing did.
     pub method: Option<KeypointMethod>,
@@ -154,11 +169,19 @@ fn pair_errors(
     let yaws = cfg.with_fan(dyt.hypotheses(cfg.yaw_hypotheses));
     let dyt = angle_diff(yaws[0] as f64, truth.0).to_degrees();
     let found = register_hypotheses(&a.dem, &b.dem, &yaws, c.dem.resolution, cfg, keypoints).ok();
-    let errs = found.map(|(_, m)| {
-        let te = (m.motion.t[0] as f64 - truth.1[0]).hypot(m.motion.t[1] as f64 - truth.1[1]);
+    let estimate = found.map(|(_, m)| [m.motion.t[0] as f64, m.motion.t[1] as f64]);
+    let errs = found.zip(estimate).map(|((_, m), t)| {
+        let te = (t[0] - truth.1[0]).hypot(t[1] - truth.1[1]);
         (te, angle_diff(m.motion.yaw as f64, truth.0).to_degrees())
     });
-    (dyt, errs, found.map(|(_, m)| m.method))
+    PairOutcome { dyt, errs, method: found.map(|(_, m)| m.method), estimate }
+}
+
+/// The error of `estimate` along the direction of `truth` (m); the whole error when the
+/// truth is no offset.
+fn error_along(estimate: [f64; 2], truth: [f64; 2]) -> f64 {
+    let (d, len) = ([estimate[0] - truth[0], estimate[1] - truth[1]], truth[0].hypot(truth[1]));
+    if len < 1e-9 { d[0].hypot(d[1]) } else { (d[0] * truth[0] + d[1] * truth[1]) / len }
 }
 
 /// Register every `(a, b)` pair of `pairs` (frame indices into `frames`) with `keypoints`
@@ -178,31 +201,44 @@ pub fn register_pairs(
         .map(|(&(a, b), &t)| pair_errors(model, &frames[a], &frames[b], t, cfg, keypoints))
         .collect();
     let seconds = start.elapsed().as_secs_f64();
-    let dyt: Vec<f64> = outcomes.iter().map(|o| o.0).collect();
-    let errs: Vec<PairErrors> = outcomes.iter().map(|o| o.1).collect();
+    let dyt: Vec<f64> = outcomes.iter().map(|o| o.dyt).collect();
+    let errs: Vec<PairErrors> = outcomes.iter().map(|o| o.errs).collect();
     let offsets: Vec<f64> = truth.iter().map(|t| t.1[0].hypot(t.1[1])).collect();
     let rows = pairs
         .iter()
         .zip(truth.iter().zip(&offsets))
         .zip(&outcomes)
-        .map(|((&(a, b), (t, &offset)), &(d, e, method))| PairRow {
+        .map(|((&(a, b), (t, &offset)), o)| PairRow {
             a,
             b,
             true_yaw_deg: t.0.to_degrees(),
             true_offset_m: offset,
-            dyt_yaw_err_deg: d,
-            te_m: e.map(|e| e.0),
-            yaw_err_deg: e.map(|e| e.1),
-            method,
+            dyt_yaw_err_deg: o.dyt,
+            te_m: o.errs.map(|e| e.0),
+            yaw_err_deg: o.errs.map(|e| e.1),
+            est_offset_m: o.estimate.map(|e| e[0].hypot(e[1])),
+            te_along_m: o.estimate.map(|e| error_along(e, t.1)),
+            method: o.method,
         })
         .collect();
-    let by_correlation = outcomes.iter().filter(|o| o.2 == Some(KeypointMethod::Correlation)).count();
+    let by_correlation = outcomes.iter().filter(|o| o.method == Some(KeypointMethod::Correlation)).count();
     (summarise_pairs(&errs, &dyt, &offsets, by_correlation, seconds), rows)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The error along the true offset is negative when the registration falls short of
+    /// it (the whole offset when it stays at no shift), 0 for an error across it, and the
+    /// error's length for a pair with no offset.
+    #[test]
+    fn the_error_is_measured_along_the_true_offset() {
+        assert!((error_along([0.0, 0.0], [3.0, 4.0]) + 5.0).abs() < 1e-12);
+        assert!(error_along([3.0 - 4.0, 4.0 + 3.0], [3.0, 4.0]).abs() < 1e-12);
+        assert!((error_along([6.0, 8.0], [3.0, 4.0]) - 5.0).abs() < 1e-12);
+        assert!((error_along([0.3, -0.4], [0.0, 0.0]) - 0.5).abs() < 1e-12);
+    }
 
     /// Pairs fall into 1 m bands of their true offset; a failure, an unregistered pair and
     /// a yaw beyond the line count against their band's success.

@@ -1,12 +1,12 @@
 //! Answering a place query as the broker does: the learned key's exact nearest neighbours
 //! in the database, the DYT yaw of each candidate, keypoint verification (RANSAC inliers
-//! given the yaw, no dense refinement), and the choice of the verified candidate that the
-//! registration puts nearest to the query.
+//! given the yaw, no dense refinement), and the choice among the verified candidates.
 //!
-//! Choosing by the estimated offset is what a place query asks for (the nearest place), and
-//! it uses only the two keyframes: among the candidates whose inliers reach
-//! `verify_fraction` of the best candidate's (and `min_inliers`), the one whose registered
-//! translation is shortest wins. Without any verified candidate the key's nearest stands.
+//! Among the candidates whose inliers reach `verify_fraction` of the best candidate's (and
+//! `min_inliers`), the one the registration puts nearest to the query wins (what a place
+//! query asks for: the nearest place), or with [`Choice::Overlap`] the one whose decoded
+//! raster, moved by its registration, correlates best with the query's. Both use only the
+//! two keyframes. Without any verified candidate the key's nearest stands.
 
 use std::time::Instant;
 
@@ -18,6 +18,8 @@ use crate::baseline::scancontext::{CANDIDATES, ScanContextDb, pair_distance};
 use crate::keynet::net::KeyNet;
 use crate::model::FinderNet;
 use crate::model::dyt_fast::{PolarFft, yaw_of};
+use crate::register::correlation::overlap_score;
+use crate::register::se2::Se2;
 use crate::register::{Keypoints, RegisterConfig, register_hypotheses};
 
 /// How a query is answered.
@@ -45,12 +47,34 @@ pub struct SearchConfig {
     /// 00 validation split 1, 2 and 3 gave the same Recall@1, plain and rotated, and 1 costs
     /// the least (`docs/results/bev_val_search.json`).
     pub verify_yaw_hypotheses: usize,
+    /// Which verified candidate answers.
+    pub choose: Choice,
 }
 
 impl Default for SearchConfig {
     fn default() -> Self {
-        Self { k: 10, min_inliers: 8, verify_fraction: 0.6, polar_k: 5, key_turns: 1, verify_yaw_hypotheses: 1 }
+        Self {
+            k: 10,
+            min_inliers: 8,
+            verify_fraction: 0.6,
+            polar_k: 5,
+            key_turns: 1,
+            verify_yaw_hypotheses: 1,
+            choose: Choice::Offset,
+        }
     }
+}
+
+/// How the answer is chosen among the verified candidates.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Choice {
+    /// The shortest registered translation.
+    #[default]
+    Offset,
+    /// The highest overlap correlation of the two decoded rasters under the registered
+    /// motion ([`crate::register::correlation::overlap_score`]).
+    Overlap,
 }
 
 /// The frames a query is answered against, with the ring-key index of their polar
@@ -113,12 +137,14 @@ pub struct Verified {
     pub inliers: usize,
     /// Length of the registered translation (metres).
     pub offset_m: f64,
+    /// Overlap correlation of the two smoothed rasters under the registered motion.
+    pub overlap: f32,
 }
 
 /// The answer to one query.
 #[derive(Clone, Debug)]
 pub struct Answer {
-    /// Database frames, best first: the verified candidates by offset, then the other
+    /// Database frames, best first: the verified candidates in the order of the choice, then the other
     /// candidates by key distance.
     pub ranked: Vec<usize>,
     /// Detection score of the first (a distance: smaller is more confident): `1 / (1 +
@@ -174,19 +200,30 @@ pub fn answer(
         .filter_map(|&(j, _)| {
             let dyt = yaw_of(&fft, &query.spectrum, &database[j].spectrum, c.dyt_temperature);
             let yaws = cfg.with_fan(dyt.hypotheses(cfg.yaw_hypotheses));
-            let (_, m) =
-                register_hypotheses(&query.dem, &database[j].dem, &yaws, c.dem.resolution, cfg, keypoints).ok()?;
+            let b = &database[j].dem;
+            let (_, m) = register_hypotheses(&query.dem, b, &yaws, c.dem.resolution, cfg, keypoints).ok()?;
+            let overlap = match search.choose {
+                Choice::Offset => 0.0,
+                Choice::Overlap => {
+                    let t = m.motion.t.map(|v| v / c.dem.resolution);
+                    overlap_score(&query.dem.smooth, &b.smooth, &Se2 { yaw: m.motion.yaw, t }, &cfg.se2)
+                }
+            };
             Some(Verified {
                 frame: j,
                 inliers: m.inliers,
                 offset_m: (m.motion.t[0] as f64).hypot(m.motion.t[1] as f64),
+                overlap,
             })
         })
         .collect();
     let most = verified.iter().map(|v| v.inliers).max().unwrap_or(0);
     let bar = search.min_inliers.max((search.verify_fraction * most as f64).ceil() as usize);
     verified.retain(|v| v.inliers >= bar);
-    verified.sort_by(|a, b| a.offset_m.total_cmp(&b.offset_m).then(a.frame.cmp(&b.frame)));
+    match search.choose {
+        Choice::Offset => verified.sort_by(|a, b| a.offset_m.total_cmp(&b.offset_m).then(a.frame.cmp(&b.frame))),
+        Choice::Overlap => verified.sort_by(|a, b| b.overlap.total_cmp(&a.overlap).then(a.frame.cmp(&b.frame))),
+    }
     let mut ranked: Vec<usize> = verified.iter().map(|v| v.frame).collect();
     let rest: Vec<usize> = key_order.iter().copied().filter(|j| !ranked.contains(j)).collect();
     ranked.extend(rest);

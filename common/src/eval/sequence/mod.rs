@@ -38,6 +38,7 @@ use crate::keynet::net::KeyNet;
 use crate::model::{Ablation, FinderNet, latents_to_vecs};
 use crate::progress::bar;
 use crate::register::RegisterConfig;
+use crate::register::correlation::CorrelationConfig;
 
 /// What to evaluate and how.
 #[derive(Clone, Debug)]
@@ -66,9 +67,17 @@ pub struct SequenceEvalConfig {
 /// The registration settings of the evaluation's loop closure: the library's, with a fan of
 /// 3 extra yaws each way 2 degrees apart around the DYT's estimate, the most successful of
 /// the yaw searches tried on the development world 5 (`docs/results/dev_luf5_closure_*.json`:
-/// 53.6 % of its true loops against 40.2 % with the estimate alone).
+/// 53.6 % of its true loops against 40.2 % with the estimate alone), and the dense
+/// translation search up to 10 m from an overlap correlation of 0.2 when no keypoints agree
+/// (`dev_luf5_closure_h1_f3x2_c0*.json`: 53.4 % without it, 59.2 % from 0.2 and from 0.1, the
+/// stricter of the two kept).
 pub fn closure_register_config() -> RegisterConfig {
-    RegisterConfig { yaw_fan_steps: 3, yaw_fan_deg: 2.0, ..RegisterConfig::default() }
+    RegisterConfig {
+        yaw_fan_steps: 3,
+        yaw_fan_deg: 2.0,
+        correlation: CorrelationConfig { max_shift_m: 10.0, min_score: 0.2, peaks: 1, ..CorrelationConfig::default() },
+        ..RegisterConfig::default()
+    }
 }
 
 impl Default for SequenceEvalConfig {

@@ -8,6 +8,7 @@ use crate::eval::place::{MethodResult, PlaceEvalConfig};
 use crate::eval::provenance::Provenance;
 use crate::register::RegisterConfig;
 use crate::register::correlation::CorrelationConfig;
+use crate::register::se2::Se2Config;
 
 /// Loop-detection figures of one method.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -155,6 +156,9 @@ pub struct ClosureProtocol {
     /// The dense translation search when no keypoints agree (older reports: off).
     #[serde(default)]
     pub correlation: CorrelationConfig,
+    /// RANSAC, the dense refinement and the window (older reports: not recorded).
+    #[serde(default)]
+    pub se2: Option<Se2Config>,
 }
 
 impl ClosureProtocol {
@@ -167,6 +171,7 @@ impl ClosureProtocol {
             every_nth_true_loop: step,
             yaw_search: YawSearch::of(register),
             correlation: register.correlation,
+            se2: Some(register.se2),
         }
     }
 }
