@@ -81,7 +81,8 @@ pub struct YawSearchArgs {
     yaw_spectral_peaks: usize,
     /// One registration setting over the flags' (repeatable): a field of the broker's
     /// `[places.register]` table by its dotted path, the value as JSON, e.g.
-    /// `--register-set correlation.max_shift_m=10` or `--register-set se2.inlier_cells=3`.
+    /// `--register-set correlation.max_shift_m=0` (no dense translation search, which is on
+    /// here from a score of 0.2) or `--register-set se2.inlier_cells=3`.
     #[arg(long, value_name = "FIELD=VALUE")]
     register_set: Vec<String>,
 }
