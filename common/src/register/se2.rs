@@ -67,11 +67,12 @@ impl Default for Se2Config {
 /// drive-by's translation towards zero.
 impl Se2Config {
     /// Whether `(x, y)` (metric cells about the centre of an `n x n` grid) lies at least
-    /// `margin` cells inside the window; always with no window.
+    /// `margin` cells inside the window; always with no window (a radius that is not a
+    /// positive number is no disc, a margin that is not a number none).
     pub fn in_window(&self, [x, y]: [f32; 2], n: usize, margin: f32) -> bool {
-        let r = self.window_radius_cells;
+        let (r, margin) = (self.window_radius_cells, if margin.is_finite() { margin } else { 0.0 });
         let lim = n as f32 * 0.5 - 0.5 - margin;
-        (r <= 0.0 || x * x + y * y <= (r - margin).max(0.0).powi(2))
+        (r.is_nan() || r <= 0.0 || x * x + y * y <= (r - margin).max(0.0).powi(2))
             && (!self.window_square || (x.abs() <= lim && y.abs() <= lim))
     }
 
@@ -244,6 +245,8 @@ mod tests {
         assert!(!disc.in_window([5.0, 4.0], 32, 4.0) && disc.in_window([5.0, 4.0], 32, 0.0));
         assert!(!disc.in_window([0.0, -10.5], 32, 0.0));
         assert!(disc.both_in_window([9.0, 0.0], [0.0, 9.9], 32) && !disc.both_in_window([9.0, 0.0], [8.0, 8.0], 32));
+        let nan = Se2Config { window_radius_cells: f32::NAN, ..none };
+        assert!(nan.in_window([30.0, 0.0], 32, f32::NAN));
         let square = Se2Config { window_square: true, ..none };
         assert!(square.in_window([15.5, -15.5], 32, 0.0) && !square.in_window([15.6, 0.0], 32, 0.0));
         assert!(square.in_window([11.5, 11.5], 32, 4.0) && !square.in_window([0.0, 12.0], 32, 4.0));
