@@ -110,23 +110,27 @@ impl Spectrum2 {
     /// window (empty cells and those outside stay 0, so the padding and the unseen parts
     /// weigh nothing).
     fn of(grid: &Grid, window: &Se2Config) -> Self {
-        let (n, m) = (grid.n, 2 * grid.n);
+        let n = grid.n;
         let seen = |i: usize| grid.data[i] > STRUCTURE && window.in_window(grid.cell_xy(i / n, i % n), n, 0.0);
         let (sum, count) =
             (0..n * n).filter(|&i| seen(i)).fold((0.0f32, 0usize), |(s, k), i| (s + grid.data[i], k + 1));
         let mean = sum / count.max(1) as f32;
-        let mut data = vec![Complex32::new(0.0, 0.0); m * m];
-        for r in 0..n {
-            for c in 0..n {
-                let v = grid.data[r * n + c];
-                if seen(r * n + c) {
-                    data[r * m + c] = Complex32::new(v - mean, 0.0);
-                }
-            }
-        }
-        fft2(&mut data, m, false);
-        Self { side: n, data }
+        Self { side: n, data: padded_spectrum(n, |i| if seen(i) { grid.data[i] - mean } else { 0.0 }) }
     }
+}
+
+/// The `n x n` field `value` (row-major) zero-padded to twice its side and transformed, in
+/// the layout [`fft2`] leaves.
+pub(super) fn padded_spectrum(n: usize, value: impl Fn(usize) -> f32) -> Vec<Complex32> {
+    let m = 2 * n;
+    let mut data = vec![Complex32::new(0.0, 0.0); m * m];
+    for r in 0..n {
+        for c in 0..n {
+            data[r * m + c] = Complex32::new(value(r * n + c), 0.0);
+        }
+    }
+    fft2(&mut data, m, false);
+    data
 }
 
 /// Peaks of the phase correlation closer than this (cells, in both axes) to a stronger one

@@ -7,25 +7,12 @@
 
 use rustfft::num_complex::Complex32;
 
-use super::correlation::fft2;
+use super::correlation::{fft2, padded_spectrum};
 use super::grid::Grid;
 
 /// Shifts whose overlap is smaller than this share of the smaller of the two views are not
 /// scored.
 const MIN_OVERLAP: f32 = 0.25;
-
-/// The `n x n` field `value` (row-major) zero-padded to twice its side and transformed.
-fn spectrum(n: usize, value: impl Fn(usize) -> f32) -> Vec<Complex32> {
-    let m = 2 * n;
-    let mut data = vec![Complex32::new(0.0, 0.0); m * m];
-    for r in 0..n {
-        for c in 0..n {
-            data[r * m + c] = Complex32::new(value(r * n + c), 0.0);
-        }
-    }
-    fft2(&mut data, m, false);
-    data
-}
 
 /// The correlations `sum_x p(x) q(x - u)` of two pairs of real fields at every shift `u`,
 /// from their spectra, in one inverse transform (the first pair's in the real part, the
@@ -57,7 +44,7 @@ pub fn masked_ncc(a: &Grid, seen_a: &[bool], b: &Grid, seen_b: &[bool]) -> Vec<f
     };
     let (mean_a, mean_b) = (mean(a, seen_a), mean(b, seen_b));
     let field = |g: &'_ Grid, seen: &'_ [bool], mean: f32, power: i32| {
-        spectrum(n, move |i| if seen[i] { (g.data[i] - mean).powi(power) } else { 0.0 })
+        padded_spectrum(n, move |i| if seen[i] { (g.data[i] - mean).powi(power) } else { 0.0 })
     };
     let (fa, ma, fa2) = (field(a, seen_a, mean_a, 1), field(a, seen_a, mean_a, 0), field(a, seen_a, mean_a, 2));
     let (gb, mb, gb2) = (field(b, seen_b, mean_b, 1), field(b, seen_b, mean_b, 0), field(b, seen_b, mean_b, 2));

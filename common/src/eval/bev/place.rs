@@ -137,8 +137,9 @@ pub struct Verified {
     pub inliers: usize,
     /// Length of the registered translation (metres).
     pub offset_m: f64,
-    /// Overlap correlation of the two smoothed rasters under the registered motion.
-    pub overlap: f32,
+    /// Overlap correlation of the two smoothed rasters under the registered motion (with
+    /// [`Choice::Overlap`] only).
+    pub overlap: Option<f32>,
 }
 
 /// The answer to one query.
@@ -202,13 +203,10 @@ pub fn answer(
             let yaws = cfg.with_fan(dyt.hypotheses(cfg.yaw_hypotheses));
             let b = &database[j].dem;
             let (_, m) = register_hypotheses(&query.dem, b, &yaws, c.dem.resolution, cfg, keypoints).ok()?;
-            let overlap = match search.choose {
-                Choice::Offset => 0.0,
-                Choice::Overlap => {
-                    let t = m.motion.t.map(|v| v / c.dem.resolution);
-                    overlap_score(&query.dem.smooth, &b.smooth, &Se2 { yaw: m.motion.yaw, t }, &cfg.se2)
-                }
-            };
+            let overlap = (search.choose == Choice::Overlap).then(|| {
+                let t = m.motion.t.map(|v| v / c.dem.resolution);
+                overlap_score(&query.dem.smooth, &b.smooth, &Se2 { yaw: m.motion.yaw, t }, &cfg.se2)
+            });
             Some(Verified {
                 frame: j,
                 inliers: m.inliers,
@@ -222,7 +220,10 @@ pub fn answer(
     verified.retain(|v| v.inliers >= bar);
     match search.choose {
         Choice::Offset => verified.sort_by(|a, b| a.offset_m.total_cmp(&b.offset_m).then(a.frame.cmp(&b.frame))),
-        Choice::Overlap => verified.sort_by(|a, b| b.overlap.total_cmp(&a.overlap).then(a.frame.cmp(&b.frame))),
+        Choice::Overlap => {
+            let overlap = |v: &Verified| v.overlap.unwrap_or(f32::NEG_INFINITY);
+            verified.sort_by(|a, b| overlap(b).total_cmp(&overlap(a)).then(a.frame.cmp(&b.frame)))
+        }
     }
     let mut ranked: Vec<usize> = verified.iter().map(|v| v.frame).collect();
     let rest: Vec<usize> = key_order.iter().copied().filter(|j| !ranked.contains(j)).collect();
