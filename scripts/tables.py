@@ -941,7 +941,27 @@ def real_scans():
     return head + "\n".join(rows) + "\n\n" + provenance(reps)
 
 
-TABLES = {"bev_recall": bev_recall, "bev_registration": bev_registration, "bev_registration_offset": bev_registration_offset, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2,
+def keyframe_sizes():
+    """The real KITTI scans' keyframes by bit width and coder (`scripts/keyframe_sizes.py`):
+    the whole message as sent, and the mean payload each coder gives."""
+    reps = load("keyframe_sizes_*.json")
+    if not reps:
+        return None
+    head = ("| model | bits | scans | largest message (bytes) | mean message | mean payload: context coder "
+            "| zstd | zstd, row delta | context coder used |\n|---|---|---|---|---|---|---|---|---|\n")
+    rows = []
+    for r in reps.values():
+        for w in r["widths"]:
+            for group, g in w["groups"].items():
+                m = g["summary"]
+                p = m["payload_mean"]
+                rows.append(f"| {r['model']} | {w['bits']} | {group} ({m['scans']}) | {m['bytes_max']} "
+                            f"| {m['bytes_mean']:.0f} | {p['context']:.0f} | {p['zstd']:.0f} | {p['zstd_row_delta']:.0f} "
+                            f"| {m['coder_used']['context']} of {m['scans']} |")
+    return head + "\n".join(rows) + "\n\n" + provenance(reps)
+
+
+TABLES = {"keyframe_sizes": keyframe_sizes, "bev_recall": bev_recall, "bev_registration": bev_registration, "bev_registration_offset": bev_registration_offset, "bev_ap": bev_ap, "bev_val_sweep": bev_val_sweep, "eval_place": eval_place, "eval_closure": eval_closure, "swarm_map": swarm_map, "loop_spacing": loop_spacing, "graph_bench": graph_bench, "swarm_latency": swarm_latency, "cpu_nets_bench": cpu_nets_bench, "broker_cost": broker_cost, "swarm_tls": swarm_tls, "query_scale": query_scale, "query_corners_kept": query_corners_kept, "query_ahead": query_ahead, "swarm_scale": swarm_scale, "soak_probe": soak_probe, "soak_cpu": soak_cpu, "soak_faults": soak_faults, "shard_scale": shard_scale, "soak_shards": soak_shards, "factors_detection": factors_detection, "factors_closure": factors_closure, "sim2real": sim2real, "revisit_change": revisit_change, "aliasing": aliasing, "sc_port": sc_port, "rerank_depth": rerank_depth, "dev_car": dev_car, "closure_yaw": closure_yaw, "real_scans": real_scans, "bev_val_spectral": bev_val_spectral, "bev_val_search": bev_val_search, "bev_val_spectral2": bev_val_spectral2,
           "bev_val_models": lambda: bev_val_settings("bev_val_models", "FINDERNET_SEARCH_SETTINGS='shipped: k64:--model=runs/bev_k64' FINDERNET_SWEEP_FLAGS='--pair-step 4' scripts/bev_search_sweep.sh runs/bev_val_models docs/results/bev_val_models.json"),
           "bev_val_corr": bev_val_corr,
           "bev_val_window": lambda: bev_val_settings("bev_val_window", "FINDERNET_SEARCH_SETTINGS='w4:--register-set=se2.window_radius_cells=62.5 w4p3:...,--register-set=correlation.peaks=3 w8:...,--register-set=se2.window_margin_cells=8 ncc:--register-set=correlation.statistic=\"masked_ncc\" nccw:...,--register-set=se2.window_radius_cells=62.5' FINDERNET_SWEEP_FLAGS='--pair-step 4 --positive-radius 8 --no-same-pass' scripts/bev_search_sweep.sh runs/bev_val_window docs/results/bev_val_window.json", "base: the c04 runs of bev_val_corr, the same defaults; one setting after the other, the masked NCC's beside the test evaluations, which changes the times only"),

@@ -1,5 +1,6 @@
 //! Model speed on this machine: encode one DEM, score one pair and five (DYT + distance) in burn
-//! and on the CPU without burn, decode one latent both ways, and answer
+//! and on the CPU without burn, decode one latent both ways, write and read its keyframe
+//! (the context coder against the zstd payloads, measured in the same run), and answer
 //! one query against a database of 10,000 keyframes (ring-key pre-filter + re-rank of K).
 //!
 //! Run: `cargo bench -p findernet --bench model` (`FINDERNET_BENCH_MODEL=DIR` benches the
@@ -18,6 +19,7 @@ use burn::prelude::*;
 use criterion::{Criterion, criterion_group, criterion_main};
 use findernet::canon::canonicalise;
 use findernet::cloud::read_cloud;
+use findernet::codec::{Keyframe, QuantisedLatent, context};
 use findernet::dem::Dem;
 use findernet::index::{KEY_DIM, KeyIndex, ring_key};
 use findernet::infer::{DecoderCpu, PairScorer};
@@ -68,6 +70,7 @@ fn bench(c: &mut Criterion) {
     c.bench_function("decode_one_latent_cpu", |b| {
         b.iter(|| decoder.forward(black_box(&base[0]), cfg.latent_channels, cfg.latent_side()))
     });
+    keyframe_codec(c, &base[0], cfg.latent_channels, cfg.latent_side());
 
     // A database of 10,000 latents: the four samples turned by 2,500 yaws each.
     let mut db: Vec<Vec<f32>> = Vec::with_capacity(10_000);
@@ -101,6 +104,26 @@ fn bench(c: &mut Criterion) {
             model.pair(qs, cs).distance.into_data()
         })
     });
+}
+
+/// The keyframe's wire encoding of a real latent at the default 6 bits, whole and by part:
+/// the context coder alone, and the two zstd payloads it is chosen against (what version 3
+/// wrote), as the baseline measured in the same run; and the decoding.
+fn keyframe_codec(c: &mut Criterion, latent: &[f32], channels: usize, side: usize) {
+    let shape = [channels, side, side].map(|v| v as u16);
+    let kf = Keyframe::of_latent(QuantisedLatent::quantise_bits(latent, shape, 6));
+    let codes = kf.latent.codes.clone();
+    c.bench_function("keyframe_to_wire", |b| b.iter(|| black_box(&kf).encode()));
+    c.bench_function("keyframe_context_coder_only", |b| b.iter(|| context::compress(black_box(&codes), shape, 6)));
+    c.bench_function("keyframe_zstd_pair_only", |b| {
+        b.iter(|| {
+            let plain = zstd::bulk::compress(black_box(&codes), 19).unwrap();
+            let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&codes, side), 19).unwrap();
+            plain.len() + delta.len()
+        })
+    });
+    let bytes = kf.encode();
+    c.bench_function("keyframe_from_wire", |b| b.iter(|| Keyframe::decode(black_box(&bytes)).unwrap()));
 }
 
 criterion_group!(benches, bench);

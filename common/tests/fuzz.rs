@@ -127,12 +127,28 @@ fn keyframe(shape: [u16; 3], bits: u8, odometry: bool) -> Keyframe {
     }
 }
 
+/// A keyframe whose latent is like the encoder's (smooth bumps with noise over a constant
+/// background), which the context coder compresses best.
+fn latent_like_keyframe() -> Keyframe {
+    let latent: Vec<f32> = (0..3 * 16 * 16)
+        .map(|i| {
+            let (c, y, x) = (i / 256, (i / 16) % 16, i % 16);
+            let bump = ((x as f32 / 4.0 + c as f32).sin() * (y as f32 / 5.0).cos()).max(0.0);
+            0.3 + bump * (1.0 + ((i * 7919) % 13) as f32 / 13.0)
+        })
+        .collect();
+    Keyframe { latent: QuantisedLatent::quantise_bits(&latent, [3, 16, 16], 6), ..keyframe([1, 1, 1], 6, false) }
+}
+
 #[test]
 fn fuzz_keyframe_decoder() {
+    let modelled = latent_like_keyframe();
+    assert_eq!(modelled.encoded().coder(), "context", "one seed reaches the context coder's decoder");
     let seeds = vec![
         keyframe([4, 32, 32], 6, false).encode(),
         keyframe([4, 32, 32], 8, true).encode(),
         keyframe([1, 2, 2], 3, false).encode(),
+        modelled.encode(),
     ];
     fuzz("keyframe", seeds, true, |b| {
         let _ = Keyframe::decode(b);

@@ -3,7 +3,8 @@
 use crate::util::{real_data, run_ok};
 
 /// `encode --json` on a real KITTI scan reports the whole message size against the raw scan
-/// (float32 x, y, z, intensity) and writes exactly that many bytes.
+/// (float32 x, y, z, intensity) and writes exactly that many bytes, at most the 1.2 KB of
+/// issue 15's line (965 bytes with the context coder, 1205 with zstd alone).
 #[test]
 fn encode_real_kitti_scan() {
     let dir = tempfile::tempdir().unwrap();
@@ -19,7 +20,7 @@ fn encode_real_kitti_scan() {
     assert_eq!(v["raw_bytes"].as_u64().unwrap(), std::fs::metadata(&scan).unwrap().len());
     let ratio = v["ratio"].as_f64().unwrap();
     assert!((ratio - v["raw_bytes"].as_f64().unwrap() / bytes as f64).abs() < 1e-9);
-    assert!(bytes < 8000, "a keyframe is a few kilobytes, got {bytes}");
+    assert!(bytes <= 1200, "a real KITTI scan's keyframe is at most 1.2 KB, got {bytes}");
 }
 
 /// A short training run on a generated sequence, then the evaluation with that model on a

@@ -1,18 +1,25 @@
 //! The keyframe message: what an agent sends for one scan.
 //!
 //! Wire layout: `b"FNKF"`, one version byte ([`WIRE_VERSION`]), the postcard encoding of
-//! [`Keyframe`]'s fields with the zstd-compressed codes, then the CRC-32 (little-endian) of
-//! everything before it. Decoding is strict: size limits first, then magic, version and
+//! [`Keyframe`]'s fields with the compressed codes, then the CRC-32 (little-endian) of
+//! everything before it. The codes go through whichever is smallest of the context-model
+//! coder ([`super::context`], version 4 on) and zstd with or without the row-delta filter.
+//! This build reads versions [`OLDEST_WIRE_VERSION`] to [`WIRE_VERSION`]: version 3 is
+//! version 4 without the context coder, so a place database written before still loads. Decoding is strict: size limits first, then magic, version and
 //! checksum, then the body, then the shape and the decompressed size; every failure is a
 //! [`CodecError`] variant naming what was wrong.
 
 use serde::{Deserialize, Serialize};
 
+use super::context;
 use super::quantise::QuantisedLatent;
 use crate::geom::GroundFrame;
 
 /// Version of the wire format written by this build.
-pub const WIRE_VERSION: u8 = 3;
+pub const WIRE_VERSION: u8 = 4;
+/// Oldest version this build reads (its messages are this version's without the
+/// context-coded payload).
+pub const OLDEST_WIRE_VERSION: u8 = 3;
 /// Largest message accepted (bytes).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 /// Largest latent accepted (values).
@@ -82,9 +89,21 @@ impl Odometry {
 enum Filter {
     None,
     RowDelta,
+    /// The context-model coder of [`super::context`] (wire version 4 on), not zstd.
+    Context,
 }
 
-#[derive(Debug, Serialize, Deserialize)]
+impl Filter {
+    fn name(self) -> &'static str {
+        match self {
+            Filter::None => "zstd",
+            Filter::RowDelta => "zstd_row_delta",
+            Filter::Context => "context",
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
 struct Body {
     agent: u32,
     seq: u64,
@@ -118,11 +137,13 @@ pub enum CodecError {
     #[error("not a findernet message of this kind (bad magic)")]
     BadMagic,
     /// Written by an incompatible version.
-    #[error("keyframe wire version {found}, this build reads version {supported}")]
+    #[error("wire version {found}, this build reads versions {oldest} to {supported}")]
     Version {
         /// Version in the message.
         found: u8,
-        /// Version supported.
+        /// Oldest version read.
+        oldest: u8,
+        /// Newest version read (the one written).
         supported: u8,
     },
     /// The CRC does not match: the message was damaged.
@@ -205,6 +226,11 @@ impl EncodedKeyframe {
         self.body_len + FRAMING_BYTES
     }
 
+    /// The coder of the payload: `context`, `zstd_row_delta` or `zstd`.
+    pub fn coder(&self) -> &'static str {
+        self.body.filter.name()
+    }
+
     /// Whether the message is empty (never: it has at least its framing).
     pub fn is_empty(&self) -> bool {
         false
@@ -230,6 +256,15 @@ pub(crate) fn unframe<T: serde::de::DeserializeOwned>(
     bytes: &[u8],
     max: usize,
 ) -> Result<T, CodecError> {
+    unframe_versioned(magic, bytes, max).map(|(_, body)| body)
+}
+
+/// [`unframe`], with the message's wire version.
+fn unframe_versioned<T: serde::de::DeserializeOwned>(
+    magic: &[u8; 4],
+    bytes: &[u8],
+    max: usize,
+) -> Result<(u8, T), CodecError> {
     if bytes.len() > max {
         return Err(CodecError::TooLarge { len: bytes.len(), max });
     }
@@ -239,8 +274,9 @@ pub(crate) fn unframe<T: serde::de::DeserializeOwned>(
     if &bytes[..4] != magic {
         return Err(CodecError::BadMagic);
     }
-    if bytes[4] != WIRE_VERSION {
-        return Err(CodecError::Version { found: bytes[4], supported: WIRE_VERSION });
+    let version = bytes[4];
+    if !(OLDEST_WIRE_VERSION..=WIRE_VERSION).contains(&version) {
+        return Err(CodecError::Version { found: version, oldest: OLDEST_WIRE_VERSION, supported: WIRE_VERSION });
     }
     let (content, tail) = bytes.split_at(bytes.len() - 4);
     let expected = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
@@ -253,7 +289,7 @@ pub(crate) fn unframe<T: serde::de::DeserializeOwned>(
     if !rest.is_empty() {
         return Err(CodecError::Malformed(format!("{} trailing bytes", rest.len())));
     }
-    Ok(body)
+    Ok((version, body))
 }
 
 /// The agent a keyframe message names, read from its header alone (nothing verified:
@@ -272,19 +308,37 @@ impl Keyframe {
         Self { agent: 0, seq: 0, stamp_ns: 0, odometry: None, ground: GroundFrame::default(), latent }
     }
 
-    /// Encode to wire bytes (the smaller of the unfiltered and row-delta payloads).
+    /// Encode to wire bytes (the smallest payload of the context coder and zstd with and
+    /// without the row-delta filter).
     pub fn encode(&self) -> Vec<u8> {
         self.encoded().to_vec()
     }
 
-    /// Compress for the wire without writing the message yet (see [`EncodedKeyframe`]).
-    pub fn encoded(&self) -> EncodedKeyframe {
+    /// The latent's payload by each coder (the context coder's is `None` when the codes do
+    /// not fit their bit width).
+    fn payloads(&self) -> [(Filter, Option<Vec<u8>>); 3] {
         let width = self.latent.shape[2] as usize;
         let plain = zstd::bulk::compress(&self.latent.codes, ZSTD_LEVEL).expect("zstd compresses in memory");
         let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&self.latent.codes, width), ZSTD_LEVEL)
             .expect("zstd compresses in memory");
-        let (filter, payload) =
-            if delta.len() < plain.len() { (Filter::RowDelta, delta) } else { (Filter::None, plain) };
+        let modelled = context::compress(&self.latent.codes, self.latent.shape, self.latent.bits);
+        [(Filter::Context, modelled), (Filter::RowDelta, Some(delta)), (Filter::None, Some(plain))]
+    }
+
+    /// The payload's size (bytes) by each coder, for reports: `context`, `zstd_row_delta`
+    /// and `zstd` (the message carries the smallest).
+    pub fn payload_sizes(&self) -> Vec<(&'static str, Option<usize>)> {
+        self.payloads().into_iter().map(|(f, p)| (f.name(), p.map(|p| p.len()))).collect()
+    }
+
+    /// Compress for the wire without writing the message yet (see [`EncodedKeyframe`]).
+    pub fn encoded(&self) -> EncodedKeyframe {
+        let (filter, payload) = self
+            .payloads()
+            .into_iter()
+            .filter_map(|(f, p)| Some((f, p?)))
+            .min_by_key(|(_, p)| p.len())
+            .expect("the zstd payloads are always there");
         let body = Body {
             agent: self.agent,
             seq: self.seq,
@@ -304,7 +358,10 @@ impl Keyframe {
 
     /// Decode wire bytes strictly (see the module documentation).
     pub fn decode(bytes: &[u8]) -> Result<Self, CodecError> {
-        let body: Body = unframe(MAGIC, bytes, MAX_MESSAGE_BYTES)?;
+        let (version, body): (u8, Body) = unframe_versioned(MAGIC, bytes, MAX_MESSAGE_BYTES)?;
+        if version < 4 && body.filter == Filter::Context {
+            return Err(CodecError::Malformed(format!("a context-coded payload in a version {version} keyframe")));
+        }
         for (v, name) in [(body.roll, "roll"), (body.pitch, "pitch"), (body.ground_height, "ground height")] {
             if !v.is_finite() {
                 return Err(CodecError::NonFinite(name));
@@ -325,13 +382,20 @@ impl Keyframe {
         if !(1..=8).contains(&body.bits) {
             return Err(CodecError::Quantisation(format!("{} bits per code (1 to 8 allowed)", body.bits)));
         }
-        let raw = zstd::bulk::decompress(&body.payload, values)
-            .map_err(|e| CodecError::Payload { expected: values, message: e.to_string() })?;
+        let payload_error = |message: String| CodecError::Payload { expected: values, message };
+        let raw = match body.filter {
+            Filter::Context => {
+                context::decompress(&body.payload, body.shape, body.bits).map_err(|e| payload_error(e.to_string()))?
+            }
+            Filter::None | Filter::RowDelta => {
+                zstd::bulk::decompress(&body.payload, values).map_err(|e| payload_error(e.to_string()))?
+            }
+        };
         if raw.len() != values {
-            return Err(CodecError::Payload { expected: values, message: format!("got {} codes", raw.len()) });
+            return Err(payload_error(format!("got {} codes", raw.len())));
         }
         let codes = match body.filter {
-            Filter::None => raw,
+            Filter::None | Filter::Context => raw,
             Filter::RowDelta => QuantisedLatent::row_undelta(&raw, w),
         };
         if let Some(c) = codes.iter().find(|&&c| c > QuantisedLatent::max_code(body.bits)) {
@@ -404,6 +468,70 @@ mod tests {
         assert_eq!(Keyframe::decode(&buf).unwrap(), k);
     }
 
+    /// A version 3 message (zstd payload, the same body) still decodes, so a place database
+    /// written before the context coder loads; a context-coded payload claiming version 3 is
+    /// refused.
+    #[test]
+    fn version_3_keyframes_are_read_without_the_context_coder() {
+        let k = sample();
+        let encoded = k.encoded();
+        let as_version_3 = |filter: Filter, payload: Vec<u8>| {
+            let body = Body { filter, payload, ..encoded.body.clone() };
+            let mut bytes = frame(MAGIC, &body);
+            bytes[4] = 3;
+            let at = bytes.len() - 4;
+            let crc = crc32fast::hash(&bytes[..at]);
+            bytes[at..].copy_from_slice(&crc.to_le_bytes());
+            bytes
+        };
+        let zstd = zstd::bulk::compress(&k.latent.codes, ZSTD_LEVEL).unwrap();
+        assert_eq!(Keyframe::decode(&as_version_3(Filter::None, zstd)).unwrap(), k);
+        let modelled = context::compress(&k.latent.codes, k.latent.shape, k.latent.bits).unwrap();
+        let err = Keyframe::decode(&as_version_3(Filter::Context, modelled)).unwrap_err();
+        assert!(err.to_string().contains("context-coded payload in a version 3"), "{err}");
+    }
+
+    /// A latent like the encoder's: per channel, smooth bumps with noise over a constant
+    /// background, one channel dead.
+    fn latent_like() -> Keyframe {
+        let mut state = 0x9e37_79b9_u32;
+        let mut noise = || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state % 1000) as f32 / 1000.0
+        };
+        let mut latent = Vec::new();
+        for c in 0..4 {
+            for y in 0..32 {
+                for x in 0..32 {
+                    let (fx, fy) = (x as f32 / 5.0, y as f32 / 7.0);
+                    let bump = ((fx + c as f32).sin() * fy.cos()).max(0.0) * 3.0;
+                    latent.push(if c == 3 { 0.0 } else { 0.2 + bump * (0.5 + noise()) });
+                }
+            }
+        }
+        Keyframe::of_latent(QuantisedLatent::quantise_bits(&latent, [4, 32, 32], 6))
+    }
+
+    /// On a latent-like sample the context coder is the payload written, and it is smaller
+    /// than zstd's.
+    #[test]
+    fn the_context_coder_wins_on_a_latent_like_sample() {
+        let k = latent_like();
+        assert_eq!(Keyframe::decode(&k.encode()).unwrap(), k);
+        let encoded = k.encoded();
+        assert_eq!(encoded.body.filter, Filter::Context);
+        let plain = zstd::bulk::compress(&k.latent.codes, ZSTD_LEVEL).unwrap();
+        let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&k.latent.codes, 32), ZSTD_LEVEL).unwrap();
+        let zstd = plain.len().min(delta.len());
+        assert!(encoded.body.payload.len() < zstd, "{} against {zstd}", encoded.body.payload.len());
+        assert_eq!(encoded.coder(), "context");
+        let sizes = k.payload_sizes();
+        assert_eq!(sizes[0], ("context", Some(encoded.body.payload.len())));
+        assert_eq!(sizes[1..], [("zstd_row_delta", Some(delta.len())), ("zstd", Some(plain.len()))]);
+    }
+
     /// A code wider than the message's bit width is refused (the CRC is recomputed so only
     /// the content is wrong).
     #[test]
@@ -425,10 +553,18 @@ mod tests {
         assert!(matches!(Keyframe::decode(&flipped), Err(CodecError::Checksum { .. })));
         assert!(matches!(Keyframe::decode(&good[..good.len() - 1]), Err(CodecError::Checksum { .. })));
         assert_eq!(Keyframe::decode(&good[..3]), Err(CodecError::TooShort(3)));
-        // Version 2, before the odometry carried its deviation, is refused by name.
-        let mut v2 = good.clone();
-        v2[4] = 2;
-        assert_eq!(Keyframe::decode(&v2), Err(CodecError::Version { found: 2, supported: 3 }));
+        // Version 2, before the odometry carried its deviation, is refused by name, as is
+        // a version from the future.
+        for old_or_new in [2, WIRE_VERSION + 1] {
+            let mut other = good.clone();
+            other[4] = old_or_new;
+            let crc = crc32fast::hash(&other[..other.len() - 4]);
+            let at = other.len() - 4;
+            other[at..].copy_from_slice(&crc.to_le_bytes());
+            let err = Keyframe::decode(&other).unwrap_err();
+            assert_eq!(err, CodecError::Version { found: old_or_new, oldest: 3, supported: 4 });
+            assert!(err.to_string().contains("reads versions 3 to 4"), "{err}");
+        }
         // Odometry with a deviation that is not positive, or a zero quaternion.
         for bad in [
             Odometry { pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], step_sigma: [0.0; 6] },
@@ -447,7 +583,8 @@ mod tests {
         #[test]
         fn decoder_never_panics(body in proptest::collection::vec(any::<u8>(), 0..600)) {
             let _ = Keyframe::decode(&body);
-            let mut framed = b"FNKF\x02".to_vec();
+            let mut framed = b"FNKF".to_vec();
+            framed.push(WIRE_VERSION);
             framed.extend(&body);
             let crc = crc32fast::hash(&framed);
             framed.extend(crc.to_le_bytes());

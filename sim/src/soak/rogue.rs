@@ -8,7 +8,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use findernet::codec::{Keyframe, MAX_MESSAGE_BYTES, QuantisedLatent, WIRE_VERSION};
+use findernet::codec::{Keyframe, MAX_MESSAGE_BYTES, OLDEST_WIRE_VERSION, QuantisedLatent, WIRE_VERSION};
 use findernet::geom::GroundFrame;
 use findernet_link::ipc::{IpcAgent, IpcSettings};
 use findernet_link::{AgentLink, LinkError};
@@ -74,7 +74,9 @@ pub fn damaged(kind: usize, rng: &mut ChaCha8Rng, seq: u64, shape: [u16; 3]) -> 
         }
         "wrong_version" => {
             let mut b = keyframe(rng, seq, shape).encode();
-            b[4] = WIRE_VERSION.wrapping_add(rng.random_range(1..=255));
+            // A version outside the ones this build reads (OLDEST_WIRE_VERSION..=WIRE_VERSION).
+            let unread = 256 - usize::from(WIRE_VERSION - OLDEST_WIRE_VERSION + 1);
+            b[4] = WIRE_VERSION.wrapping_add(rng.random_range(1..=unread) as u8);
             fix_checksum(&mut b);
             b
         }

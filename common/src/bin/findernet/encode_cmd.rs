@@ -24,7 +24,10 @@ pub fn run_encode(
     let device = Device::flex();
     let loaded = load(path, format)?;
     let (kf, _) = keyframe_of(model, &loaded.cloud, bits, &device).with_context(|| path.display().to_string())?;
-    let bytes = kf.encode();
+    let encoded = kf.encoded();
+    let bytes = encoded.to_vec();
+    let payloads: serde_json::Map<String, serde_json::Value> =
+        kf.payload_sizes().into_iter().map(|(coder, size)| (coder.to_string(), json!(size))).collect();
     let raw = loaded.cloud.len() * 16;
     if let Some(out) = out {
         std::fs::write(out, &bytes).with_context(|| out.display().to_string())?;
@@ -33,12 +36,15 @@ pub fn run_encode(
     if as_json {
         println!(
             "{}",
-            json!({"bytes": bytes.len(), "raw_bytes": raw, "ratio": ratio, "points": loaded.cloud.len(), "latent_shape": kf.latent.shape, "output": out.map(|o| o.display().to_string())})
+            json!({"bytes": bytes.len(), "raw_bytes": raw, "ratio": ratio, "points": loaded.cloud.len(),
+                "latent_shape": kf.latent.shape, "bits": bits, "coder": encoded.coder(), "payload_bytes": payloads,
+                "output": out.map(|o| o.display().to_string())})
         );
     } else {
         println!(
-            "keyframe {} bytes (whole message), scan {} bytes as float32 x, y, z, intensity: {ratio:.0}x smaller",
+            "keyframe {} bytes (whole message, {} payload), scan {} bytes as float32 x, y, z, intensity: {ratio:.0}x smaller",
             bytes.len(),
+            encoded.coder(),
             raw
         );
         if let Some(out) = out {

@@ -156,7 +156,8 @@ enum Command {
         /// Bits per latent code (1-8).
         #[arg(long, default_value_t = findernet::pipeline::DEFAULT_BITS, value_parser = clap::value_parser!(u8).range(1..=8))]
         bits: u8,
-        /// Print JSON (keys bytes, raw_bytes, ratio).
+        /// Print JSON (keys bytes, raw_bytes, ratio, coder, and payload_bytes by coder:
+        /// context, zstd_row_delta, zstd; the message carries the smallest).
         #[arg(long)]
         json: bool,
     },
