@@ -163,7 +163,7 @@ fn connect(cfg: &AgentConfig, agent: u32, key: Option<&AgentKey>) -> Result<Box<
 
 /// The keyframe source the settings describe.
 fn scans(cfg: &AgentConfig, agent: u32, replay: &Path, device: Device) -> Result<Scans> {
-    let model = findernet::model::weights::load_or_embedded(cfg.model.as_deref(), &device)?;
+    let model = findernet::model::weights::load_whole_or_embedded(cfg.model.as_deref(), &device)?;
     let topics = BagTopics { points: cfg.topic.clone(), odometry: cfg.odometry_topic.clone() };
     let seq = Recording::open(replay, &topics).with_context(|| replay.display().to_string())?;
     let s = &cfg.schedule;

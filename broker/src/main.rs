@@ -47,7 +47,7 @@ fn main() -> Result<()> {
     }
     let db_path = cfg.check()?;
     let device = Device::flex();
-    let model = findernet::model::weights::load_or_embedded(cfg.model.as_deref(), &device)?;
+    let model = findernet::model::weights::load_whole_or_embedded(cfg.model.as_deref(), &device)?;
     let keynet = findernet::keynet::load_or_embedded(cfg.keynet.as_deref(), &device)?;
     let db = Arc::new(PlaceDb::open(db_path)?);
     let keyring = cfg.keys.as_deref().map(Keyring::load).transpose()?;

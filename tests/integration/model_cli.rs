@@ -1,6 +1,6 @@
 //! `findernet encode`, `train`, `eval` and `register` through the executable.
 
-use crate::util::{real_data, run_ok};
+use crate::util::{real_data, run_err, run_ok};
 
 /// `encode --json` on a real KITTI scan reports the whole message size against the raw scan
 /// (float32 x, y, z, intensity) and writes exactly that many bytes, at most the 1.2 KB of
@@ -21,6 +21,17 @@ fn encode_real_kitti_scan() {
     let ratio = v["ratio"].as_f64().unwrap();
     assert!((ratio - v["raw_bytes"].as_f64().unwrap() / bytes as f64).abs() < 1e-9);
     assert!(bytes <= 1200, "a real KITTI scan's keyframe is at most 1.2 KB, got {bytes}");
+}
+
+/// A retrained ablation given to a command that runs the whole method (here `encode`) is
+/// refused by name instead of being canonicalised and turned by the DYT it was trained
+/// without.
+#[test]
+fn an_ablation_model_is_refused_where_the_whole_method_runs() {
+    let scan = real_data().join("kitti00_samples/000094.bin");
+    let ablation = concat!(env!("CARGO_MANIFEST_DIR"), "/../common/weights/ablations/no_dyt");
+    let err = run_err("findernet", &["encode", scan.to_str().unwrap(), "--model", ablation]);
+    assert!(err.contains("trained as the ablation NoDyt"), "{err}");
 }
 
 /// A short training run on a generated sequence, then the evaluation with that model on a

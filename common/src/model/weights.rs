@@ -36,6 +36,18 @@ pub enum WeightsError {
         /// Cause.
         message: String,
     },
+    /// A retrained ablation given where the whole method runs.
+    #[error(
+        "{path}: the model was trained as the ablation {ablation:?} (its model.json's `ablation`); the agent, the \
+         broker, encode, register and eval-bev run the whole method, so it is only scored beside the whole model \
+         (`findernet eval --ablation-model`)"
+    )]
+    Ablation {
+        /// Model folder.
+        path: String,
+        /// What it was trained without.
+        ablation: super::Ablation,
+    },
 }
 
 /// The shipped model's configuration (`common/weights/model.json`).
@@ -64,6 +76,20 @@ pub fn load_or_embedded(dir: Option<&Path>, device: &Device) -> Result<FinderNet
     match dir {
         Some(d) => load(d, device),
         None => embedded(device),
+    }
+}
+
+/// [`load_or_embedded`] for the commands that run the whole method (the agent, the broker,
+/// `encode`, `register`, `eval-bev`): a retrained ablation is refused by name, since they
+/// would canonicalise and turn by the DYT what it was trained without.
+pub fn load_whole_or_embedded(dir: Option<&Path>, device: &Device) -> Result<FinderNet, WeightsError> {
+    let model = load_or_embedded(dir, device)?;
+    match model.config.ablation {
+        Some(ablation) => Err(WeightsError::Ablation {
+            path: dir.map_or_else(|| "embedded model".into(), |d| d.display().to_string()),
+            ablation,
+        }),
+        None => Ok(model),
     }
 }
 

@@ -427,7 +427,7 @@ pub fn register(args: RegisterFlags) -> Result<()> {
     let RegisterFlags { scan_a, scan_b, format, model, truth, dump, refine, repeat, bits, keypoints, yaw_search, json } =
         args;
     let register = yaw_search.register_config()?;
-    let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+    let model = findernet::model::weights::load_whole_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
     let keynet = keypoints.load()?;
     let args = register_cmd::RegisterArgs { a: scan_a, b: scan_b, format, truth, dump, refine, repeat, bits, json };
     register_cmd::run_register(&model, keynet.as_ref(), &args, &register)

@@ -460,7 +460,7 @@ pub fn load_bev_models(
     device: &burn::prelude::Device,
 ) -> Result<(findernet::model::FinderNet, findernet::keynet::net::KeyNet)> {
     let m = match model {
-        Some(dir) => findernet::model::weights::load(dir, device)?,
+        Some(dir) => findernet::model::weights::load_whole_or_embedded(Some(dir), device)?,
         None => findernet::model::weights::embedded_bev(device)?,
     };
     let keynet_dir = keynet.or(model.filter(|d| d.join("keynet.json").exists()));

@@ -199,7 +199,8 @@ fn main() -> Result<()> {
         }
         Command::Train(args) => args::train(args),
         Command::Encode { scan, output, model, bits, json } => {
-            let model = findernet::model::weights::load_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
+            let model =
+                findernet::model::weights::load_whole_or_embedded(model.as_deref(), &burn::prelude::Device::flex())?;
             encode_cmd::run_encode(&scan.scan, scan.format, &model, output.as_deref(), bits, json)
         }
         Command::Eval(args) => args::eval(args),
