@@ -46,6 +46,10 @@ pub enum ContextError {
     /// The coded words are not whole 32-bit words.
     #[error("coded stream of {0} bytes is not whole 32-bit words")]
     OddLength(usize),
+    /// Coded words are left over after the last code (more than the one word the range
+    /// decoder may have read ahead).
+    #[error("coded stream goes on after the last code")]
+    Trailing,
     /// A background or a decoded code does not fit in the message's bit width.
     #[error("code {code} does not fit in {bits} bits")]
     OutOfRange {
@@ -90,7 +94,11 @@ pub fn decompress(payload: &[u8], shape: [u16; 3], bits: u8) -> Result<Vec<u8>, 
     let words: Vec<u32> = stream.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect();
     let decoder = DefaultRangeDecoder::from_compressed(words).unwrap_or_else(|never| match never {});
     let mut coder = Decoder(decoder);
-    code_latent(&mut coder, shape, bits, backgrounds, None)
+    let codes = code_latent(&mut coder, shape, bits, backgrounds, None)?;
+    if !coder.0.maybe_exhausted() {
+        return Err(ContextError::Trailing);
+    }
+    Ok(codes)
 }
 
 fn max_code(bits: u8) -> i32 {
@@ -235,10 +243,11 @@ impl ChannelModels {
     }
 }
 
-/// The channel before `c` whose differences are most often not zero, when more than one
-/// cell in twenty is: its cell at the same place is a context.
-fn cross_reference(planes: &[Vec<i32>], plane: usize) -> Option<usize> {
-    let (count, k) = planes.iter().enumerate().map(|(k, p)| (p.iter().filter(|&&d| d != 0).count(), k)).max()?;
+/// Of the channels coded so far (`not_zero[k]`: channel k's differences that are not zero),
+/// the one most often not zero, when more than one cell in twenty is: its cell at the same
+/// place is a context. Ties go to the later channel.
+fn cross_reference(not_zero: &[usize], plane: usize) -> Option<usize> {
+    let (count, k) = not_zero.iter().enumerate().map(|(k, &n)| (n, k)).max()?;
     (count * 20 > plane).then_some(k)
 }
 
@@ -254,10 +263,11 @@ fn code_latent(
     let plane = h * w;
     let top = max_code(bits);
     let mut planes: Vec<Vec<i32>> = Vec::with_capacity(backgrounds.len());
+    let mut not_zero: Vec<usize> = Vec::with_capacity(backgrounds.len());
     let mut out = Vec::with_capacity(plane * backgrounds.len());
     for (c, &background) in backgrounds.iter().enumerate() {
         let background = i32::from(background);
-        let reference = cross_reference(&planes, plane).map(|k| &planes[k]);
+        let reference = cross_reference(&not_zero, plane).map(|k| &planes[k]);
         let mut models = ChannelModels::new();
         let mut diffs = vec![0i32; plane];
         for y in 0..h {
@@ -283,6 +293,7 @@ fn code_latent(
                 out.push(code as u8);
             }
         }
+        not_zero.push(diffs.iter().filter(|&&d| d != 0).count());
         planes.push(diffs);
     }
     Ok(out)
@@ -401,6 +412,10 @@ mod tests {
             decompress(&payload[..payload.len() - 1], shape, 6),
             Err(ContextError::OddLength(payload.len() - 4))
         );
+        // Two words more than the stream: the decoder reads at most one word ahead.
+        let mut padded = payload.clone();
+        padded.extend([0x5a; 8]);
+        assert_eq!(decompress(&padded, shape, 6), Err(ContextError::Trailing));
         let mut wide = payload.clone();
         wide[0] = 64;
         assert_eq!(decompress(&wide, shape, 6), Err(ContextError::OutOfRange { code: 64, bits: 6 }));

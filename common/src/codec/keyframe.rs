@@ -5,9 +5,14 @@
 //! everything before it. The codes go through whichever is smallest of the context-model
 //! coder ([`super::context`], version 4 on) and zstd with or without the row-delta filter.
 //! This build reads versions [`OLDEST_WIRE_VERSION`] to [`WIRE_VERSION`]: version 3 is
-//! version 4 without the context coder, so a place database written before still loads. Decoding is strict: size limits first, then magic, version and
-//! checksum, then the body, then the shape and the decompressed size; every failure is a
-//! [`CodecError`] variant naming what was wrong.
+//! version 4 without the context coder, so a place database written before still loads.
+//! Every message (keyframe, reply, acknowledgement, pose update) is written at
+//! [`WIRE_VERSION`], so an older build refuses a newer one's by name: a swarm upgrades its
+//! agents and brokers together.
+//!
+//! Decoding is strict: size limits first, then magic, version and checksum, then the body,
+//! then the shape and the decompressed size; every failure is a [`CodecError`] variant
+//! naming what was wrong.
 
 use serde::{Deserialize, Serialize};
 
@@ -322,11 +327,12 @@ impl Keyframe {
         let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&self.latent.codes, width), ZSTD_LEVEL)
             .expect("zstd compresses in memory");
         let modelled = context::compress(&self.latent.codes, self.latent.shape, self.latent.bits);
-        [(Filter::Context, modelled), (Filter::RowDelta, Some(delta)), (Filter::None, Some(plain))]
+        // In this order, so that of equal sizes the context coder wins, then plain zstd.
+        [(Filter::Context, modelled), (Filter::None, Some(plain)), (Filter::RowDelta, Some(delta))]
     }
 
-    /// The payload's size (bytes) by each coder, for reports: `context`, `zstd_row_delta`
-    /// and `zstd` (the message carries the smallest).
+    /// The payload's size (bytes) by each coder, for reports: `context`, `zstd` and
+    /// `zstd_row_delta` (the message carries the smallest).
     pub fn payload_sizes(&self) -> Vec<(&'static str, Option<usize>)> {
         self.payloads().into_iter().map(|(f, p)| (f.name(), p.map(|p| p.len()))).collect()
     }
@@ -529,7 +535,7 @@ mod tests {
         assert_eq!(encoded.coder(), "context");
         let sizes = k.payload_sizes();
         assert_eq!(sizes[0], ("context", Some(encoded.body.payload.len())));
-        assert_eq!(sizes[1..], [("zstd_row_delta", Some(delta.len())), ("zstd", Some(plain.len()))]);
+        assert_eq!(sizes[1..], [("zstd", Some(plain.len())), ("zstd_row_delta", Some(delta.len()))]);
     }
 
     /// A code wider than the message's bit width is refused (the CRC is recomputed so only
