@@ -149,6 +149,8 @@ fn fuzz_keyframe_decoder() {
         keyframe([4, 32, 32], 8, true).encode(),
         keyframe([1, 2, 2], 3, false).encode(),
         modelled.encode(),
+        // A version 3 message of the build before the context coder (zstd payload).
+        include_bytes!("fixtures/keyframe_v3_world5.kf").to_vec(),
     ];
     fuzz("keyframe", seeds, true, |b| {
         let _ = Keyframe::decode(b);

@@ -520,6 +520,21 @@ mod tests {
         Keyframe::of_latent(QuantisedLatent::quantise_bits(&latent, [4, 32, 32], 6))
     }
 
+    /// A keyframe written by the version 3 build (fe4bd8a, `findernet encode` of world 5's
+    /// frame 25, zstd payload) decodes, and written again it is a smaller version 4
+    /// message of the same keyframe.
+    #[test]
+    fn a_keyframe_of_the_version_3_build_still_decodes() {
+        let old: &[u8] = include_bytes!("../../tests/fixtures/keyframe_v3_world5.kf");
+        assert_eq!(old[4], 3);
+        let k = Keyframe::decode(old).unwrap();
+        assert_eq!((k.latent.shape, k.latent.bits), ([4, 32, 32], 6));
+        let new = k.encode();
+        assert_eq!(new[4], WIRE_VERSION);
+        assert!(new.len() < old.len(), "{} against {}", new.len(), old.len());
+        assert_eq!(Keyframe::decode(&new).unwrap(), k);
+    }
+
     /// On a latent-like sample the context coder is the payload written, and it is smaller
     /// than zstd's.
     #[test]
