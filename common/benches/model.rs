@@ -19,6 +19,7 @@ use burn::prelude::*;
 use criterion::{Criterion, criterion_group, criterion_main};
 use findernet::canon::canonicalise;
 use findernet::cloud::read_cloud;
+use findernet::codec::keyframe::ZSTD_LEVEL;
 use findernet::codec::{Keyframe, QuantisedLatent, context};
 use findernet::dem::Dem;
 use findernet::index::{KEY_DIM, KeyIndex, ring_key};
@@ -117,8 +118,8 @@ fn keyframe_codec(c: &mut Criterion, latent: &[f32], channels: usize, side: usiz
     c.bench_function("keyframe_context_coder_only", |b| b.iter(|| context::compress(black_box(&codes), shape, 6)));
     c.bench_function("keyframe_zstd_pair_only", |b| {
         b.iter(|| {
-            let plain = zstd::bulk::compress(black_box(&codes), 19).unwrap();
-            let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&codes, side), 19).unwrap();
+            let plain = zstd::bulk::compress(black_box(&codes), ZSTD_LEVEL).unwrap();
+            let delta = zstd::bulk::compress(&QuantisedLatent::row_delta(&codes, side), ZSTD_LEVEL).unwrap();
             plain.len() + delta.len()
         })
     });

@@ -23,6 +23,8 @@ use constriction::stream::model::{DecoderModel, EncoderModel, EntropyModel};
 use constriction::stream::queue::{DefaultRangeDecoder, DefaultRangeEncoder};
 use constriction::stream::{Decode, Encode};
 
+use super::quantise::QuantisedLatent;
+
 /// Fixed-point precision of the coder's probabilities (bits).
 const PRECISION: usize = 15;
 const ONE: u32 = 1 << PRECISION;
@@ -102,7 +104,7 @@ pub fn decompress(payload: &[u8], shape: [u16; 3], bits: u8) -> Result<Vec<u8>, 
 }
 
 fn max_code(bits: u8) -> i32 {
-    (1i32 << bits.clamp(1, 8)) - 1
+    i32::from(QuantisedLatent::max_code(bits))
 }
 
 /// The most frequent value (the smallest of equals).
@@ -219,6 +221,8 @@ fn bucket(m: i32) -> usize {
 const SIGN_SUMS: usize = 5;
 const MAGNITUDES: usize = 7;
 const CROSS: usize = 6;
+/// Exp-Golomb classes of a size up to 8 bits.
+const CLASSES: usize = 8;
 
 /// A channel's adaptive probabilities, by decision and context.
 struct ChannelModels {
@@ -237,8 +241,8 @@ impl ChannelModels {
         Self {
             zero: vec![Adaptive::default(); 5 * CROSS * MAGNITUDES],
             sign: vec![Adaptive::default(); SIGN_SUMS * 3],
-            class: vec![Adaptive::default(); 2 * MAGNITUDES * CROSS * 8],
-            top: vec![Adaptive::default(); 2 * 8],
+            class: vec![Adaptive::default(); 2 * MAGNITUDES * CROSS * CLASSES],
+            top: vec![Adaptive::default(); 2 * CLASSES],
         }
     }
 }
@@ -341,7 +345,7 @@ fn code_difference(
     let wanted_class = size.checked_ilog2().unwrap_or(0) as usize;
     let mut class = 0;
     while class < last {
-        let slot = ((side * MAGNITUDES + magnitude) * CROSS + cross) * 8 + class;
+        let slot = ((side * MAGNITUDES + magnitude) * CROSS + cross) * CLASSES + class;
         if coder.adaptive(&mut models.class[slot], wanted_class == class) {
             break;
         }
@@ -352,7 +356,7 @@ fn code_difference(
     for t in (0..class).rev() {
         let bit = (wanted_rest >> t) & 1 == 1;
         let got = if t + 1 == class {
-            coder.adaptive(&mut models.top[side * 8 + class], bit)
+            coder.adaptive(&mut models.top[side * CLASSES + class], bit)
         } else {
             coder.code(BitModel::EVEN, bit)
         };

@@ -25,12 +25,15 @@ pub const WIRE_VERSION: u8 = 4;
 /// Oldest version this build reads (its messages are this version's without the
 /// context-coded payload).
 pub const OLDEST_WIRE_VERSION: u8 = 3;
+/// First version with the context-coded payload.
+const CONTEXT_CODER_VERSION: u8 = 4;
 /// Largest message accepted (bytes).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 /// Largest latent accepted (values).
 pub const MAX_LATENT_VALUES: usize = 64 * 1024;
 const MAGIC: &[u8; 4] = b"FNKF";
-const ZSTD_LEVEL: i32 = 19;
+/// The zstd level of the payloads the context coder is chosen against (and of version 3).
+pub const ZSTD_LEVEL: i32 = 19;
 
 /// One keyframe: who sent it, where the scan's canonical frame is, and its latent.
 #[derive(Clone, Debug, PartialEq)]
@@ -365,7 +368,7 @@ impl Keyframe {
     /// Decode wire bytes strictly (see the module documentation).
     pub fn decode(bytes: &[u8]) -> Result<Self, CodecError> {
         let (version, body): (u8, Body) = unframe_versioned(MAGIC, bytes, MAX_MESSAGE_BYTES)?;
-        if version < 4 && body.filter == Filter::Context {
+        if version < CONTEXT_CODER_VERSION && body.filter == Filter::Context {
             return Err(CodecError::Malformed(format!("a context-coded payload in a version {version} keyframe")));
         }
         for (v, name) in [(body.roll, "roll"), (body.pitch, "pitch"), (body.ground_height, "ground height")] {
